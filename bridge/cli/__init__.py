@@ -1,0 +1,86 @@
+"""The ``mrhil`` command line: one dispatcher, subcommands as plugins.
+
+Subcommands are discovered from the ``mrhil.commands`` entry-point group (see
+``pyproject.toml``). Each names a module exposing ``add_subparser(subparsers)``,
+which registers an ``argparse`` sub-parser whose ``func(args) -> int`` runs it.
+A command whose module fails to import is listed as unavailable; the others work.
+
+Exit codes: 0 success, 1 runtime failure, 2 usage error (argparse's convention).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from importlib.metadata import entry_points
+
+from bridge._version import __version__
+
+GROUP = "mrhil.commands"
+
+
+class CommandError(Exception):
+    """A subcommand failed in a way the user can act on; the message names the cause."""
+
+
+class UsageError(CommandError):
+    """A subcommand got a bad value that argparse could not check; exits 2."""
+
+
+def _command_modules() -> list[tuple[str, str]]:
+    return sorted((ep.name, ep.value) for ep in entry_points(group=GROUP))
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str]]:
+    """Build the top-level parser; returns it and ``{command: import error}`` for broken commands."""
+    parser = argparse.ArgumentParser(
+        prog="mrhil",
+        description="HIL semi-active MR damper control over CAN with a fractional-order plant.",
+    )
+    parser.add_argument("--version", action="version", version=f"mrhil {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    broken: dict[str, str] = {}
+    for name, module_name in _command_modules():
+        try:
+            module = importlib.import_module(module_name)
+            module.add_subparser(sub)
+        except Exception as err:  # one broken plugin must not take the CLI down
+            broken[name] = f"{type(err).__name__}: {err}"
+            stub = sub.add_parser(name, help=f"(unavailable: {broken[name]})")
+            stub.set_defaults(func=None, _broken=broken[name])
+    return parser, broken
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``mrhil`` console script."""
+    parser, _ = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    func = getattr(args, "func", None)
+    if func is None:
+        print(f"mrhil {args.command}: unavailable: {getattr(args, '_broken', 'no handler')}", file=sys.stderr)
+        return 1
+    try:
+        return int(func(args) or 0)
+    except UsageError as err:
+        if args.debug:
+            raise
+        print(f"mrhil {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except CommandError as err:
+        if args.debug:
+            raise
+        print(f"mrhil {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"mrhil {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

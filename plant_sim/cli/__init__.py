@@ -1,0 +1,1 @@
+"""``mrhil`` subcommands owned by plant_sim (one module each, exposing ``add_subparser``)."""

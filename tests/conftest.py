@@ -1,0 +1,60 @@
+"""Shared pytest fixtures and the vcan lane switch.
+
+Tests marked ``vcan`` need a real SocketCAN ``vcan0``. They are skipped where it is
+absent, unless ``MRHIL_REQUIRE_VCAN=1`` is set (CI's VM lane), which turns that
+absence into a failure so the lane can never pass vacuously.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+
+import pytest
+
+REQUIRE_VCAN_ENV = "MRHIL_REQUIRE_VCAN"
+VCAN_CHANNEL_ENV = "MRHIL_VCAN_CHANNEL"
+
+
+def vcan_channel() -> str:
+    return os.environ.get(VCAN_CHANNEL_ENV, "vcan0")
+
+
+def vcan_available(channel: str | None = None) -> tuple[bool, str]:
+    """Return (available, reason) for a SocketCAN raw socket bound to ``channel``."""
+    channel = channel or vcan_channel()
+    af_can = getattr(socket, "AF_CAN", None)
+    if af_can is None:
+        return False, "this Python has no socket.AF_CAN"
+    try:
+        sock = socket.socket(af_can, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as err:
+        return False, f"socket(AF_CAN) failed: {err}"
+    try:
+        sock.bind((channel,))
+    except OSError as err:
+        return False, f"cannot bind {channel}: {err}"
+    finally:
+        sock.close()
+    return True, ""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not any(item.get_closest_marker("vcan") for item in items):
+        return
+    ok, reason = vcan_available()
+    if ok:
+        return
+    required = os.environ.get(REQUIRE_VCAN_ENV, "") == "1"
+    for item in items:
+        if item.get_closest_marker("vcan"):
+            if required:
+                item.add_marker(pytest.mark.usefixtures("_vcan_required_but_missing"))
+            else:
+                item.add_marker(pytest.mark.skip(reason=f"vcan0 not available: {reason}"))
+
+
+@pytest.fixture
+def _vcan_required_but_missing() -> None:
+    _, reason = vcan_available()
+    pytest.fail(f"{REQUIRE_VCAN_ENV}=1 but vcan0 is not available: {reason}", pytrace=False)
