@@ -1,0 +1,81 @@
+"""The ``bridge`` exception tree.
+
+Every error ``bridge`` raises on purpose derives from :class:`BridgeError`, split the way
+python-can splits its own (initialization, operation, timeout)::
+
+    BridgeError
+    ├── BridgeInitializationError      something could not be set up: fix the input and retry
+    │   ├── ContractError              the DBC, an ID override or a contract option is invalid
+    │   │   └── ConfigError            a TOML configuration file is invalid (names file, key, value)
+    │   └── BusInitializationError     a bus spec is malformed or the driver refused to open it
+    ├── BridgeOperationError           something failed while running
+    │   ├── EncodeError                a value cannot be encoded (NaN/inf, wrong type); also a ValueError
+    │   └── BusOperationError          a bus operation failed in a way no typed BusEvent describes
+    └── BridgeTimeoutError             an operation ran out of time
+        └── BusTimeoutError
+
+Driver errors are wrapped with ``raise ... from err`` so the original cause stays attached.
+Other ``bridge`` sub-packages (recording, replay) subclass the three middle classes.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BridgeError",
+    "BridgeInitializationError",
+    "BridgeOperationError",
+    "BridgeTimeoutError",
+    "BusInitializationError",
+    "BusOperationError",
+    "BusTimeoutError",
+    "ConfigError",
+    "ContractError",
+    "EncodeError",
+]
+
+
+class BridgeError(Exception):
+    """Base class of every error raised on purpose by ``bridge``."""
+
+
+class BridgeInitializationError(BridgeError):
+    """Something could not be set up (bad input, missing driver, unreadable file)."""
+
+
+class BridgeOperationError(BridgeError):
+    """Something failed while running."""
+
+
+class BridgeTimeoutError(BridgeError, TimeoutError):
+    """An operation ran out of time."""
+
+
+class ContractError(BridgeInitializationError):
+    """The CAN contract (DBC file, ID overrides, options) is invalid; the message names the culprit."""
+
+
+class ConfigError(ContractError):
+    """A TOML configuration file is invalid; the message names the file, the key and the value."""
+
+
+class BusInitializationError(BridgeInitializationError):
+    """A bus spec is malformed, or python-can could not open the bus it names."""
+
+
+class BusOperationError(BridgeOperationError):
+    """A bus operation failed in a way that no :class:`bridge.bus.BusEvent` describes."""
+
+
+class BusTimeoutError(BridgeTimeoutError):
+    """A bus operation timed out."""
+
+
+class EncodeError(BridgeOperationError, ValueError):
+    """A value cannot be encoded into a frame (NaN, infinity, wrong type); the message names it.
+
+    ``reject`` holds the :class:`bridge.codec.Reject` member that the encoder counted.
+    """
+
+    def __init__(self, message: str, reject: object = None) -> None:
+        super().__init__(message)
+        self.reject = reject
