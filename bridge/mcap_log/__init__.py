@@ -1,0 +1,25 @@
+"""MCAP logging: protobuf schemas, the :class:`Recorder`, the :class:`LogReader` and :func:`recover`.
+
+Topics (see :mod:`bridge.mcap_log.schemas`): ``/can/rx`` and ``/can/tx`` (``mrhil.CanFrame``),
+``/decoded/sensor``, ``/decoded/command``, ``/decoded/status``, ``/plant/state``,
+``/controller/state`` and ``/events`` (``foxglove.Log``).
+"""
+
+from bridge.mcap_log.errors import LogError, LogInitializationError, LogOperationError, LogTimeoutError
+from bridge.mcap_log.reader import LogMessage, LogReader, read_log, to_can_message
+from bridge.mcap_log.recorder import Recorder
+from bridge.mcap_log.recover import RecoveryReport, recover
+
+__all__ = [
+    "LogError",
+    "LogInitializationError",
+    "LogMessage",
+    "LogOperationError",
+    "LogReader",
+    "LogTimeoutError",
+    "Recorder",
+    "RecoveryReport",
+    "read_log",
+    "recover",
+    "to_can_message",
+]

@@ -1,0 +1,471 @@
+"""The MCAP recorder: a thin context manager over ``mcap.writer.Writer`` and a ``can.Listener``.
+
+Every logging call (:meth:`Recorder.frame`, :meth:`~Recorder.sensor`, ...) only appends a small
+tuple to a bounded in-memory queue and returns; a writer thread turns the tuples into protobuf
+messages and writes them. A call never blocks and never raises into the caller: when the queue is
+full (the writer fell behind) the message is dropped and counted in :attr:`Recorder.dropped`.
+
+Crash safety: the file is written as ``PATH.part`` and renamed to ``PATH`` by :meth:`close`.
+Chunks are small (``chunk_size``, default 32 KiB) and the writer also closes the chunk in progress
+every ``flush_interval_s`` (default 0.1 s), so a recorder killed with SIGKILL loses at most about
+that much data; :func:`bridge.mcap_log.recover` reads what survived.
+
+Errors: an unwritable path or a full disk at open time raises :class:`LogInitializationError`
+naming the path. An I/O error during the run stops the recorder, sets :attr:`Recorder.error`
+(``Recorder.failed`` becomes True), calls ``on_error`` and logs one error; the caller is not
+interrupted and later calls are counted as dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import can
+from google.protobuf.descriptor import FieldDescriptor
+from mcap.well_known import MessageEncoding
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from bridge._version import __version__
+from bridge.mcap_log import schemas as S
+from bridge.mcap_log.errors import LogInitializationError, LogOperationError
+
+_log = logging.getLogger(__name__)
+
+PART_SUFFIX = ".part"
+METADATA_NAME = "mrhil"
+DBC_ATTACHMENT_NAME = "mrhil.dbc"
+DBC_MEDIA_TYPE = "text/x-dbc"
+
+# queue item kinds
+_RAW, _SENSOR, _COMMAND, _STATUS, _PLANT, _CTRL, _EVENT = range(7)
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+def _field_converters(cls: Any) -> dict[str, Callable[[Any], Any]]:
+    """Per-field coercions so enums, numpy scalars and bools land in protobuf fields cleanly."""
+    out: dict[str, Callable[[Any], Any]] = {}
+    for field in cls.DESCRIPTOR.fields:
+        if field.type == FieldDescriptor.TYPE_STRING:
+            out[field.name] = lambda v: v if isinstance(v, str) else str(getattr(v, "name", v))
+        elif field.type == FieldDescriptor.TYPE_BOOL:
+            out[field.name] = bool
+        elif field.type in (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT):
+            out[field.name] = float
+        elif field.type == FieldDescriptor.TYPE_BYTES:
+            out[field.name] = bytes
+        else:
+            out[field.name] = int
+    return out
+
+
+_CONVERTERS = {cls: _field_converters(cls) for cls in S.TOPICS.values()}
+
+
+def _build(cls: Any, t_ns: int, fields: Mapping[str, Any]) -> Any:
+    conv = _CONVERTERS[cls]
+    unknown = set(fields) - conv.keys()
+    if unknown:
+        raise TypeError(f"unknown field(s) {sorted(unknown)} for {cls.DESCRIPTOR.full_name}")
+    kwargs = {name: conv[name](value) for name, value in fields.items() if value is not None}
+    kwargs["timestamp_ns"] = t_ns
+    return cls(**kwargs)
+
+
+def dbc_text_of(contract: Any) -> str | None:
+    """The DBC source of a contract: its file if it names one, else cantools' rendering of ``db``."""
+    for attr in ("dbc_text", "dbc_source"):
+        text = getattr(contract, attr, None)
+        if isinstance(text, str):
+            return text
+    path = getattr(contract, "dbc_path", None)
+    if path is not None:
+        try:
+            with open(path, encoding="utf-8") as fh:
+                return fh.read()
+        except OSError:
+            pass
+    db = getattr(contract, "db", None)
+    if db is not None and hasattr(db, "as_dbc_string"):
+        try:
+            return str(db.as_dbc_string())
+        except Exception:
+            return None
+    return None
+
+
+def _metadata_strings(metadata: Mapping[str, Any] | None) -> dict[str, str]:
+    out = {"software": "mrhil", "software_version": __version__, "created_unix_ns": str(time.time_ns())}
+    for key, value in (metadata or {}).items():
+        out[str(key)] = value if isinstance(value, str) else json.dumps(value, default=str, sort_keys=True)
+    return out
+
+
+class Recorder(can.Listener):
+    """Record raw CAN frames, decoded signals, plant/controller state and events to an MCAP file.
+
+    Parameters
+    ----------
+    path:
+        Final file name. Data go to ``path + ".part"`` until :meth:`close` renames it.
+    contract:
+        A :class:`bridge.contract.Contract` (or ``None``); its DBC is stored as the attachment
+        ``mrhil.dbc`` so the log explains itself.
+    metadata:
+        Stored as the MCAP metadata record ``mrhil`` (configuration, gains, q, ...); non-string
+        values are stored as JSON. The software version is added.
+    queue_size:
+        Bound of the in-memory queue, in messages.
+    chunk_size:
+        MCAP chunk size in bytes (uncompressed) before a chunk is closed.
+    flush_interval_s:
+        The chunk in progress is closed and the file flushed at least this often.
+    listener_direction:
+        Direction recorded for frames that arrive through ``can.Listener.on_message_received``.
+    on_error:
+        Called once, from the writer thread, with the exception that stopped the recorder.
+
+    Raises
+    ------
+    LogInitializationError
+        The file cannot be created or the header cannot be written (the message names the path).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        contract: Any = None,
+        metadata: Mapping[str, Any] | None = None,
+        *,
+        queue_size: int = 262_144,
+        chunk_size: int = 32 * 1024,
+        flush_interval_s: float = 0.1,
+        compression: str = "zstd",
+        listener_direction: str = "rx",
+        on_error: Callable[[BaseException], None] | None = None,
+        dbc_text: str | None = None,
+    ) -> None:
+        if compression not in _COMPRESSION:
+            raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
+        if queue_size < 1:
+            raise LogInitializationError(f"queue_size must be >= 1, got {queue_size!r}")
+        self.path = os.fspath(path)
+        self.part_path = self.path + PART_SUFFIX
+        self._queue: deque[tuple[Any, ...]] = deque()
+        self._queue_size = int(queue_size)
+        self._flush_interval_s = float(flush_interval_s)
+        self._listener_direction = listener_direction
+        self._on_error = on_error
+        self._dropped = 0
+        self._written = 0
+        self._rejected = 0
+        self._max_queue = 0
+        self._closing = False
+        self._stopped = False
+        self._closed = False
+        self.error: BaseException | None = None
+        self.first_rejection: str | None = None
+        try:
+            self._stream = open(self.part_path, "wb")
+        except OSError as err:
+            raise LogInitializationError(f"cannot create MCAP log {self.part_path!r}: {err}") from err
+        try:
+            self._writer = Writer(self._stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+            self._writer.start(profile="", library=f"mrhil/{__version__}")
+            self._channels: dict[str, int] = {}
+            schema_ids: dict[str, int] = {}
+            for topic, cls in S.TOPICS.items():
+                name = cls.DESCRIPTOR.full_name
+                if name not in schema_ids:
+                    fds = build_file_descriptor_set(cls)
+                    schema_ids[name] = self._writer.register_schema(
+                        name=name, encoding="protobuf", data=fds.SerializeToString()
+                    )
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_ids[name]
+                )
+            self._writer.add_metadata(METADATA_NAME, _metadata_strings(metadata))
+            text = dbc_text if dbc_text is not None else (dbc_text_of(contract) if contract else None)
+            if text is not None:
+                now = time.time_ns()
+                self._writer.add_attachment(now, now, DBC_ATTACHMENT_NAME, DBC_MEDIA_TYPE, text.encode())
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
+        except OSError as err:
+            self._stream.close()
+            raise LogInitializationError(f"cannot write MCAP log {self.part_path!r}: {err}") from err
+        self._thread = threading.Thread(target=self._run, name=f"mcap-recorder:{self.path}", daemon=True)
+        self._thread.start()
+
+    # ----------------------------------------------------------------- caller side (non-blocking)
+    def _put(self, item: tuple[Any, ...]) -> None:
+        q = self._queue
+        if self._stopped or len(q) >= self._queue_size:
+            self._dropped += 1
+            return
+        q.append(item)
+
+    def frame(self, msg: can.Message, direction: str = "rx") -> None:
+        """Queue a raw CAN frame; ``msg.timestamp`` (seconds) is the kernel timestamp recorded."""
+        try:
+            self._put(
+                (
+                    _RAW,
+                    direction,
+                    msg.timestamp,
+                    msg.arbitration_id,
+                    msg.is_extended_id,
+                    msg.dlc,
+                    bytes(msg.data),
+                    msg.is_fd,
+                    msg.is_error_frame,
+                    msg.is_remote_frame,
+                    msg.bitrate_switch,
+                    msg.error_state_indicator,
+                    msg.channel,
+                )
+            )
+        except Exception:
+            self._dropped += 1
+
+    def sensor(self, t_ns: int, frame: Any) -> None:
+        """Queue a decoded :class:`bridge.codec.SensorFrame` stamped ``t_ns``."""
+        self._put((_SENSOR, t_ns, frame))
+
+    def command(self, t_ns: int, frame: Any) -> None:
+        """Queue a decoded :class:`bridge.codec.DamperCommandFrame` stamped ``t_ns``."""
+        self._put((_COMMAND, t_ns, frame))
+
+    def status(self, t_ns: int, frame: Any) -> None:
+        """Queue a decoded :class:`bridge.codec.StatusFrame` stamped ``t_ns``."""
+        self._put((_STATUS, t_ns, frame))
+
+    def plant_state(self, t_ns: int, **fields: Any) -> None:
+        """Queue a plant state (fields of ``mrhil.PlantState``: step, y_m, z_mps, x_m, road_m, ...)."""
+        self._put((_PLANT, t_ns, fields))
+
+    def controller_state(self, t_ns: int, **fields: Any) -> None:
+        """Queue a controller state (fields of ``mrhil.ControllerState``: counter, y_m, z_mps, ...)."""
+        self._put((_CTRL, t_ns, fields))
+
+    def event(self, t_ns: int, level: Any, source: str, text: str) -> None:
+        """Queue an event (``foxglove.Log``); ``level`` is a name (``"info"``) or a logging level."""
+        self._put((_EVENT, t_ns, level, source, text))
+
+    # can.Listener
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frame(msg, self._listener_direction)
+
+    def on_error(self, exc: Exception) -> None:
+        self.event(time.time_ns(), "error", "can.Notifier", f"{type(exc).__name__}: {exc}")
+
+    def stop(self) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- status
+    @property
+    def dropped(self) -> int:
+        """Messages dropped because the queue was full or the recorder had stopped."""
+        return self._dropped
+
+    @property
+    def written(self) -> int:
+        """Messages handed to the MCAP writer so far."""
+        return self._written
+
+    @property
+    def rejected(self) -> int:
+        """Messages the writer could not convert (bad field names or values); see ``first_rejection``."""
+        return self._rejected
+
+    @property
+    def failed(self) -> bool:
+        """True once an I/O error stopped the recorder (see :attr:`error`)."""
+        return self.error is not None
+
+    @property
+    def queue_high_water(self) -> int:
+        """Largest queue length the writer thread observed."""
+        return self._max_queue
+
+    # ----------------------------------------------------------------- writer thread
+    def _convert(self, item: tuple[Any, ...]) -> tuple[str, int, Any]:
+        kind = item[0]
+        if kind == _RAW:
+            (_, direction, ts, aid, ext, dlc, data, fd, err, rtr, brs, esi, chan) = item
+            t_ns = round(ts * 1e9)
+            tx = direction == "tx"
+            proto = S.CanFrame(
+                timestamp_ns=t_ns,
+                id=aid,
+                is_extended=ext,
+                dlc=dlc,
+                data=data,
+                is_fd=fd,
+                is_error=err,
+                is_remote=rtr,
+                bitrate_switch=brs,
+                error_state_indicator=esi,
+                direction=S.Direction.Value("TX" if tx else "RX"),
+                channel="" if chan is None else str(chan),
+            )
+            return (S.TOPIC_CAN_TX if tx else S.TOPIC_CAN_RX), t_ns, proto
+        if kind == _SENSOR:
+            f = item[2]
+            fields = {
+                "corner": f.corner,
+                "counter": f.counter,
+                "displacement_m": f.displacement_m,
+                "velocity_mps": f.velocity_mps if f.velocity_mps is not None else float("nan"),
+                "velocity_valid": f.velocity_valid,
+                "alive": f.alive,
+            }
+            return S.TOPIC_SENSOR, item[1], _build(S.SensorSignals, item[1], fields)
+        if kind == _COMMAND:
+            f = item[2]
+            fields = {
+                "corner": f.corner,
+                "counter_echo": f.counter_echo,
+                "current1_a": f.current1_a,
+                "current2_a": f.current2_a,
+                "mode": f.mode,
+                "alive": f.alive,
+            }
+            return S.TOPIC_COMMAND, item[1], _build(S.DamperCommand, item[1], fields)
+        if kind == _STATUS:
+            f = item[2]
+            fields = {
+                "kind": f.kind,
+                "corner": f.corner,
+                "state": f.state,
+                "faults": f.faults,
+                "overruns": f.overruns,
+                "alive": f.alive,
+            }
+            return S.TOPIC_STATUS, item[1], _build(S.StatusSignals, item[1], fields)
+        if kind == _PLANT:
+            return S.TOPIC_PLANT, item[1], _build(S.PlantState, item[1], item[2])
+        if kind == _CTRL:
+            return S.TOPIC_CONTROLLER, item[1], _build(S.ControllerState, item[1], item[2])
+        if kind == _EVENT:
+            _, t_ns, level, source, text = item
+            log = S.Log(level=S.log_level(level), message=str(text), name=str(source))
+            log.timestamp.seconds, log.timestamp.nanos = divmod(int(t_ns), 1_000_000_000)
+            return S.TOPIC_EVENTS, int(t_ns), log
+        raise ValueError(f"unknown queue item kind {kind!r}")
+
+    def _write_item(self, item: tuple[Any, ...]) -> None:
+        try:
+            topic, t_ns, proto = self._convert(item)
+            data = proto.SerializeToString()
+        except Exception as err:  # a malformed call: count it, keep recording
+            self._rejected += 1
+            if self.first_rejection is None:
+                self.first_rejection = f"{type(err).__name__}: {err}"
+            return
+        t = int(t_ns)
+        self._writer.add_message(self._channels[topic], t, data, t)
+        self._written += 1
+
+    def _run(self) -> None:
+        q = self._queue
+        popleft = q.popleft
+        last_flush = time.monotonic()
+        dirty = False
+        try:
+            while True:
+                n = len(q)
+                if n > self._max_queue:
+                    self._max_queue = n
+                while q:
+                    self._write_item(popleft())
+                    dirty = True
+                now = time.monotonic()
+                if dirty and now - last_flush >= self._flush_interval_s:
+                    self._writer.flush()
+                    last_flush = now
+                    dirty = False
+                if self._closing and not q:
+                    break
+                time.sleep(0.002)
+        except Exception as err:
+            self._fail(err)
+
+    def _fail(self, err: BaseException) -> None:
+        self._stopped = True
+        self.error = LogOperationError(
+            f"recording to {self.part_path!r} stopped: {type(err).__name__}: {err}; "
+            f"the partial file is left as {self.part_path!r} (run `mrhil record --recover` on it)"
+        )
+        self.error.__cause__ = err
+        self._queue.clear()
+        try:  # best effort: the reason, in the log itself
+            self._write_item((_EVENT, time.time_ns(), "error", "recorder", str(self.error)))
+            self._writer.flush()
+        except Exception:
+            pass
+        _log.error("%s", self.error)
+        if self._on_error is not None:
+            try:
+                self._on_error(self.error)
+            except Exception:
+                pass
+
+    # ----------------------------------------------------------------- closing
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Drain the queue, write the summary and footer, and rename ``PATH.part`` to ``PATH``.
+
+        Never raises for a failure during the run: check :attr:`error`. If the writer thread does
+        not drain within ``timeout_s`` the file is left as ``PATH.part`` and :attr:`error` is set.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        self._closing = True
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            self._stopped = True
+            self.error = LogOperationError(
+                f"writer of {self.part_path!r} did not drain within {timeout_s} s; file left as .part"
+            )
+            return
+        if self.error is None:
+            try:
+                self._writer.finish()
+                self._stream.flush()
+                os.fsync(self._stream.fileno())
+                self._stream.close()
+                os.replace(self.part_path, self.path)
+            except OSError as err:
+                self._fail(err)
+        if self.error is not None:
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+        self._stopped = True
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def stats(self) -> dict[str, Any]:
+        """Counters: written, dropped, rejected, queue high-water mark, failed."""
+        return {
+            "written": self._written,
+            "dropped": self._dropped,
+            "rejected": self._rejected,
+            "queue_high_water": self._max_queue,
+            "failed": self.failed,
+            "error": None if self.error is None else str(self.error),
+        }
