@@ -1,24 +1,28 @@
-"""Exceptions of ``bridge.mcap_log``: opening, writing and reading MCAP logs."""
+"""Exceptions of ``bridge.mcap_log``: opening, writing and reading MCAP logs.
+
+``LogError`` and its subclasses sit under the ``bridge`` tree of :mod:`bridge.errors`::
+
+    LogInitializationError(BridgeInitializationError, LogError)   cannot open/create/parse the file
+    LogOperationError(BridgeOperationError, LogError)             an I/O error part-way
+    LogTimeoutError(BridgeTimeoutError, LogError)                 the writer did not drain in time
+"""
 
 from __future__ import annotations
 
-try:  # share the bridge-wide base where it exists
-    from bridge.errors import BridgeError as _Base
-except ImportError:  # pragma: no cover - bridge.errors is written alongside this package
-    _Base = Exception  # type: ignore[assignment,misc]
+from bridge.errors import BridgeError, BridgeInitializationError, BridgeOperationError, BridgeTimeoutError
 
 
-class LogError(_Base):  # type: ignore[misc,valid-type]
+class LogError(BridgeError):
     """Base of every MCAP logging error; the message names the file."""
 
 
-class LogInitializationError(LogError):
+class LogInitializationError(BridgeInitializationError, LogError):
     """A log could not be opened or created (unwritable path, full disk, not an MCAP file)."""
 
 
-class LogOperationError(LogError):
+class LogOperationError(BridgeOperationError, LogError):
     """Writing or reading a log failed part-way (I/O error, corrupt record)."""
 
 
-class LogTimeoutError(LogError):
+class LogTimeoutError(BridgeTimeoutError, LogError):
     """The writer thread did not drain its queue in time when closing."""

@@ -228,6 +228,11 @@ class RecoveryReport:
             f"{self.damaged_chunks} damaged chunk(s); about {self.estimated_lost_messages} messages, "
             f"about {self.estimated_lost_span_s:.3f} s",
         ]
+        if not self.had_footer:
+            lines.append(
+                "no footer: the writer died; what it had not flushed yet never reached the file "
+                "(at most the recorder's flush interval, 0.1 s by default)"
+            )
         if self.messages_orphaned:
             lines.append(f"{self.messages_orphaned} messages lost their channel record and were dropped")
         if self.messages_by_topic:
