@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -63,18 +64,44 @@ def test_round_trip_with_plain_mcap_reader(tmp_path: Path) -> None:
         rec.sensor(t0, _sensor(7, None))
         rec.sensor(t0 + 1, _sensor(8, -0.25))
         cmd = SimpleNamespace(
-            corner=1, counter_echo=8, current1_a=0.5, current2_a=-1.25, mode=SimpleNamespace(name="ACTIVE"),
+            corner=1,
+            counter_echo=8,
+            current1_a=0.5,
+            current2_a=-1.25,
+            mode=SimpleNamespace(name="ACTIVE"),
             alive=3,
         )
         rec.command(t0 + 2, cmd)
         rec.plant_state(
-            t0 + 3, step=42, y_m=0.01, z_mps=-0.2, x_m=0.03, road_m=0.02, u1=1.0, u2=-2.0,
-            current1_a=0.1, current2_a=0.2, fail_safe=True,
+            t0 + 3,
+            step=42,
+            y_m=0.01,
+            z_mps=-0.2,
+            x_m=0.03,
+            road_m=0.02,
+            u1=1.0,
+            u2=-2.0,
+            current1_a=0.1,
+            current2_a=0.2,
+            fail_safe=True,
         )
         rec.controller_state(
-            t0 + 4, counter=8, y_m=0.01, z_mps=-0.2, z_source="estimator", u1=1.0, u2=-2.0,
-            current1_raw_a=6.0, current2_raw_a=0.2, current1_a=5.0, current2_a=0.2, clipped=True,
-            mode="ACTIVE", state="ACTIVE", faults=5, latency_ns=123_456,
+            t0 + 4,
+            counter=8,
+            y_m=0.01,
+            z_mps=-0.2,
+            z_source="estimator",
+            u1=1.0,
+            u2=-2.0,
+            current1_raw_a=6.0,
+            current2_raw_a=0.2,
+            current1_a=5.0,
+            current2_a=0.2,
+            clipped=True,
+            mode="ACTIVE",
+            state="ACTIVE",
+            faults=5,
+            latency_ns=123_456,
         )
         rec.event(t0 + 5, "warning", "safety", "sensor stale")
     assert not path.with_name("run.mcap.part").exists()
@@ -128,7 +155,7 @@ def test_round_trip_with_plain_mcap_reader(tmp_path: Path) -> None:
 
 def test_unwritable_path_is_reported_at_open(tmp_path: Path) -> None:
     bad = tmp_path / "no" / "such" / "dir" / "run.mcap"
-    with pytest.raises(LogInitializationError, match="no/such/dir/run.mcap"):
+    with pytest.raises(LogInitializationError, match=re.escape(str(bad))):
         Recorder(bad, None)
 
 
