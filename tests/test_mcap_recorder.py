@@ -17,16 +17,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from bridge.contract import load_contract
 from bridge.mcap_log import LogInitializationError, LogReader, Recorder, recover
 from bridge.mcap_log import schemas as S
-
-DBC_PATH = Path(__file__).resolve().parents[1] / "bridge" / "mrhil.dbc"
-
-
-class _Contract:
-    """Stands for bridge.contract.Contract: the recorder only needs the DBC text."""
-
-    dbc_path = DBC_PATH
 
 
 def _frames(n: int) -> list[can.Message]:
@@ -58,7 +51,8 @@ def test_round_trip_with_plain_mcap_reader(tmp_path: Path) -> None:
     frames = _frames(500)
     t0 = time.time_ns()
     meta = {"config": {"h": 0.001}, "gains": {"K1": -1.5, "K2": 2.0}, "q": [0.98, 0.97]}
-    with Recorder(path, _Contract(), metadata=meta) as rec:
+    contract = load_contract()
+    with Recorder(path, contract, metadata=meta) as rec:
         for i, msg in enumerate(frames):
             rec.frame(msg, direction="rx" if i % 2 == 0 else "tx")
         rec.sensor(t0, _sensor(7, None))
@@ -144,11 +138,11 @@ def test_round_trip_with_plain_mcap_reader(tmp_path: Path) -> None:
     assert run["software_version"]
     assert run["gains"] == '{"K1": -1.5, "K2": 2.0}'
     assert run["q"] == "[0.98, 0.97]"
-    assert attachments["mrhil.dbc"].data.decode() == DBC_PATH.read_text()
+    assert attachments["mrhil.dbc"].data.decode() == contract.dbc_text
 
     with LogReader(path) as log:
         assert log.complete
-        assert log.dbc_text() == DBC_PATH.read_text()
+        assert log.dbc_text() == contract.dbc_text
         got = [m for _, m in log.frames(directions=("rx",))]
         assert [m.arbitration_id for m in got] == [f.arbitration_id for f in frames[::2]]
 
