@@ -1,0 +1,253 @@
+"""Online Caputo solver: the Diethelm-Ford-Freed ABM scheme with a sum-of-exponentials memory.
+
+Scheme (component ``i``, order ``q = q_i``, ``c_P = h^q/Gamma(q+1)``, ``c_C = h^q/Gamma(q+2)``)::
+
+    predictor  u^P_{n+1} = u0 + c_P * sum_{j=0}^{n} b_{n-j} F+_j
+    corrector  u_{n+1}   = u0 + c_C * ( F(t_{n+1}, u^P_{n+1})
+                                        + sum_{j=0}^{n} (A_{n-j} F+_j + B_{n-j} F-_{j+1}) )      (k>=1 for B)
+
+with ``b_k = (k+1)^q - k^q`` and ``A_k + B_{k+1} = a_{j,n+1}`` the DFF product-trapezoid weights. These are
+exactly the sums of ``direct``. The last ``L`` intervals (``n - j < L``, ``L = window``) use those weights;
+older intervals are carried by ``M`` exponential modes per component and per sum, from the SOE of the kernel
+``tau^(q-1) ~ sum_l w_l exp(-s_l tau)`` on ``[L, horizon_steps]`` (see ``soe_kernels``), updated by
+
+    Y^R_l <- e^{-s_l} Y^R_l + c_rect(s_l) F+_j,   Y^T_l <- e^{-s_l} Y^T_l + c_left(s_l) F+_j + c_right(s_l) F-_{j+1}
+
+when interval ``j`` leaves the window. Cost per step is O(L + M), memory is constant, and nothing is allocated
+per step. ``tol`` bounds the relative error of the kernel approximation (verified at construction) and hence
+the relative error of the history sums; ``q = 1`` uses one exact mode (``s = 0``), so it is exact.
+
+Zero-order hold (commands between steps)
+----------------------------------------
+``F+_j`` is ``F(t_j, u_j)`` evaluated with ``params`` as they are *when step j -> j+1 starts*, and ``F-_{j+1}``
+is ``F(t_{j+1}, u_{j+1})`` with the same params. So on every interval ``[t_j, t_{j+1}]`` the memory holds the
+linear interpolant of the force *with the command that was held over that interval*; a later change of
+``params`` never rewrites the past. When params do not change, ``F+_j == F-_j`` bit for bit and the scheme is
+the plain DFF one. ``solve_soe`` (constant params) reuses ``F-_j`` for ``F+_j`` and saves one evaluation of
+``rhs`` per step; the results are bitwise identical to stepping ``SoeStepper`` with unchanged params.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from plant_sim.fde.soe_kernels import (
+    STATUS_OK,
+    local_weights,
+    mode_coefficients,
+    soe_advance,
+    soe_quadrature,
+    soe_run,
+)
+
+try:  # B1's exception tree; a local stand-in keeps this module importable on its own.
+    from plant_sim.fde.errors import FdeInitializationError, FdeOperationError
+except ImportError:  # pragma: no cover - only while errors.py is missing
+    class FdeInitializationError(ValueError):  # type: ignore[no-redef]
+        """Bad solver input."""
+
+    class FdeOperationError(RuntimeError):  # type: ignore[no-redef]
+        """The solution stopped being finite."""
+
+FloatArray = NDArray[np.float64]
+
+#: Default number of steps done exactly with the DFF weights.
+DEFAULT_WINDOW = 8
+#: Default horizon (steps) on which the kernel tolerance is verified: ~11.6 days at 1 kHz.
+DEFAULT_HORIZON_STEPS = 1.0e9
+
+
+def _orders(q: float | ArrayLike, d: int) -> FloatArray:
+    qa = np.asarray(q, dtype=np.float64)
+    if qa.ndim == 0:
+        qa = np.full(d, float(qa))
+    if qa.shape != (d,):
+        raise FdeInitializationError(f"q must be a float or have shape ({d},), got shape {qa.shape}")
+    for i, qi in enumerate(qa):
+        if not (math.isfinite(qi) and 0.0 < qi <= 1.0):
+            raise FdeInitializationError(f"q[{i}] must be in (0, 1], got {qi}")
+    return qa
+
+
+class SoeStepper:
+    """Constant-memory stepper for ``D^q u = F(t, u)`` (Caputo), see the module docstring.
+
+    Args:
+        rhs: numba ``@njit`` function ``rhs(t, u, du_out, params) -> None``.
+        q: order, a float or a (d,) array, each in (0, 1].
+        u0: (d,) initial values.
+        h: step (s), > 0.
+        params: (p,) float64 parameters; used without copying when already a C-contiguous float64
+            array, so the caller and ``self.params`` share it.
+        tol: relative tolerance of the kernel's exponential sum on ``[window, horizon_steps]``.
+        corrector_iterations: corrector evaluations per step (>= 0; 0 = predictor only).
+        t0: initial time (s).
+        window: intervals done exactly with DFF weights (>= 1).
+        horizon_steps: step count up to which ``tol`` is verified (it degrades slowly beyond).
+
+    Raises:
+        FdeInitializationError: a bad argument (the message names it).
+    """
+
+    def __init__(self, rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: float,
+                 params: ArrayLike, tol: float = 1e-10, *, corrector_iterations: int = 1, t0: float = 0.0,
+                 window: int = DEFAULT_WINDOW, horizon_steps: float = DEFAULT_HORIZON_STEPS) -> None:
+        u0a = np.array(u0, dtype=np.float64)
+        if u0a.ndim != 1 or u0a.shape[0] < 1:
+            raise FdeInitializationError(f"u0 must be 1-dimensional and non-empty, got shape {u0a.shape}")
+        if not np.all(np.isfinite(u0a)):
+            raise FdeInitializationError(f"u0 must be finite, got {u0a}")
+        d = u0a.shape[0]
+        if not (isinstance(h, int | float) and math.isfinite(h) and h > 0.0):
+            raise FdeInitializationError(f"h must be a finite number > 0, got {h!r}")
+        if not math.isfinite(t0):
+            raise FdeInitializationError(f"t0 must be finite, got {t0!r}")
+        if int(corrector_iterations) != corrector_iterations or corrector_iterations < 0:
+            raise FdeInitializationError(f"corrector_iterations must be an int >= 0, got {corrector_iterations!r}")
+        if int(window) != window or window < 1:
+            raise FdeInitializationError(f"window must be an int >= 1, got {window!r}")
+        pa = np.ascontiguousarray(params, dtype=np.float64)
+        if pa.ndim != 1:
+            raise FdeInitializationError(f"params must be 1-dimensional, got shape {pa.shape}")
+        qa = _orders(q, d)
+        window = int(window)
+        try:
+            quads = [soe_quadrature(float(qi), window, float(horizon_steps), float(tol)) for qi in qa]
+        except ValueError as err:
+            raise FdeInitializationError(str(err)) from err
+        n_modes = max(s.shape[0] for s, _ in quads)
+        coef = np.zeros((6, d, n_modes))
+        lw = np.zeros((5, d, window))
+        nmodes = np.zeros(d, dtype=np.int64)
+        for i, (s, w) in enumerate(quads):
+            qi = float(qa[i])
+            coef[:, i, : s.shape[0]] = mode_coefficients(qi, s, w, window)
+            nmodes[i] = s.shape[0]
+            lw[:3, i, :] = local_weights(qi, window)
+            lw[3, i, 0] = h**qi / math.gamma(qi + 1.0)
+            lw[4, i, 0] = h**qi / math.gamma(qi + 2.0)
+
+        self.rhs = rhs
+        self.q = qa
+        self.h = float(h)
+        self.t0 = float(t0)
+        self.tol = float(tol)
+        self.window = window
+        self.horizon_steps = float(horizon_steps)
+        self.n_modes = nmodes
+        self.params = pa
+        self._u0 = u0a.copy()
+        self._u = u0a.copy()
+        self._cfg = np.array([self.h, self.t0])
+        self._iw = np.array([0, int(corrector_iterations), 0], dtype=np.int64)
+        self._ring_p = np.zeros((window + 1, d))
+        self._ring_m = np.zeros((window + 1, d))
+        self._work = np.zeros((4, d))
+        self._ymem = np.zeros((2, d, n_modes))
+        self._coef = coef
+        self._lw = lw
+        self._nmodes = nmodes
+        self._view = self._u.view()
+        self._view.flags.writeable = False
+        self._args = (rhs, self._u, self._u0, self.params, self._cfg, self._iw, self._ring_p,
+                      self._ring_m, self._work, self._ymem, self._coef, self._lw, self._nmodes)
+        self._advance = _entry_point(soe_advance, self._args)
+
+    # -- state ---------------------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Steps completed."""
+        return int(self._iw[0])
+
+    @property
+    def t(self) -> float:
+        """Current time ``t0 + n h`` (s)."""
+        return self.t0 + int(self._iw[0]) * self.h
+
+    @property
+    def state(self) -> FloatArray:
+        """Read-only view of the (d,) state (the same object ``step`` returns)."""
+        return self._view
+
+    def memory_nbytes(self) -> int:
+        """Bytes held by the solver's arrays (constant for the stepper's lifetime)."""
+        arrays = (self._u, self._u0, self._cfg, self._iw, self._ring_p, self._ring_m, self._work,
+                  self._ymem, self._coef, self._lw, self._nmodes)
+        return int(sum(a.nbytes for a in arrays))
+
+    # -- stepping ------------------------------------------------------------------------------------
+    def step(self) -> FloatArray:
+        """Advance one step with the current ``params`` held over it; return the read-only state view.
+
+        Raises:
+            FdeOperationError: the new state or force is not finite (the state is left at step ``n``).
+        """
+        if self._advance(*self._args) != STATUS_OK:
+            raise FdeOperationError(f"solution not finite at t = {self.t0 + (self.n + 1) * self.h:.6g} s "
+                                    f"(step {self.n + 1})")
+        return self._view
+
+    def run(self, n_steps: int, out: FloatArray | None = None) -> tuple[FloatArray, int]:
+        """Take ``n_steps`` steps in one kernel call (params held constant); returns (states, n_done).
+
+        ``states`` is (n_steps+1, d) with row 0 the state before the call. Stops early on divergence.
+        """
+        d = self._u.shape[0]
+        if out is None:
+            out = np.empty((int(n_steps) + 1, d))
+        if out.shape != (int(n_steps) + 1, d) or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise FdeInitializationError(f"out must be a C-contiguous float64 array of shape ({n_steps + 1}, {d})")
+        done = int(soe_run(*self._args, out))
+        return out, done
+
+    def rescale(self, index: int | slice | ArrayLike, factor: float) -> None:
+        """Multiply components ``index`` of u0, the state, the local window and all mode memories by ``factor``.
+
+        For a linear homogeneous sub-system this equals scaling its solution from the start.
+        """
+        idx = np.arange(self._u.shape[0])[index]
+        self._u0[idx] *= factor
+        self._u[idx] *= factor
+        self._ring_p[:, idx] *= factor
+        self._ring_m[:, idx] *= factor
+        self._ymem[:, idx, :] *= factor
+
+
+def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Callable[..., int]:
+    """The compiled wrapper for these argument types: skips numba's per-call type dispatch (~4 us for
+    a function-typed argument). Falls back to the dispatcher itself if numba's layout differs."""
+    try:
+        sig = tuple(numba.typeof(a) for a in args)
+        dispatcher.compile(sig)
+        ep = dispatcher.overloads[sig].entry_point
+        if callable(ep):
+            return ep  # type: ignore[no-any-return]
+    except Exception:  # pragma: no cover - numba internals changed; still correct, just slower
+        pass
+    return dispatcher  # type: ignore[no-any-return]
+
+
+def solve_soe(rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: float, n_steps: int,
+              params: ArrayLike, corrector_iterations: int = 1, tol: float = 1e-10, t0: float = 0.0,
+              ) -> tuple[FloatArray, FloatArray, int, str]:
+    """Solve ``D^q u = F(t, u)`` for ``n_steps`` steps with the SOE scheme (params constant).
+
+    Returns ``(t, u, n_done, status)``: t (n_done+1,), u (n_done+1, d), steps completed, and
+    ``"ok"`` or ``"diverged"`` (then the arrays hold the partial, finite solution).
+
+    Raises:
+        FdeInitializationError: a bad argument.
+    """
+    if int(n_steps) != n_steps or n_steps < 0:
+        raise FdeInitializationError(f"n_steps must be an int >= 0, got {n_steps!r}")
+    stepper = SoeStepper(rhs, q, u0, h, params, tol, corrector_iterations=corrector_iterations, t0=t0)
+    out, done = stepper.run(int(n_steps))
+    u = out[: done + 1]
+    t = stepper.t0 + np.arange(done + 1) * stepper.h
+    return t, u, done, "ok" if done == n_steps else "diverged"
