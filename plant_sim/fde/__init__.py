@@ -10,8 +10,8 @@ from __future__ import annotations
 from typing import Any
 
 from plant_sim.fde.errors import FdeError, FdeInitializationError, FdeOperationError, FdeTimeoutError
-from plant_sim.fde.solution import FdeSolution
 from plant_sim.fde.rhs import RHS_SIGNATURE, RHS_TYPE
+from plant_sim.fde.solution import FdeSolution
 from plant_sim.fde.solve import METHODS, solve
 
 __all__ = [

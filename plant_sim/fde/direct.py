@@ -29,8 +29,9 @@ _i8 = types.int64
 _f8 = types.float64
 _v1 = types.float64[::1]
 _m2 = types.float64[:, ::1]
-_BLOCK_SIG = _i8(RHS_TYPE, _i8, _i8, _i8, _f8, _f8, _v1, _v1, _v1, _m2, _m2, _m2, _m2, _m2, _m2, _m2, _v1,
-                 _i8, _f8, _m2)
+_BLOCK_SIG = _i8(
+    RHS_TYPE, _i8, _i8, _i8, _f8, _f8, _v1, _v1, _v1, _m2, _m2, _m2, _m2, _m2, _m2, _m2, _v1, _i8, _f8, _m2
+)
 
 DIRECT_CHUNK = 4096
 """Steps per kernel call in :func:`solve_direct` (only so that a progress callback can report)."""

@@ -53,8 +53,11 @@ def validate_inputs(
     pa = np.ascontiguousarray(np.array(params, dtype=np.float64, ndmin=1))
     if pa.ndim != 1:
         raise FdeInitializationError(f"params must be 1-dimensional, got shape {pa.shape}")
-    if isinstance(corrector_iterations, bool) or int(corrector_iterations) != corrector_iterations \
-            or int(corrector_iterations) < 1:
+    if (
+        isinstance(corrector_iterations, bool)
+        or int(corrector_iterations) != corrector_iterations
+        or int(corrector_iterations) < 1
+    ):
         raise FdeInitializationError(f"corrector_iterations={corrector_iterations!r} must be an integer >= 1")
     t0f = float(t0)
     if not math.isfinite(t0f):
@@ -77,7 +80,7 @@ def solve(
     divergence_bound: float = DEFAULT_BOUND,
     progress: Callable[[int, int], None] | None = None,
 ) -> FdeSolution:
-    r"""Solve the Caputo system ``D^q u = F(t, u)``, ``u(t0) = u0``, by the DFF Adams–Bashforth–Moulton scheme.
+    r"""Solve the Caputo system ``D^q u = F(t, u)``, ``u(t0) = u0``, by the DFF ABM predictor–corrector.
 
     Each component ``i`` has its own order ``q_i`` in (0, 1]; ``q = 1`` gives the integer-order
     Euler-predictor / trapezoidal-corrector scheme through the same code. See
@@ -104,7 +107,9 @@ def solve(
         FdeInitializationError: an invalid input (named in the message).
         FdeOperationError: the ``"soe"`` backend is not available.
     """
-    rhs_ptr, qa, u0a, hf, n, pa, n_corr, t0f = validate_inputs(rhs, q, u0, h, n_steps, params, corrector_iterations, t0)
+    rhs_ptr, qa, u0a, hf, n, pa, n_corr, t0f = validate_inputs(
+        rhs, q, u0, h, n_steps, params, corrector_iterations, t0
+    )
     if method not in METHODS:
         raise FdeInitializationError(f"method={method!r} must be one of {', '.join(METHODS)}")
     bound = float(divergence_bound)
@@ -128,7 +133,9 @@ def solve(
             message = f"completed {n_done} steps"
         else:
             message = f"diverged after {n_done} steps, at t={t0f + (n_done + 1) * hf:.6g}"
-        return FdeSolution(t_arr, u_arr, qa, hf, method, tol, wall, str(status), message, int(n_done), n, n_corr)
+        return FdeSolution(
+            t_arr, u_arr, qa, hf, method, tol, wall, str(status), message, int(n_done), n, n_corr
+        )
     if method == "direct":
         from plant_sim.fde.direct import solve_direct as backend
     else:
@@ -145,4 +152,6 @@ def solve(
             f"{n_done} steps kept"
         )
     t_arr = t0f + hf * np.arange(n_done + 1, dtype=np.float64)
-    return FdeSolution(t_arr, U[: n_done + 1].copy(), qa, hf, method, tol, wall, status, message, n_done, n, n_corr)
+    return FdeSolution(
+        t_arr, U[: n_done + 1].copy(), qa, hf, method, tol, wall, status, message, n_done, n, n_corr
+    )
