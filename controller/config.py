@@ -1,0 +1,287 @@
+"""Controller configuration: one frozen dataclass, loaded from TOML, overridable from the CLI.
+
+Every value is explicit (STANDARDS: no rc files, no environment variables). Units are SI and
+named in the field (``_hz``, ``_s``, ``_m``, ``_a``). The CAN side (IDs, scaling, current ranges,
+actuator gains) is *not* configured here: it comes from the DBC through ``bridge.contract``.
+
+TOML layout (every key optional; unknown keys are an error)::
+
+    K1 = 0.0
+    K2 = 2.0
+    sensor_rate_hz = 100.0
+    velocity_source = "frame"        # "frame" | "fractional" | "derivative"
+    q = 0.98
+    [rt]
+    sched_fifo_priority = 80
+    cpu_affinity = [1]
+    mlockall = true
+    gc_freeze = true
+
+Python 3.11+ reads TOML with the standard library ``tomllib``; on 3.10 the ``tomli`` backport
+would be needed (it is not a dependency, and not installed in the project venv, which is 3.11).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from controller.errors import ConfigError
+
+VELOCITY_SOURCES = ("frame", "fractional", "derivative")
+FALLBACK_SOURCES = ("fractional", "derivative")
+FRACTIONAL_SCHEMES = ("gl", "bdf2")
+
+
+@dataclass(frozen=True)
+class RtOptions:
+    """Optional real-time settings of the live loop; each falls back with a warning if not permitted.
+
+    sched_fifo_priority: SCHED_FIFO priority 1..99 for the loop's thread, or None to leave the policy.
+    cpu_affinity: CPUs to pin the loop's thread to, or None.
+    mlockall: lock all current and future pages (``mlockall(MCL_CURRENT | MCL_FUTURE)``).
+    gc_freeze: ``gc.freeze()`` then ``gc.disable()`` for the duration of the run (process-wide).
+    """
+
+    sched_fifo_priority: int | None = None
+    cpu_affinity: tuple[int, ...] | None = None
+    mlockall: bool = False
+    gc_freeze: bool = False
+
+    def __post_init__(self) -> None:
+        p = self.sched_fifo_priority
+        if p is not None and (not isinstance(p, int) or isinstance(p, bool) or not 1 <= p <= 99):
+            raise ConfigError(f"rt.sched_fifo_priority must be an int in 1..99, got {p!r}")
+        if self.cpu_affinity is not None:
+            cpus = tuple(self.cpu_affinity)
+            if not cpus or any(not isinstance(c, int) or isinstance(c, bool) or c < 0 for c in cpus):
+                raise ConfigError(
+                    f"rt.cpu_affinity must be a non-empty list of CPU numbers >= 0, got {self.cpu_affinity!r}"
+                )
+            object.__setattr__(self, "cpu_affinity", cpus)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the controller needs besides the CAN contract.
+
+    Law: u1 = K1*y, u2 = K2*z (feedback units of Eq. 12), currents I_i = u_i / actuator_gain(i).
+
+    K1, K2: feedback gains (1/s in Eq. 12).
+    corner: which corner's sensor frames to serve (0..3), and which damper command to send.
+    sensor_rate_hz: nominal sensor rate; the period is the time base of the rate limit and estimators.
+    timeout_periods: a sensor frame missing for this many periods is one timeout fault; each further
+        period of silence is another.
+    rate_limit_a_per_s: the largest |dI/dt| of a coil current, applied per sample over the nominal
+        period; ``inf`` disables it. Transitions *to* the fail-safe current are never rate limited.
+    semi_active: clip each channel whose feedback force would inject energy (u_i * z < 0) to zero.
+    fail_safe_current1_a, fail_safe_current2_a: the currents commanded in INIT / FAIL_SAFE / LISTEN_ONLY
+        (an unpowered MR damper is soft, so this is a configured constant, not "off").
+    degrade_after: bad events (timeout, CRC, counter, implausible) that move ACTIVE to DEGRADED.
+    fail_safe_after: bad events that move to FAIL_SAFE (fail-safe current, mode PASSIVE, fault bits).
+    recover_after: a run of this many consecutive good frames clears the faults and returns to ACTIVE.
+    init_frames: good frames needed to leave INIT.
+    stroke_m: |y| above this is implausible.
+    max_step_m: |y_n - y_{n-1}| above this (per sample) is implausible.
+    velocity_source: "frame" (the frame's z when valid, else ``fallback``), "fractional" (always the
+        fractional estimator), "derivative" (always the filtered derivative).
+    fallback: the estimator used by ``velocity_source="frame"`` when the frame's z is invalid.
+    q: order of the fractional-derivative estimator (z = D^q y + u1, Eq. 12).
+    estimator_window: samples of memory kept by the fractional estimator (ring buffer).
+    fractional_scheme: "gl" (Grünwald–Letnikov, first order) or "bdf2" (Lubich's fractional BDF2).
+    derivative_tau_s: first-order low-pass time constant of the filtered derivative (0: none).
+    status_period_s: period of the CTRL_STATUS heartbeat.
+    listen_only: decode and compute but transmit nothing (state LISTEN_ONLY).
+    latency_capacity: latency samples kept for percentiles (a ring; the max is exact over the run).
+    rt: real-time options of the live loop.
+    """
+
+    K1: float = 0.0
+    K2: float = 0.0
+    corner: int = 0
+    sensor_rate_hz: float = 100.0
+    timeout_periods: float = 3.0
+    rate_limit_a_per_s: float = math.inf
+    semi_active: bool = False
+    fail_safe_current1_a: float = 0.0
+    fail_safe_current2_a: float = 0.0
+    degrade_after: int = 1
+    fail_safe_after: int = 5
+    recover_after: int = 10
+    init_frames: int = 1
+    stroke_m: float = 1.0
+    max_step_m: float = 0.1
+    velocity_source: str = "frame"
+    fallback: str = "fractional"
+    q: float = 1.0
+    estimator_window: int = 4096
+    fractional_scheme: str = "bdf2"
+    derivative_tau_s: float = 0.0
+    status_period_s: float = 0.1
+    listen_only: bool = False
+    latency_capacity: int = 1 << 18
+    rt: RtOptions = field(default_factory=RtOptions)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    @property
+    def period_s(self) -> float:
+        """Nominal sensor period 1/sensor_rate_hz in seconds."""
+        return 1.0 / self.sensor_rate_hz
+
+    @property
+    def period_ns(self) -> int:
+        """Nominal sensor period in integer nanoseconds."""
+        return round(1e9 / self.sensor_rate_hz)
+
+    def replace(self, **changes: Any) -> ControllerConfig:
+        """``dataclasses.replace`` with validation; ``rt`` may be given as a mapping."""
+        if "rt" in changes and isinstance(changes["rt"], Mapping):
+            changes["rt"] = _build_rt(changes["rt"], "rt")
+        unknown = sorted(set(changes) - _FIELD_NAMES)
+        if unknown:
+            raise ConfigError(f"unknown controller setting {unknown[0]!r}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain dict (TOML/JSON friendly except ``inf``), e.g. for recording metadata."""
+        return dataclasses.asdict(self)
+
+
+_FIELD_NAMES = {f.name for f in dataclasses.fields(ControllerConfig)}
+_FLOATS = {
+    "K1", "K2", "sensor_rate_hz", "timeout_periods", "rate_limit_a_per_s", "fail_safe_current1_a",
+    "fail_safe_current2_a", "stroke_m", "max_step_m", "q", "derivative_tau_s", "status_period_s",
+}
+_INTS = {"corner", "degrade_after", "fail_safe_after", "recover_after", "init_frames", "estimator_window",
+         "latency_capacity"}
+_BOOLS = {"semi_active", "listen_only"}
+_STRS = {"velocity_source": VELOCITY_SOURCES, "fallback": FALLBACK_SOURCES,
+         "fractional_scheme": FRACTIONAL_SCHEMES}
+
+
+def _validate(c: ControllerConfig) -> None:
+    for name in _FLOATS:
+        v = getattr(c, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(f"{name} must be a number, got {v!r}")
+        if math.isnan(v):
+            raise ConfigError(f"{name} must not be NaN")
+        object.__setattr__(c, name, float(v))
+    for name in _INTS:
+        v = getattr(c, name)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{name} must be an integer, got {v!r}")
+    for name in _BOOLS:
+        if not isinstance(getattr(c, name), bool):
+            raise ConfigError(f"{name} must be true or false, got {getattr(c, name)!r}")
+    for name, allowed in _STRS.items():
+        if getattr(c, name) not in allowed:
+            raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {getattr(c, name)!r}")
+    for name in ("K1", "K2", "fail_safe_current1_a", "fail_safe_current2_a"):
+        if not math.isfinite(getattr(c, name)):
+            raise ConfigError(f"{name} must be finite, got {getattr(c, name)!r}")
+    positive = ("sensor_rate_hz", "timeout_periods", "rate_limit_a_per_s", "stroke_m", "max_step_m",
+                "status_period_s")
+    for name in positive:
+        if not getattr(c, name) > 0.0:
+            raise ConfigError(f"{name} must be > 0, got {getattr(c, name)!r}")
+    if not 0.0 < c.q <= 1.0:
+        raise ConfigError(f"q must be in (0, 1], got {c.q!r}")
+    if not (math.isfinite(c.derivative_tau_s) and c.derivative_tau_s >= 0.0):
+        raise ConfigError(f"derivative_tau_s must be finite and >= 0, got {c.derivative_tau_s!r}")
+    if not 0 <= c.corner <= 3:
+        raise ConfigError(f"corner must be in 0..3, got {c.corner!r}")
+    for name in ("degrade_after", "fail_safe_after", "recover_after", "init_frames"):
+        if getattr(c, name) < 1:
+            raise ConfigError(f"{name} must be >= 1, got {getattr(c, name)!r}")
+    if c.fail_safe_after < c.degrade_after:
+        raise ConfigError(
+            f"fail_safe_after ({c.fail_safe_after}) must be >= degrade_after ({c.degrade_after})"
+        )
+    if not 2 <= c.estimator_window <= 1 << 20:
+        raise ConfigError(f"estimator_window must be in 2..{1 << 20}, got {c.estimator_window!r}")
+    if c.latency_capacity < 16:
+        raise ConfigError(f"latency_capacity must be >= 16, got {c.latency_capacity!r}")
+    if not isinstance(c.rt, RtOptions):
+        raise ConfigError(f"rt must be an RtOptions, got {type(c.rt).__name__}")
+
+
+def _build_rt(table: Mapping[str, Any], where: str) -> RtOptions:
+    known = {f.name for f in dataclasses.fields(RtOptions)}
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"unknown key {where}.{key!s} (known: {', '.join(sorted(known))})")
+    kwargs = dict(table)
+    if isinstance(kwargs.get("cpu_affinity"), list):
+        kwargs["cpu_affinity"] = tuple(kwargs["cpu_affinity"])
+    for key in ("mlockall", "gc_freeze"):
+        if key in kwargs and not isinstance(kwargs[key], bool):
+            raise ConfigError(f"{where}.{key} must be true or false, got {kwargs[key]!r}")
+    return RtOptions(**kwargs)
+
+
+def config_from_mapping(data: Mapping[str, Any], base: ControllerConfig | None = None) -> ControllerConfig:
+    """Build a config from a mapping (a parsed TOML document), starting from ``base``.
+
+    Raises ConfigError naming the first unknown key or bad value.
+    """
+    base = base or ControllerConfig()
+    changes: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in _FIELD_NAMES:
+            raise ConfigError(f"unknown key {key!r} (known: {', '.join(sorted(_FIELD_NAMES))})")
+        if key == "rt":
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"rt must be a table, got {value!r}")
+            changes["rt"] = _build_rt(value, "rt")
+        else:
+            changes[key] = value
+    return base.replace(**changes)
+
+
+def load_config(path: str | Path, base: ControllerConfig | None = None) -> ControllerConfig:
+    """Read a TOML controller configuration.
+
+    Raises ConfigError if the file cannot be read, is not TOML, or has an unknown key or bad value
+    (the message names the file and the key/value).
+    """
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover - the project venv is 3.11
+        try:
+            import tomli as tomllib
+        except ImportError as err:
+            raise ConfigError("reading TOML on Python 3.10 needs the 'tomli' package") from err
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"cannot read controller config {str(p)!r}: {err.strerror or err}") from err
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{str(p)!r} is not valid TOML: {err}") from err
+    try:
+        return config_from_mapping(data, base)
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from err
+    except TypeError as err:  # pragma: no cover - defensive: a dataclass signature mismatch
+        raise ConfigError(f"{p}: {err}") from err
+
+
+__all__ = [
+    "FALLBACK_SOURCES",
+    "FRACTIONAL_SCHEMES",
+    "VELOCITY_SOURCES",
+    "ControllerConfig",
+    "RtOptions",
+    "config_from_mapping",
+    "load_config",
+]

@@ -1,0 +1,110 @@
+"""Optional real-time settings for the control loop, each with a warning fallback.
+
+* SCHED_FIFO at a priority (``os.sched_setscheduler(0, ...)``: on Linux pid 0 is the calling
+  *thread*, so calling this from the loop's thread affects only that thread);
+* CPU affinity (``os.sched_setaffinity(0, cpus)``, also per thread on Linux);
+* ``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes (process-wide);
+* ``gc.freeze()`` + ``gc.disable()`` for the run (process-wide), undone by :meth:`RtGuard.restore`.
+
+Where a setting is not permitted (no CAP_SYS_NICE, RLIMIT_MEMLOCK, no such CPU, not Linux) it is
+skipped and a warning string is collected and emitted with ``warnings.warn`` - never raised.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import warnings
+
+from controller.config import RtOptions
+
+_MCL_CURRENT = 1
+_MCL_FUTURE = 2
+
+
+class RtWarning(RuntimeWarning):
+    """A real-time setting could not be applied."""
+
+
+class RtGuard:
+    """Apply :class:`RtOptions` in :meth:`apply` (in the loop's thread); :meth:`restore` undoes it."""
+
+    def __init__(self, options: RtOptions) -> None:
+        self.options = options
+        self.warnings: list[str] = []
+        self.applied: list[str] = []
+        self._gc_was_enabled = gc.isenabled()
+        self._old_policy: tuple[int, int] | None = None
+        self._old_affinity: set[int] | None = None
+        self._gc_frozen = False
+
+    def _warn(self, text: str) -> None:
+        self.warnings.append(text)
+        warnings.warn(text, RtWarning, stacklevel=3)
+
+    def apply(self) -> RtGuard:
+        opt = self.options
+        if opt.cpu_affinity is not None:
+            if hasattr(os, "sched_setaffinity"):
+                try:
+                    self._old_affinity = os.sched_getaffinity(0)
+                    os.sched_setaffinity(0, set(opt.cpu_affinity))
+                    self.applied.append(f"affinity={sorted(opt.cpu_affinity)}")
+                except OSError as err:
+                    self._warn(f"cannot set CPU affinity {list(opt.cpu_affinity)}: {err}")
+            else:
+                self._warn("CPU affinity is not supported on this platform")
+        if opt.sched_fifo_priority is not None:
+            if hasattr(os, "sched_setscheduler"):
+                try:
+                    self._old_policy = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opt.sched_fifo_priority))
+                    self.applied.append(f"SCHED_FIFO:{opt.sched_fifo_priority}")
+                except OSError as err:
+                    self._old_policy = None
+                    self._warn(f"cannot set SCHED_FIFO priority {opt.sched_fifo_priority}: {err} "
+                               "(needs CAP_SYS_NICE or an rtprio limit); running SCHED_OTHER")
+            else:
+                self._warn("SCHED_FIFO is not supported on this platform")
+        if opt.mlockall:
+            name = ctypes.util.find_library("c")
+            try:
+                libc = ctypes.CDLL(name, use_errno=True)
+                if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+                    err = ctypes.get_errno()
+                    self._warn(f"mlockall failed: {os.strerror(err)} (RLIMIT_MEMLOCK?); pages stay swappable")
+                else:
+                    self.applied.append("mlockall")
+            except (OSError, AttributeError) as exc:
+                self._warn(f"mlockall unavailable: {exc}")
+        if opt.gc_freeze:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            self._gc_frozen = True
+            self.applied.append("gc frozen+disabled")
+        return self
+
+    def restore(self) -> None:
+        if self._gc_frozen:
+            gc.unfreeze()
+            if self._gc_was_enabled:
+                gc.enable()
+            self._gc_frozen = False
+        if self._old_policy is not None:
+            try:
+                os.sched_setscheduler(0, self._old_policy[0], os.sched_param(self._old_policy[1]))
+            except OSError:
+                pass
+            self._old_policy = None
+        if self._old_affinity is not None:
+            try:
+                os.sched_setaffinity(0, self._old_affinity)
+            except OSError:
+                pass
+            self._old_affinity = None
+
+
+__all__ = ["RtGuard", "RtWarning"]
