@@ -66,7 +66,8 @@ class SignalSpec:
     """One integer signal, as the codec needs it: raw bit field plus linear scaling.
 
     ``physical = raw * scale + offset``; ``raw_min``/``raw_max`` are the DBC ``[minimum|maximum]``
-    converted to raw and clipped to what ``length`` bits can hold.
+    converted to raw and clipped to what ``length`` bits can hold; ``minimum``/``maximum`` are the
+    DBC limits clipped the same way (physical units).
     """
 
     name: str
@@ -198,7 +199,7 @@ class Contract:
     def current_range(self, channel: int) -> tuple[float, float]:
         """``(min_a, max_a)``: the coil current range of channel ``channel`` from the DBC, amperes."""
         sig = self._current_signal(channel)
-        return (sig.raw_min * sig.scale + sig.offset, sig.raw_max * sig.scale + sig.offset)
+        return (sig.minimum, sig.maximum)
 
     def current_resolution(self, channel: int) -> float:
         """Coil current resolution of channel ``channel``, amperes per bit."""
@@ -214,8 +215,6 @@ def _raw_bounds(sig: Any, name: str) -> tuple[int, int]:
     scale, offset = sig.scale, sig.offset
     lo = lo_cap if sig.minimum is None else round((sig.minimum - offset) / scale)
     hi = hi_cap if sig.maximum is None else round((sig.maximum - offset) / scale)
-    if scale < 0:
-        lo, hi = hi, lo
     lo, hi = max(lo, lo_cap), min(hi, hi_cap)
     if lo > hi:
         raise ContractError(f"signal {name}: range [{sig.minimum}|{sig.maximum}] is empty for {length} bits")
@@ -230,7 +229,10 @@ def _signal_spec(sig: Any, message: str) -> SignalSpec:
         raise ContractError(f"signal {where}: floating-point signals are not supported")
     if sig.is_multiplexer or sig.multiplexer_ids:
         raise ContractError(f"signal {where}: multiplexed signals are not supported")
+    if not sig.scale > 0:
+        raise ContractError(f"signal {where}: scale must be > 0, got {sig.scale!r}")
     raw_min, raw_max = _raw_bounds(sig, where)
+    lo, hi = raw_min * sig.scale + sig.offset, raw_max * sig.scale + sig.offset
     return SignalSpec(
         name=sig.name,
         start=sig.start,
@@ -238,8 +240,8 @@ def _signal_spec(sig: Any, message: str) -> SignalSpec:
         is_signed=bool(sig.is_signed),
         scale=sig.scale,
         offset=sig.offset,
-        minimum=sig.minimum if sig.minimum is not None else raw_min * sig.scale + sig.offset,
-        maximum=sig.maximum if sig.maximum is not None else raw_max * sig.scale + sig.offset,
+        minimum=lo if sig.minimum is None else max(float(sig.minimum), lo),
+        maximum=hi if sig.maximum is None else min(float(sig.maximum), hi),
         raw_min=raw_min,
         raw_max=raw_max,
         unit=sig.unit or "",

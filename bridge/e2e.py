@@ -29,6 +29,7 @@ __all__ = [
     "crc8h2f",
     "parse_data_id_list",
     "profile2_crc",
+    "profile2_crc8",
 ]
 
 COUNTER_MODULO = 16
@@ -81,6 +82,14 @@ def profile2_crc(payload: bytes | bytearray | memoryview, data_id: int) -> int:
         crc = table[crc ^ payload[i]]
     crc = table[crc ^ data_id]
     return crc ^ _XOR_OUT
+
+
+def profile2_crc8(buf: bytes | bytearray, data_id: int) -> int:
+    """:func:`profile2_crc` for exactly 8-byte payloads, unrolled for the codec hot path; no checks."""
+    t = CRC8H2F_TABLE
+    crc = t[t[t[t[0xFF ^ buf[1]] ^ buf[2]] ^ buf[3]] ^ buf[4]]
+    crc = t[t[t[t[crc ^ buf[5]] ^ buf[6]] ^ buf[7]] ^ data_id]
+    return crc ^ 0xFF
 
 
 def counter_delta(previous: int, current: int) -> int:

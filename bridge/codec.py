@@ -1,0 +1,458 @@
+"""Hot-path encode/decode of the mrhil CAN frames, precompiled from the DBC.
+
+At construction the :class:`Encoder` and :class:`Decoder` turn each signal of the contract into an
+integer shift/mask plan (start bit, length, sign, scale, offset and raw limits, all read from the
+``cantools`` signal definitions in :mod:`bridge.contract`). A payload is one little-endian 64-bit
+integer; a signal is ``raw = (word >> start) & mask`` (sign-extended), ``physical = raw * scale +
+offset``, and encoding is ``raw = round((physical - offset) / scale)`` -- the same arithmetic as
+``cantools``, so the results are bit-identical (``tests/test_codec_roundtrip.py``).
+
+Protection is AUTOSAR E2E profile 2 (:mod:`bridge.e2e`): CRC in byte 0, alive counter in the low
+nibble of byte 1, one data ID per message and counter value.
+
+Decisions
+---------
+* :meth:`Decoder.decode` never raises. It returns ``(Reject, frame)``; ``frame`` is ``None`` unless
+  the reject is ``Reject.OK``. Checks, in order: ``UNKNOWN_ID`` (id not in the contract, error
+  frame, or wrong id format), ``WRONG_DLC`` (not 8 data bytes, or a remote frame), ``BAD_CRC``,
+  ``COUNTER_REPEATED`` / ``COUNTER_SKIPPED`` (alive counter delta 0, or above ``max_delta_counter``;
+  the first frame of an id is accepted, a skip resynchronises to the new counter), ``OUT_OF_RANGE``
+  (raw value outside the DBC ``[min|max]`` or an undefined enum value). Every result is counted in
+  ``Decoder.counts``.
+* The encoder **saturates** physical values to the DBC range (currents to ``[-5, 5]`` A, etc.) and
+  counts that in ``Encoder.saturations`` (``Encoder.clipped`` tells whether the last frame clipped).
+  It **raises** :class:`bridge.errors.EncodeError` (a ``ValueError``) naming the value for NaN or
+  infinity (``Reject.NOT_FINITE``) and for integer fields outside their range (``state``,
+  ``faults``: ``Reject.OUT_OF_RANGE``); it counts these in ``Encoder.counts`` and does not advance
+  the alive counter, so no frame with a NaN can be produced. Counters (``counter``,
+  ``counter_echo``) wrap modulo 2^16; ``overruns`` saturates at 2^24 - 1.
+* Frames are ``slots`` dataclasses, not frozen (a frozen one costs ~1 us more per decode); treat
+  them as immutable values. Each call allocates only the returned ``can.Message`` / frame.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import operator
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from bridge.contract import KINDS, Contract, MessageSpec, SignalSpec
+from bridge.e2e import COUNTER_MODULO, profile2_crc8
+from bridge.errors import ContractError, EncodeError
+
+__all__ = [
+    "DamperCommandFrame",
+    "DamperMode",
+    "Decoder",
+    "Encoder",
+    "Frame",
+    "Reject",
+    "SensorFrame",
+    "StatusFrame",
+]
+
+
+class Reject(enum.Enum):
+    """Outcome of a decode (or of a refused encode)."""
+
+    OK = "ok"
+    WRONG_DLC = "wrong_dlc"
+    BAD_CRC = "bad_crc"
+    COUNTER_REPEATED = "counter_repeated"
+    COUNTER_SKIPPED = "counter_skipped"
+    OUT_OF_RANGE = "out_of_range"
+    NOT_FINITE = "not_finite"
+    UNKNOWN_ID = "unknown_id"
+
+
+class DamperMode(enum.IntEnum):
+    """Damper driver mode. The wire values come from the DBC value table of ``DAMPER_CMD.Mode``
+    (matched by name at start-up); the integer values here equal those of ``bridge/mrhil.dbc``."""
+
+    PASSIVE = 0
+    """Fail-safe: currents ignored, passive damping."""
+    ACTIVE = 1
+    LISTEN_ONLY = 2
+    TEST = 3
+
+
+@dataclass(slots=True)
+class SensorFrame:
+    """Decoded SENSOR frame. ``velocity_mps`` is ``None`` when ``velocity_valid`` is false."""
+
+    corner: int
+    counter: int
+    displacement_m: float
+    velocity_mps: float | None
+    velocity_valid: bool
+    alive: int
+
+
+@dataclass(slots=True)
+class DamperCommandFrame:
+    """Decoded DAMPER_CMD frame; currents in amperes."""
+
+    corner: int
+    counter_echo: int
+    current1_a: float
+    current2_a: float
+    mode: DamperMode
+    alive: int
+
+
+@dataclass(slots=True)
+class StatusFrame:
+    """Decoded CTRL_STATUS or PLANT_STATUS heartbeat (``kind`` says which)."""
+
+    kind: str
+    corner: int
+    state: int
+    faults: int
+    overruns: int
+    alive: int
+
+
+Frame = SensorFrame | DamperCommandFrame | StatusFrame
+
+
+class _Field:
+    """One precompiled signal: bit position, mask, sign and scaling (from a :class:`SignalSpec`)."""
+
+    __slots__ = (
+        "length",
+        "mask",
+        "modulus",
+        "name",
+        "offset",
+        "phys_max",
+        "phys_min",
+        "raw_max",
+        "raw_min",
+        "scale",
+        "shift",
+        "sign_bit",
+    )
+
+    def __init__(self, spec: SignalSpec) -> None:
+        self.name = spec.name
+        self.shift = spec.start
+        self.length = spec.length
+        self.mask = (1 << spec.length) - 1
+        self.sign_bit = (1 << (spec.length - 1)) if spec.is_signed else 0
+        self.modulus = 1 << spec.length
+        self.scale = spec.scale
+        self.offset = spec.offset
+        self.raw_min = spec.raw_min
+        self.raw_max = spec.raw_max
+        self.phys_min = spec.raw_min * spec.scale + spec.offset
+        self.phys_max = spec.raw_max * spec.scale + spec.offset
+
+    def extract(self, word: int) -> int:
+        """Raw (sign-extended) value of this field in ``word``."""
+        raw = (word >> self.shift) & self.mask
+        if raw & self.sign_bit:
+            raw -= self.modulus
+        return raw
+
+    def place(self, raw: int) -> int:
+        """``raw`` positioned in a payload word."""
+        return (raw & self.mask) << self.shift
+
+
+_HOT_SIGNALS: dict[str, tuple[str, ...]] = {
+    "SENSOR": ("VelocityValid", "Displacement", "Velocity", "SampleCounter"),
+    "DAMPER_CMD": ("Mode", "Current1", "Current2", "CounterEcho"),
+    "CTRL_STATUS": ("State", "Faults", "LoopOverruns"),
+    "PLANT_STATUS": ("State", "Faults", "LoopOverruns"),
+}
+"""The signals each kind's codec reads and writes, in the order of ``_Plan.hot``."""
+
+
+class _Plan:
+    """All fields of one message, its id and its E2E data IDs."""
+
+    __slots__ = ("alive", "corner", "data_ids", "fields", "frame_id", "hot", "is_extended_id", "kind", "name")
+
+    def __init__(self, spec: MessageSpec) -> None:
+        self.kind = spec.kind
+        self.corner = spec.corner
+        self.name = spec.name
+        self.frame_id = spec.frame_id
+        self.is_extended_id = spec.is_extended_id
+        self.data_ids = spec.e2e.data_ids
+        self.fields = {name: _Field(sig) for name, sig in spec.signals.items()}
+        self.hot: tuple[_Field, ...] = tuple(self.fields[name] for name in _HOT_SIGNALS[spec.kind])
+        self.alive = 0
+
+
+def _mode_tables(contract: Contract) -> tuple[dict[Any, int], tuple[DamperMode | None, ...]]:
+    """Map DamperMode (and its name) -> wire value, and wire value -> DamperMode, from the DBC."""
+    sig = contract.message("DAMPER_CMD", 0).signals["Mode"]
+    by_name = {str(name): raw for raw, name in sig.choices.items()}
+    to_raw: dict[Any, int] = {}
+    from_raw: list[DamperMode | None] = [None] * (1 << sig.length)
+    for mode in DamperMode:
+        if mode.name not in by_name:
+            raise ContractError(f"DAMPER_CMD.Mode value table lacks {mode.name!r}: {dict(sig.choices)}")
+        raw = by_name[mode.name]
+        to_raw[mode] = raw
+        to_raw[mode.name] = raw
+        if sig.raw_min <= raw <= sig.raw_max:
+            from_raw[raw] = mode
+    return to_raw, tuple(from_raw)
+
+
+_BAD = Reject.OUT_OF_RANGE
+
+
+class Encoder:
+    """Encodes the frames one node sends for one ``corner``; owns their E2E alive counters.
+
+    Raises :class:`bridge.errors.EncodeError` for NaN/inf and out-of-range integer fields (see the
+    module docstring); ``ValueError`` for a bad ``corner`` or status ``kind``.
+    """
+
+    def __init__(self, contract: Contract, corner: int = 0) -> None:
+        contract.message("SENSOR", corner)  # validates corner
+        self.contract = contract
+        self.corner = corner
+        self.counts: dict[Reject, int] = dict.fromkeys(Reject, 0)
+        self.saturations: dict[str, int] = dict.fromkeys(
+            ("displacement_m", "velocity_mps", "current1_a", "current2_a", "overruns"), 0
+        )
+        self.clipped = False
+        self._fd = contract.fd
+        self._plans = {kind: _Plan(contract.message(kind, corner)) for kind in KINDS}
+        self._mode_raw, _ = _mode_tables(contract)
+
+    def _refuse(self, reject: Reject, text: str) -> EncodeError:
+        """Count ``reject`` and build the :class:`EncodeError` to raise."""
+        self.counts[reject] += 1
+        return EncodeError(text, reject)
+
+    def _saturate(self, field: _Field, value: float, what: str, plan: _Plan) -> int:
+        """Slow path of :meth:`_quantize`: value outside the range (or NaN/inf, or not a number)."""
+        try:
+            finite = math.isfinite(value)
+        except TypeError:
+            raise self._refuse(_BAD, f"{what}={value!r} is not a number ({plan.name})") from None
+        if not finite:
+            raise self._refuse(Reject.NOT_FINITE, f"{what}={value!r} is not finite; not encoding {plan.name}")
+        self.saturations[what] += 1
+        self.clipped = True
+        return field.raw_max if value > field.phys_max else field.raw_min
+
+    def _quantize(self, field: _Field, value: float, what: str, plan: _Plan) -> int:
+        """``round((value - offset) / scale)``, saturated to the DBC range."""
+        try:
+            if field.phys_min <= value <= field.phys_max:
+                return round((value - field.offset) / field.scale)
+        except TypeError:
+            pass
+        return self._saturate(field, value, what, plan)
+
+    def _integer(self, field: _Field, value: int, what: str, plan: _Plan) -> int:
+        try:
+            raw = operator.index(value)
+        except TypeError:
+            raise self._refuse(_BAD, f"{what}={value!r} is not an integer ({plan.name})") from None
+        if not field.raw_min <= raw <= field.raw_max:
+            self.counts[Reject.OUT_OF_RANGE] += 1
+            raise EncodeError(
+                f"{what}={value!r} is outside {field.raw_min}..{field.raw_max} ({plan.name}.{field.name})",
+                Reject.OUT_OF_RANGE,
+            )
+        return raw
+
+    def _counter(self, field: _Field, value: int, what: str, plan: _Plan) -> int:
+        try:
+            return operator.index(value) & field.mask
+        except TypeError:
+            raise self._refuse(_BAD, f"{what}={value!r} is not an integer ({plan.name})") from None
+
+    def _emit(self, plan: _Plan, word: int) -> can.Message:
+        alive = plan.alive
+        buf = bytearray((word | plan.fields["E2E_AliveCounter"].place(alive)).to_bytes(8, "little"))
+        buf[0] = profile2_crc8(buf, plan.data_ids[alive])
+        plan.alive = (alive + 1) % COUNTER_MODULO
+        self.counts[Reject.OK] += 1
+        return can.Message(
+            arbitration_id=plan.frame_id,
+            is_extended_id=plan.is_extended_id,
+            data=buf,
+            is_fd=self._fd,
+            bitrate_switch=self._fd,
+            check=False,
+        )
+
+    def sensor(self, counter: int, displacement_m: float, velocity_mps: float | None = None) -> can.Message:
+        """SENSOR frame: ``counter`` (wraps mod 2^16), displacement y [m], velocity z [m/s] or ``None``."""
+        plan = self._plans["SENSOR"]
+        f_valid, f_y, f_z, f_n = plan.hot
+        self.clipped = False
+        word = f_n.place(self._counter(f_n, counter, "counter", plan))
+        word |= f_y.place(self._quantize(f_y, displacement_m, "displacement_m", plan))
+        if velocity_mps is not None:
+            word |= f_z.place(self._quantize(f_z, velocity_mps, "velocity_mps", plan))
+            word |= f_valid.place(1)
+        return self._emit(plan, word)
+
+    def damper_command(
+        self,
+        counter_echo: int,
+        current1_a: float,
+        current2_a: float,
+        mode: DamperMode | str = DamperMode.ACTIVE,
+    ) -> can.Message:
+        """DAMPER_CMD frame: currents I1 (K1*y) and I2 (K2*z) [A], saturated to the DBC range."""
+        plan = self._plans["DAMPER_CMD"]
+        f_mode, f_i1, f_i2, f_echo = plan.hot
+        self.clipped = False
+        try:
+            mode_raw = self._mode_raw[mode]
+        except (KeyError, TypeError):
+            raise self._refuse(_BAD, f"mode={mode!r} is not a DamperMode ({plan.name})") from None
+        word = f_mode.place(mode_raw)
+        word |= f_i1.place(self._quantize(f_i1, current1_a, "current1_a", plan))
+        word |= f_i2.place(self._quantize(f_i2, current2_a, "current2_a", plan))
+        word |= f_echo.place(self._counter(f_echo, counter_echo, "counter_echo", plan))
+        return self._emit(plan, word)
+
+    def status(self, kind: str, state: int, faults: int = 0, overruns: int = 0) -> can.Message:
+        """CTRL_STATUS / PLANT_STATUS heartbeat: state (0..255), fault bits (16), overruns (saturating)."""
+        if kind not in ("CTRL_STATUS", "PLANT_STATUS"):
+            raise ValueError(f"status kind must be 'CTRL_STATUS' or 'PLANT_STATUS', got {kind!r}")
+        plan = self._plans[kind]
+        self.clipped = False
+        f_state, f_faults, over = plan.hot
+        word = f_state.place(self._integer(f_state, state, "state", plan))
+        word |= f_faults.place(self._integer(f_faults, faults, "faults", plan))
+        try:
+            n = operator.index(overruns)
+        except TypeError:
+            raise self._refuse(_BAD, f"overruns={overruns!r} is not an integer ({plan.name})") from None
+        if n < 0:
+            raise self._refuse(_BAD, f"overruns={overruns!r} is negative ({plan.name})")
+        if n > over.raw_max:
+            n = over.raw_max
+            self.saturations["overruns"] += 1
+            self.clipped = True
+        word |= over.place(n)
+        return self._emit(plan, word)
+
+
+_OK = Reject.OK
+_R_UNKNOWN = (Reject.UNKNOWN_ID, None)
+_R_DLC = (Reject.WRONG_DLC, None)
+_R_CRC = (Reject.BAD_CRC, None)
+_R_REPEAT = (Reject.COUNTER_REPEATED, None)
+_R_SKIP = (Reject.COUNTER_SKIPPED, None)
+_R_RANGE = (Reject.OUT_OF_RANGE, None)
+
+
+class Decoder:
+    """Decodes contract frames of every kind and corner; tracks the alive counter per frame id.
+
+    ``max_delta_counter`` (1..14): the largest accepted alive-counter step; a larger one is
+    ``COUNTER_SKIPPED``. Frames accepted with a step > 1 add ``step - 1`` to ``lost``.
+    ``decode`` never raises (see the module docstring). ``reset()`` forgets the counters.
+    """
+
+    def __init__(self, contract: Contract, max_delta_counter: int = 1) -> None:
+        if not 1 <= max_delta_counter < COUNTER_MODULO - 1:
+            raise ValueError(f"max_delta_counter must be in 1..14, got {max_delta_counter!r}")
+        self.contract = contract
+        self.max_delta_counter = max_delta_counter
+        self.counts: dict[Reject, int] = dict.fromkeys(Reject, 0)
+        self.lost = 0
+        self._last: dict[int, int] = {}
+        self._plans: dict[int, _Plan] = {fid: _Plan(spec) for fid, spec in contract.by_frame_id.items()}
+        _, self._mode_from_raw = _mode_tables(contract)
+
+    def reset(self) -> None:
+        """Forget every alive counter (the next frame of each id is accepted as the first)."""
+        self._last.clear()
+
+    def decode(self, msg: can.Message) -> tuple[Reject, Frame | None]:
+        """Decode ``msg``; returns ``(Reject.OK, frame)`` or ``(reject, None)``. Never raises."""
+        result = self._decode(msg)
+        self.counts[result[0]] += 1
+        return result
+
+    def _decode(self, msg: can.Message) -> tuple[Reject, Frame | None]:
+        try:
+            plan = self._plans.get(msg.arbitration_id)
+            if plan is None or msg.is_error_frame or bool(msg.is_extended_id) != plan.is_extended_id:
+                return _R_UNKNOWN
+        except Exception:  # a malformed message object (unhashable id, missing attribute)
+            return _R_UNKNOWN
+        try:
+            data = msg.data
+            if msg.is_remote_frame or len(data) != 8:
+                return _R_DLC
+            if data[0] != profile2_crc8(data, plan.data_ids[data[1] & 0x0F]):
+                return _R_CRC
+            word = int.from_bytes(data, "little")
+        except Exception:  # data not a byte sequence
+            return _R_DLC
+        fid = plan.frame_id
+        alive = (word >> 8) & 0x0F  # E2E profile 2 position, validated by load_contract
+        last = self._last.get(fid)
+        self._last[fid] = alive
+        if last is not None:
+            delta = (alive - last) % COUNTER_MODULO
+            if delta != 1:
+                if delta == 0:
+                    return _R_REPEAT
+                if delta > self.max_delta_counter:
+                    return _R_SKIP
+                self.lost += delta - 1
+        kind = plan.kind
+        if kind == "SENSOR":
+            return self._sensor(plan, word, alive)
+        if kind == "DAMPER_CMD":
+            return self._command(plan, word, alive)
+        return self._status(plan, word, alive)
+
+    def _sensor(self, plan: _Plan, word: int, alive: int) -> tuple[Reject, Frame | None]:
+        f_valid, fy, fz, f_n = plan.hot
+        y = fy.extract(word)
+        if not fy.raw_min <= y <= fy.raw_max:
+            return _R_RANGE
+        valid = bool(f_valid.extract(word))
+        z: float | None = None
+        if valid:
+            zr = fz.extract(word)
+            if not fz.raw_min <= zr <= fz.raw_max:
+                return _R_RANGE
+            z = zr * fz.scale + fz.offset
+        return _OK, SensorFrame(
+            plan.corner, f_n.extract(word), y * fy.scale + fy.offset, z, valid, alive
+        )
+
+    def _command(self, plan: _Plan, word: int, alive: int) -> tuple[Reject, Frame | None]:
+        f_mode, f1, f2, f_echo = plan.hot
+        i1, i2 = f1.extract(word), f2.extract(word)
+        mode = self._mode_from_raw[f_mode.extract(word)]
+        if mode is None or not (f1.raw_min <= i1 <= f1.raw_max and f2.raw_min <= i2 <= f2.raw_max):
+            return _R_RANGE
+        return _OK, DamperCommandFrame(
+            plan.corner,
+            f_echo.extract(word),
+            i1 * f1.scale + f1.offset,
+            i2 * f2.scale + f2.offset,
+            mode,
+            alive,
+        )
+
+    def _status(self, plan: _Plan, word: int, alive: int) -> tuple[Reject, Frame | None]:
+        fs, ff, fo = plan.hot
+        state, faults, over = fs.extract(word), ff.extract(word), fo.extract(word)
+        if not (fs.raw_min <= state <= fs.raw_max and ff.raw_min <= faults <= ff.raw_max
+                and fo.raw_min <= over <= fo.raw_max):
+            return _R_RANGE
+        return _OK, StatusFrame(plan.kind, plan.corner, state, faults, over, alive)
