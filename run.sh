@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# mrhil bootstrap. Creates .venv on first use (and reinstalls when pyproject.toml changes).
+#
+#   ./run.sh hil [ARGS...]     the main job: `mrhil hil ARGS` (closed-loop HIL run, MCAP + Rerun output)
+#   ./run.sh test [PYTEST...]  the whole CI sequence: ruff, host tests, vcan tests inside `mrhil vcan run`;
+#                              JUnit XML in results/; extra arguments go to both pytest lanes
+#   ./run.sh mrhil ARGS...     any mrhil command from the bootstrapped venv
+#   ./run.sh setup             only create/update .venv
+set -uo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+cd "$ROOT" || exit 1
+VENV="$ROOT/.venv"
+PY="$VENV/bin/python"
+STAMP="$VENV/.mrhil-install-stamp"
+PYTHON="${PYTHON:-python3}"
+VCAN_TIMEOUT_S=1500
+VCAN_MEMORY=2048M
+
+die() { echo "run.sh: error: $*" >&2; exit 1; }
+
+bootstrap() {
+    if [ ! -x "$PY" ]; then
+        command -v "$PYTHON" >/dev/null || die "$PYTHON not found; install Python 3.10+"
+        "$PYTHON" -c 'import sys; sys.exit(sys.version_info < (3, 10))' \
+            || die "$("$PYTHON" -V 2>&1) is too old: mrhil needs Python 3.10+"
+        echo "run.sh: creating .venv with $("$PYTHON" -V 2>&1)"
+        "$PYTHON" -m venv "$VENV" \
+            || die "could not create .venv (on Debian/Ubuntu: sudo apt-get install python3-venv)"
+    fi
+    local want
+    want="$(cat pyproject.toml | sha256sum | cut -d' ' -f1)"
+    if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$want" ] || ! "$VENV/bin/mrhil" --version >/dev/null 2>&1; then
+        echo "run.sh: installing mrhil into .venv (pip install -e '.[dev,analysis]')"
+        "$PY" -m pip install --disable-pip-version-check -q -e ".[dev,analysis]" \
+            || die "pip install -e '.[dev,analysis]' failed"
+        echo "$want" > "$STAMP"
+    fi
+}
+
+# lane_result NAME RC FILTERED: 0 = pass. pytest's exit 5 means "no tests collected": a failure,
+# because each lane has tests; only when the caller passed a filter may it legitimately match none.
+lane_result() {
+    local name="$1" rc="$2" filtered="$3"
+    if [ "$rc" -eq 5 ]; then
+        if [ "$filtered" -eq 1 ]; then
+            echo "run.sh: $name lane: no tests matched the given arguments (pytest exit 5); not a failure"
+            return 0
+        fi
+        echo "run.sh: $name lane: pytest collected NO tests (exit 5); the lane must not pass vacuously"
+        return 1
+    fi
+    [ "$rc" -eq 0 ]
+}
+
+cmd_test() {
+    bootstrap
+    local filtered=0 failed=() rc
+    [ "$#" -gt 0 ] && filtered=1
+    mkdir -p results
+    rm -f results/junit-host.xml results/junit-vcan.xml
+
+    echo "== ruff check ."
+    "$VENV/bin/ruff" check . || failed+=("ruff")
+
+    echo "== host lane: pytest -m 'not vcan'"
+    "$PY" -m pytest -m "not vcan" --junitxml=results/junit-host.xml "$@"
+    rc=$?
+    lane_result host "$rc" "$filtered" || failed+=("host(exit $rc)")
+
+    echo "== vcan lane: pytest -m vcan inside mrhil vcan run (MRHIL_REQUIRE_VCAN=1)"
+    MRHIL_REQUIRE_VCAN=1 "$VENV/bin/mrhil" vcan run --timeout "$VCAN_TIMEOUT_S" --memory "$VCAN_MEMORY" -- \
+        "$PY" -m pytest -m vcan -p no:cacheprovider --color=no --junitxml=results/junit-vcan.xml "$@"
+    rc=$?
+    lane_result vcan "$rc" "$filtered" || failed+=("vcan(exit $rc)")
+
+    if [ "${#failed[@]}" -gt 0 ]; then
+        echo "run.sh: FAILED: ${failed[*]}  (JUnit XML in results/)"
+        return 1
+    fi
+    echo "run.sh: all lanes passed (JUnit XML in results/)"
+}
+
+cmd_hil() {
+    bootstrap
+    if "$VENV/bin/mrhil" --help | grep -A1 -E '^ +hil ' | grep -q '(unavailable'; then
+        echo "run.sh: note: \`mrhil hil\` is not available in this checkout yet:" >&2
+    fi
+    exec "$VENV/bin/mrhil" hil "$@"
+}
+
+case "${1:-}" in
+    hil) shift; cmd_hil "$@" ;;
+    test) shift; cmd_test "$@" ;;
+    mrhil) shift; bootstrap; exec "$VENV/bin/mrhil" "$@" ;;
+    setup) bootstrap ;;
+    *) sed -n '2,8p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+esac
