@@ -132,6 +132,10 @@ class Recorder(can.Listener):
         Direction recorded for frames that arrive through ``can.Listener.on_message_received``.
     on_error:
         Called once, from the writer thread, with the exception that stopped the recorder.
+    dbc_text:
+        DBC source to attach instead of the contract's.
+    blocking:
+        For offline conversion only: a full queue makes the call wait instead of dropping.
 
     Raises
     ------
@@ -152,6 +156,7 @@ class Recorder(can.Listener):
         listener_direction: str = "rx",
         on_error: Callable[[BaseException], None] | None = None,
         dbc_text: str | None = None,
+        blocking: bool = False,
     ) -> None:
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
@@ -164,6 +169,7 @@ class Recorder(can.Listener):
         self._flush_interval_s = float(flush_interval_s)
         self._listener_direction = listener_direction
         self._on_error = on_error
+        self._blocking = bool(blocking)
         self._dropped = 0
         self._written = 0
         self._rejected = 0
@@ -208,6 +214,9 @@ class Recorder(can.Listener):
     # ----------------------------------------------------------------- caller side (non-blocking)
     def _put(self, item: tuple[Any, ...]) -> None:
         q = self._queue
+        if self._blocking:
+            while len(q) >= self._queue_size and not self._stopped:
+                time.sleep(0.001)
         if self._stopped or len(q) >= self._queue_size:
             self._dropped += 1
             return

@@ -1,0 +1,258 @@
+"""Replay the raw CAN frames of an MCAP log onto a bus, like can-utils' ``canplayer``.
+
+Frames are sent in log-time order. With ``speed > 0`` frame ``i`` is due at
+``t_wall_0 + (t_log_i - t_log_0) / speed``; the player sleeps until shortly before that and then
+spins, and measures the timing error ``e_i = t_sent_i - t_due_i`` of every frame. ``speed=0`` sends
+as fast as the bus accepts. IDs can be remapped (``id_map``), frames can be routed to other buses
+by their recorded channel (``channel_map``), and filtered by ID and by a time window relative to
+the first frame of the log (``start_s``/``end_s``). A damaged log (no footer) replays as far as it
+survived; the report says so.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bridge.errors import BridgeInitializationError, BridgeOperationError
+
+__all__ = ["ReplayError", "ReplayReport", "replay_onto_bus"]
+
+_SPIN_S = 0.0005  # sleep until this long before a frame is due, then spin
+_TX_RETRIES = 20  # retries of a frame the bus refused with a full transmit queue
+_TX_RETRY_SLEEP_S = 0.0005
+
+
+class ReplayError(BridgeInitializationError):
+    """The replay could not start: bad argument, unreadable log, bus that will not open."""
+
+
+@dataclass(frozen=True)
+class ReplayReport:
+    """What a replay did. Timing errors are ``t_sent - t_due`` in microseconds (None at speed 0)."""
+
+    log_path: str
+    frames_sent: int
+    frames_failed: int
+    frames_filtered: int
+    ids_remapped: int
+    speed: float
+    log_span_s: float
+    wall_s: float
+    timing_error_median_us: float | None
+    timing_error_p99_us: float | None
+    timing_error_max_us: float | None
+    in_order: bool  # frames left in non-decreasing log-time order
+    log_complete: bool  # False: the log had no footer and was read as far as it survived
+    bus_events: dict[str, int] = field(default_factory=dict)
+    frames_by_bus: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        rate = self.frames_sent / self.wall_s if self.wall_s > 0 else 0.0
+        lines = [
+            f"replayed {self.frames_sent} frames from {self.log_path} in {self.wall_s:.3f} s "
+            f"({rate:.0f} frames/s; log span {self.log_span_s:.3f} s, speed {self.speed:g})",
+            f"filtered {self.frames_filtered}, remapped {self.ids_remapped}, failed {self.frames_failed}"
+            + (f" ({self.bus_events})" if self.bus_events else ""),
+        ]
+        if self.timing_error_median_us is not None:
+            lines.append(
+                f"timing error vs log: median {self.timing_error_median_us:.1f} us, "
+                f"p99 {self.timing_error_p99_us:.1f} us, max {self.timing_error_max_us:.1f} us"
+            )
+        if not self.log_complete:
+            lines.append("the log had no footer (damaged or still being written): replayed what survived")
+        return "\n".join(lines)
+
+
+def _wait_until(t_due: float) -> None:
+    while True:
+        remaining = t_due - time.perf_counter()
+        if remaining <= 0:
+            return
+        if remaining > _SPIN_S:
+            time.sleep(remaining - _SPIN_S)
+
+
+def _send(bus: Any, msg: Any, send: Any) -> Any:
+    """Send with retries while the transmit queue is full; returns None or the last BusEvent."""
+    event = send(bus, msg)
+    tries = 0
+    while event is not None and "QUEUE" in str(getattr(event, "kind", event)).upper() and tries < _TX_RETRIES:
+        time.sleep(_TX_RETRY_SLEEP_S)
+        event = send(bus, msg)
+        tries += 1
+    return event
+
+
+def replay_onto_bus(
+    log_path: str | os.PathLike[str],
+    bus_spec: str,
+    speed: float = 1.0,
+    id_map: Mapping[int, int] | None = None,
+    channel_map: Mapping[str, str] | None = None,
+    id_filter: Iterable[int] | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    *,
+    directions: Iterable[str] = ("rx", "tx"),
+    bus: Any = None,
+) -> ReplayReport:
+    """Send the raw frames of ``log_path`` onto ``bus_spec`` (see :func:`bridge.bus.open_bus`).
+
+    ``speed``: 1.0 real time, 2.0 twice as fast, 0 as fast as possible. ``id_map``: ``{log id:
+    sent id}``. ``channel_map``: ``{recorded channel: bus spec}`` routes frames recorded on that
+    channel to another bus (the rest go to ``bus_spec``). ``id_filter``: only these (log) ids.
+    ``start_s``/``end_s``: window in seconds after the first frame of the log (end exclusive).
+    ``directions``: which recorded directions to send. ``bus``: an already open bus to use instead
+    of opening ``bus_spec`` (it is not shut down).
+
+    Raises
+    ------
+    ReplayError
+        A bad argument, an unreadable log, or a bus that will not open (the message names it).
+    BridgeOperationError
+        The bus failed in a way that is not a typed bus event.
+    """
+    from bridge.bus import open_bus, send
+    from bridge.mcap_log import LogError, LogReader
+
+    path = os.fspath(log_path)
+    if not (speed >= 0 and np.isfinite(speed)):
+        raise ReplayError(f"speed must be a finite number >= 0, got {speed!r}")
+    if start_s is not None and end_s is not None and end_s <= start_s:
+        raise ReplayError(f"end_s ({end_s!r}) must be greater than start_s ({start_s!r})")
+    dirs = tuple(directions)
+    bad = [d for d in dirs if d not in ("rx", "tx")]
+    if bad:
+        raise ReplayError(f"directions must be 'rx' and/or 'tx', got {bad!r}")
+    wanted = None if id_filter is None else frozenset(int(i) for i in id_filter)
+    remap = dict(id_map or {})
+    routes = dict(channel_map or {})
+
+    try:
+        reader = LogReader(path)
+    except LogError as err:
+        raise ReplayError(str(err)) from err
+
+    buses: dict[str, Any] = {}
+    owned: list[Any] = []
+    try:
+        try:
+            buses[bus_spec] = bus if bus is not None else open_bus(bus_spec)
+            if bus is None:
+                owned.append(buses[bus_spec])
+            for spec in set(routes.values()) - {bus_spec}:
+                buses[spec] = open_bus(spec)
+                owned.append(buses[spec])
+        except BridgeInitializationError as err:
+            raise ReplayError(f"cannot open bus for replay: {err}") from err
+
+        with reader:
+            return _play(
+                reader, path, buses, bus_spec, speed, remap, routes, wanted, start_s, end_s, dirs, send
+            )
+    finally:
+        for b in owned:
+            try:
+                b.shutdown()
+            except Exception:
+                pass
+
+
+def _play(
+    reader: Any,
+    path: str,
+    buses: dict[str, Any],
+    default_spec: str,
+    speed: float,
+    remap: dict[int, int],
+    routes: dict[str, str],
+    wanted: frozenset[int] | None,
+    start_s: float | None,
+    end_s: float | None,
+    dirs: tuple[str, ...],
+    send: Any,
+) -> ReplayReport:
+    errors: list[float] = []
+    events: Counter[str] = Counter()
+    by_bus: Counter[str] = Counter()
+    sent = failed = filtered = remapped = 0
+    in_order = True
+    t_log0: float | None = None
+    t_prev_log = -np.inf
+    t_first_sent_log: float | None = None
+    t_last_sent_log = 0.0
+    wall0 = 0.0
+    wall_start = time.perf_counter()
+    for _direction, msg in reader.frames(directions=dirs):
+        t_log = msg.timestamp
+        if t_log0 is None:
+            t_log0 = t_log
+        rel = t_log - t_log0
+        if (start_s is not None and rel < start_s) or (
+            wanted is not None and msg.arbitration_id not in wanted
+        ):
+            filtered += 1
+            continue
+        if end_s is not None and rel >= end_s:
+            filtered += 1
+            continue
+        if t_log < t_prev_log:
+            in_order = False
+        t_prev_log = t_log
+        new_id = remap.get(msg.arbitration_id)
+        if new_id is not None:
+            msg.arbitration_id = new_id
+            if new_id > 0x7FF:
+                msg.is_extended_id = True
+            remapped += 1
+        spec = routes.get(str(msg.channel), default_spec) if msg.channel is not None else default_spec
+        msg.channel = None
+        if t_first_sent_log is None:
+            t_first_sent_log = t_log
+            wall0 = time.perf_counter()
+        t_due = wall0 + (t_log - t_first_sent_log) / speed if speed > 0 else 0.0
+        if speed > 0:
+            _wait_until(t_due)
+        try:
+            event = _send(buses[spec], msg, send)
+        except Exception as err:
+            raise BridgeOperationError(
+                f"replay onto {spec!r} failed at frame {sent + failed}: {err}"
+            ) from err
+        if speed > 0:
+            errors.append(time.perf_counter() - t_due)
+        if event is None:
+            sent += 1
+            by_bus[spec] += 1
+        else:
+            failed += 1
+            events[str(getattr(event, "kind", event))] += 1
+        t_last_sent_log = t_log
+    wall = time.perf_counter() - wall_start
+    err_us = np.abs(np.asarray(errors)) * 1e6
+    have = err_us.size > 0
+    return ReplayReport(
+        log_path=path,
+        frames_sent=sent,
+        frames_failed=failed,
+        frames_filtered=filtered,
+        ids_remapped=remapped,
+        speed=speed,
+        log_span_s=0.0 if t_first_sent_log is None else t_last_sent_log - t_first_sent_log,
+        wall_s=wall,
+        timing_error_median_us=float(np.median(err_us)) if have else None,
+        timing_error_p99_us=float(np.percentile(err_us, 99)) if have else None,
+        timing_error_max_us=float(err_us.max()) if have else None,
+        in_order=in_order,
+        log_complete=bool(reader.complete),
+        bus_events=dict(events),
+        frames_by_bus=dict(by_bus),
+    )
