@@ -11,7 +11,8 @@ exactly the sums of ``direct``. The last ``L`` intervals (``n - j < L``, ``L = w
 older intervals are carried by ``M`` exponential modes per component and per sum, from the SOE of the kernel
 ``tau^(q-1) ~ sum_l w_l exp(-s_l tau)`` on ``[L, horizon_steps]`` (see ``soe_kernels``), updated by
 
-    Y^R_l <- e^{-s_l} Y^R_l + c_rect(s_l) F+_j,   Y^T_l <- e^{-s_l} Y^T_l + c_left(s_l) F+_j + c_right(s_l) F-_{j+1}
+    Y^R_l <- e^{-s_l} Y^R_l + c_rect(s_l) F+_j
+    Y^T_l <- e^{-s_l} Y^T_l + c_left(s_l) F+_j + c_right(s_l) F-_{j+1}
 
 when interval ``j`` leaves the window. Cost per step is O(L + M), memory is constant, and nothing is allocated
 per step. ``tol`` bounds the relative error of the kernel approximation (verified at construction) and hence
@@ -19,12 +20,14 @@ the relative error of the history sums; ``q = 1`` uses one exact mode (``s = 0``
 
 Zero-order hold (commands between steps)
 ----------------------------------------
-``F+_j`` is ``F(t_j, u_j)`` evaluated with ``params`` as they are *when step j -> j+1 starts*, and ``F-_{j+1}``
-is ``F(t_{j+1}, u_{j+1})`` with the same params. So on every interval ``[t_j, t_{j+1}]`` the memory holds the
-linear interpolant of the force *with the command that was held over that interval*; a later change of
-``params`` never rewrites the past. When params do not change, ``F+_j == F-_j`` bit for bit and the scheme is
-the plain DFF one. ``solve_soe`` (constant params) reuses ``F-_j`` for ``F+_j`` and saves one evaluation of
-``rhs`` per step; the results are bitwise identical to stepping ``SoeStepper`` with unchanged params.
+``F+_j`` is ``F(t_j, u_j)`` evaluated with ``params`` as they are *when step j -> j+1 starts*, and
+``F-_{j+1}`` is ``F(t_{j+1}, u_{j+1})`` with the same params. So on every interval ``[t_j, t_{j+1}]``
+the memory holds the linear interpolant of the force *with the command that was held over that
+interval*; a later change of ``params`` never rewrites the past. The predictor uses ``F+_n``, i.e. the
+new command, from the first step it is held over. When params do not change, ``F+_j == F-_j`` bit for
+bit and the scheme is the plain DFF one. ``solve_soe``/``run`` (constant params) reuse ``F-_j`` for
+``F+_j`` (one ``rhs`` evaluation less per step); the results are bitwise identical to stepping
+``SoeStepper.step`` with unchanged params.
 """
 
 from __future__ import annotations
@@ -37,28 +40,24 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from plant_sim.fde.errors import FdeInitializationError, FdeOperationError
+from plant_sim.fde.rhs import check_rhs
 from plant_sim.fde.soe_kernels import (
     STATUS_OK,
     local_weights,
     mode_coefficients,
     soe_advance,
+    soe_advance_specialised,
     soe_quadrature,
     soe_run,
 )
-
-try:  # B1's exception tree; a local stand-in keeps this module importable on its own.
-    from plant_sim.fde.errors import FdeInitializationError, FdeOperationError
-except ImportError:  # pragma: no cover - only while errors.py is missing
-    class FdeInitializationError(ValueError):  # type: ignore[no-redef]
-        """Bad solver input."""
-
-    class FdeOperationError(RuntimeError):  # type: ignore[no-redef]
-        """The solution stopped being finite."""
 
 FloatArray = NDArray[np.float64]
 
 #: Default number of steps done exactly with the DFF weights.
 DEFAULT_WINDOW = 8
+#: Default divergence bound on ``|u_i|`` (same as ``solve``).
+DEFAULT_BOUND = 1e8
 #: Default horizon (steps) on which the kernel tolerance is verified: ~11.6 days at 1 kHz.
 DEFAULT_HORIZON_STEPS = 1.0e9
 
@@ -90,6 +89,7 @@ class SoeStepper:
         t0: initial time (s).
         window: intervals done exactly with DFF weights (>= 1).
         horizon_steps: step count up to which ``tol`` is verified (it degrades slowly beyond).
+        divergence_bound: a state with some ``|u_i|`` above it (or not finite) counts as diverged.
 
     Raises:
         FdeInitializationError: a bad argument (the message names it).
@@ -97,7 +97,9 @@ class SoeStepper:
 
     def __init__(self, rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: float,
                  params: ArrayLike, tol: float = 1e-10, *, corrector_iterations: int = 1, t0: float = 0.0,
-                 window: int = DEFAULT_WINDOW, horizon_steps: float = DEFAULT_HORIZON_STEPS) -> None:
+                 window: int = DEFAULT_WINDOW, horizon_steps: float = DEFAULT_HORIZON_STEPS,
+                 divergence_bound: float = DEFAULT_BOUND) -> None:
+        rhs_ptr = check_rhs(rhs)
         u0a = np.array(u0, dtype=np.float64)
         if u0a.ndim != 1 or u0a.shape[0] < 1:
             raise FdeInitializationError(f"u0 must be 1-dimensional and non-empty, got shape {u0a.shape}")
@@ -109,7 +111,10 @@ class SoeStepper:
         if not math.isfinite(t0):
             raise FdeInitializationError(f"t0 must be finite, got {t0!r}")
         if int(corrector_iterations) != corrector_iterations or corrector_iterations < 0:
-            raise FdeInitializationError(f"corrector_iterations must be an int >= 0, got {corrector_iterations!r}")
+            raise FdeInitializationError(
+                f"corrector_iterations must be an int >= 0, got {corrector_iterations!r}")
+        if not divergence_bound > 0.0:
+            raise FdeInitializationError(f"divergence_bound must be > 0, got {divergence_bound!r}")
         if int(window) != window or window < 1:
             raise FdeInitializationError(f"window must be an int >= 1, got {window!r}")
         pa = np.ascontiguousarray(params, dtype=np.float64)
@@ -144,7 +149,7 @@ class SoeStepper:
         self.params = pa
         self._u0 = u0a.copy()
         self._u = u0a.copy()
-        self._cfg = np.array([self.h, self.t0])
+        self._cfg = np.array([self.h, self.t0, float(divergence_bound)])
         self._iw = np.array([0, int(corrector_iterations), 0], dtype=np.int64)
         self._ring_p = np.zeros((window + 1, d))
         self._ring_m = np.zeros((window + 1, d))
@@ -155,9 +160,14 @@ class SoeStepper:
         self._nmodes = nmodes
         self._view = self._u.view()
         self._view.flags.writeable = False
-        self._args = (rhs, self._u, self._u0, self.params, self._cfg, self._iw, self._ring_p,
+        self._rhs_ptr = rhs_ptr
+        self._args = (rhs_ptr, self._u, self._u0, self.params, self._cfg, self._iw, self._ring_p,
                       self._ring_m, self._work, self._ymem, self._coef, self._lw, self._nmodes)
-        self._advance = _entry_point(soe_advance, self._args)
+        self._run = _entry_point(soe_run)
+        self._step_args: tuple[Any, ...] = (rhs, *self._args[1:])
+        self._advance = _specialised_entry_point(self._step_args)
+        if self._advance is None:  # pragma: no cover - numba internals changed: slower, same numbers
+            self._advance, self._step_args = soe_advance, self._args
 
     # -- state ---------------------------------------------------------------------------------------
     @property
@@ -186,9 +196,10 @@ class SoeStepper:
         """Advance one step with the current ``params`` held over it; return the read-only state view.
 
         Raises:
-            FdeOperationError: the new state or force is not finite (the state is left at step ``n``).
+            FdeOperationError: the new state is not finite or beyond ``divergence_bound`` (the state
+                is left at step ``n``). ``solve_soe`` reports divergence as a status instead.
         """
-        if self._advance(*self._args) != STATUS_OK:
+        if self._advance(*self._step_args) != STATUS_OK:
             raise FdeOperationError(f"solution not finite at t = {self.t0 + (self.n + 1) * self.h:.6g} s "
                                     f"(step {self.n + 1})")
         return self._view
@@ -202,12 +213,13 @@ class SoeStepper:
         if out is None:
             out = np.empty((int(n_steps) + 1, d))
         if out.shape != (int(n_steps) + 1, d) or out.dtype != np.float64 or not out.flags.c_contiguous:
-            raise FdeInitializationError(f"out must be a C-contiguous float64 array of shape ({n_steps + 1}, {d})")
-        done = int(soe_run(*self._args, out))
+            raise FdeInitializationError(
+                f"out must be a C-contiguous float64 array of shape ({n_steps + 1}, {d})")
+        done = int(self._run(*self._args, out))
         return out, done
 
     def rescale(self, index: int | slice | ArrayLike, factor: float) -> None:
-        """Multiply components ``index`` of u0, the state, the local window and all mode memories by ``factor``.
+        """Multiply components ``index`` of u0, the state, the local window and all memories by ``factor``.
 
         For a linear homogeneous sub-system this equals scaling its solution from the start.
         """
@@ -219,12 +231,23 @@ class SoeStepper:
         self._ymem[:, idx, :] *= factor
 
 
-def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Callable[..., int]:
-    """The compiled wrapper for these argument types: skips numba's per-call type dispatch (~4 us for
-    a function-typed argument). Falls back to the dispatcher itself if numba's layout differs."""
+def _specialised_entry_point(args: tuple[Any, ...]) -> Callable[..., int] | None:
+    """Compile ``soe_advance_specialised`` for these arguments (rhs dispatcher first) and return its
+    compiled wrapper, which skips numba's per-call type dispatch; None if numba's internals differ."""
     try:
         sig = tuple(numba.typeof(a) for a in args)
-        dispatcher.compile(sig)
+        soe_advance_specialised.compile(sig)
+        ep = soe_advance_specialised.overloads[sig].entry_point
+    except Exception:  # pragma: no cover
+        return None
+    return ep if callable(ep) else None  # type: ignore[no-any-return]
+
+
+def _entry_point(dispatcher: Any) -> Callable[..., int]:
+    """The compiled wrapper of the kernel's one signature (skips the per-call type dispatch); the
+    dispatcher itself if numba's internals differ (still correct)."""
+    try:
+        (sig,) = dispatcher.signatures
         ep = dispatcher.overloads[sig].entry_point
         if callable(ep):
             return ep  # type: ignore[no-any-return]
@@ -235,7 +258,7 @@ def _entry_point(dispatcher: Any, args: tuple[Any, ...]) -> Callable[..., int]:
 
 def solve_soe(rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: float, n_steps: int,
               params: ArrayLike, corrector_iterations: int = 1, tol: float = 1e-10, t0: float = 0.0,
-              ) -> tuple[FloatArray, FloatArray, int, str]:
+              *, divergence_bound: float = DEFAULT_BOUND) -> tuple[FloatArray, FloatArray, int, str]:
     """Solve ``D^q u = F(t, u)`` for ``n_steps`` steps with the SOE scheme (params constant).
 
     Returns ``(t, u, n_done, status)``: t (n_done+1,), u (n_done+1, d), steps completed, and
@@ -246,7 +269,8 @@ def solve_soe(rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: 
     """
     if int(n_steps) != n_steps or n_steps < 0:
         raise FdeInitializationError(f"n_steps must be an int >= 0, got {n_steps!r}")
-    stepper = SoeStepper(rhs, q, u0, h, params, tol, corrector_iterations=corrector_iterations, t0=t0)
+    stepper = SoeStepper(rhs, q, u0, h, params, tol, corrector_iterations=corrector_iterations, t0=t0,
+                         divergence_bound=divergence_bound)
     out, done = stepper.run(int(n_steps))
     u = out[: done + 1]
     t = stepper.t0 + np.arange(done + 1) * stepper.h

@@ -33,12 +33,15 @@ equations and the ZOH convention). Kernels are pure functions over arrays and al
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 from numpy.polynomial.legendre import leggauss
 from numpy.typing import NDArray
+
+from plant_sim.fde.rhs import RHS_TYPE
 
 FloatArray = NDArray[np.float64]
 
@@ -93,7 +96,7 @@ def _soe_candidate(beta: float, window: float, horizon: float, tol: float, per_p
     n_panels = max(1, math.ceil((x1 - x0) / PANEL_WIDTH))
     edges = np.linspace(x0, x1, n_panels + 1)
     g, gw = leggauss(per_panel)
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
+    for a, b in itertools.pairwise(edges):
         x = 0.5 * (a + b) + 0.5 * (b - a) * g
         nodes.append(np.exp(x))
         weights.append(0.5 * (b - a) * gw * np.exp(beta * x))
@@ -109,7 +112,7 @@ def soe_relative_error(q: float, s: FloatArray, w: FloatArray, tau_lo: float, ta
 
 
 def soe_quadrature(q: float, window: int, horizon: float, tol: float) -> tuple[FloatArray, FloatArray]:
-    """Exponents ``s`` and weights ``w`` with ``tau**(q-1) ~ sum_l w_l exp(-s_l tau)`` on ``[window, horizon]``.
+    """Exponents ``s``, weights ``w``: ``tau**(q-1) ~ sum_l w_l exp(-s_l tau)`` on ``[window, horizon]``.
 
     The maximum relative error on that interval is verified to be below ``tol / 2``.
 
@@ -200,11 +203,21 @@ def local_weights(q: float, window: int) -> FloatArray:
     return out
 
 
-@njit(cache=True)
-def soe_advance(rhs, u, u0, params, cfg, iw, ring_p, ring_m, work, ymem, coef, lw, nmodes):  # noqa: ANN001, ANN201
+_i8 = types.int64
+_v1 = types.float64[::1]
+_iv = types.int64[::1]
+_m2 = types.float64[:, ::1]
+_m3 = types.float64[:, :, ::1]
+_ADVANCE_SIG = _i8(RHS_TYPE, _v1, _v1, _v1, _v1, _iv, _m2, _m2, _m2, _m3, _m3, _m3, _iv)
+_RUN_SIG = _i8(RHS_TYPE, _v1, _v1, _v1, _v1, _iv, _m2, _m2, _m2, _m3, _m3, _m3, _iv, _m2)
+
+
+def _advance_py(rhs, u, u0, params, cfg, iw, ring_p, ring_m, work, ymem, coef, lw, nmodes):
     """Advance one step ``t_n -> t_{n+1}``; returns STATUS_OK or STATUS_DIVERGED (state then not advanced).
 
-    Arrays: u, u0 (d,); params (p,); cfg = [h, t0]; iw = [n, corrector_iterations, plus_from_minus];
+    ``rhs`` is a first-class function (pass a ``plant_sim.fde.rhs.RhsPointer``), so the kernel is
+    compiled once and cached whatever the rhs. Divergence: a non-finite value or ``|u_i| > cfg[2]``.
+    Arrays: u, u0 (d,); params (p,); cfg = [h, t0, bound]; iw = [n, corrector_iterations, plus_from_minus];
     ring_p, ring_m (L+1, d): F+ and F- at nodes mod L+1; work (4, d); ymem (2, d, M): Y^R, Y^T;
     coef (6, d, M) from ``mode_coefficients``; lw (5, d, L): b, A, B, then row 3 [0] = h^q/Gamma(q+1),
     row 4 [0] = h^q/Gamma(q+2); nmodes (d,).
@@ -263,7 +276,7 @@ def soe_advance(rhs, u, u0, params, cfg, iw, ring_p, ring_m, work, ymem, coef, l
             up[i] = u0[i] + lw[4, i, 0] * (base[i] + fp[i])
     rhs(t_n1, up, fp, params)
     for i in range(d):
-        if not (math.isfinite(up[i]) and math.isfinite(fp[i])):
+        if not (math.isfinite(up[i]) and math.isfinite(fp[i]) and abs(up[i]) <= cfg[2]):
             return STATUS_DIVERGED
     s1 = (n + 1) % nring
     for i in range(d):
@@ -273,8 +286,17 @@ def soe_advance(rhs, u, u0, params, cfg, iw, ring_p, ring_m, work, ymem, coef, l
     return STATUS_OK
 
 
-@njit(cache=True)
-def soe_run(rhs, u, u0, params, cfg, iw, ring_p, ring_m, work, ymem, coef, lw, nmodes, out):  # noqa: ANN001, ANN201
+#: The cached kernel: ``rhs`` a first-class function (``RhsPointer``); compiled once for every rhs.
+soe_advance = njit(_ADVANCE_SIG, cache=True)(_advance_py)
+#: The same body specialised on the rhs *dispatcher* (compiled per rhs and process, not cached). Called
+#: through its compiled entry point it costs ~0.1 us from Python, against ~2.5 us for unboxing an
+#: ``RhsPointer``; it is what ``SoeStepper.step`` uses. IEEE semantics (no fastmath) make the two
+#: variants bitwise identical.
+soe_advance_specialised = njit(cache=False)(_advance_py)
+
+
+@njit(_RUN_SIG, cache=True)
+def soe_run(rhs, u, u0, params, cfg, iw, ring_p, ring_m, work, ymem, coef, lw, nmodes, out):
     """Run ``out.shape[0] - 1`` steps, writing the states into ``out`` (row 0 = the current state).
 
     Returns the number of steps completed (fewer on divergence).
