@@ -32,6 +32,8 @@ from typing import Any
 
 import cantools
 import cantools.database
+from cantools.database.can.formats.arxml.end_to_end_properties import AutosarEnd2EndProperties
+from cantools.database.can.formats.arxml.message_specifics import AutosarMessageSpecifics
 
 from bridge.e2e import Profile2, parse_data_id_list
 from bridge.errors import ContractError
@@ -245,7 +247,7 @@ def _signal_spec(sig: Any, message: str) -> SignalSpec:
         raw_min=raw_min,
         raw_max=raw_max,
         unit=sig.unit or "",
-        choices=dict(sig.choices or {}),
+        choices={int(raw): str(getattr(name, "name", name)) for raw, name in (sig.choices or {}).items()},
     )
 
 
@@ -258,6 +260,18 @@ def _attr(obj: Any, name: str, where: str) -> Any:
 
 def _layout_key(spec: MessageSpec) -> tuple[Any, ...]:
     return (spec.length, tuple(spec.signals.values()))
+
+
+def _attach_autosar_e2e(msg: Any, profile: Profile2) -> None:
+    """Expose the E2E configuration the cantools way, so ``cantools.autosar.check_profile2_crc(payload,
+    msg)`` works on the contract's messages too (cantools reads it from ARXML only)."""
+    e2e = AutosarEnd2EndProperties()
+    e2e.category = "Profile2"
+    e2e.data_ids = list(profile.data_ids)
+    e2e.payload_length = msg.length
+    specifics = msg.autosar if msg.autosar is not None else AutosarMessageSpecifics()
+    specifics.e2e = e2e
+    msg.autosar = specifics
 
 
 def _check_override_value(key: str, value: Any) -> int:
@@ -360,6 +374,7 @@ def load_contract(
         if _attr(msg, "E2E_Profile", where) != "AUTOSAR_P02":
             raise ContractError(f"{where}: E2E_Profile must be 'AUTOSAR_P02'")
         profile = Profile2(parse_data_id_list(str(_attr(msg, "E2E_DataIDList", where)), msg.name))
+        _attach_autosar_e2e(msg, profile)
         signals = {s.name: _signal_spec(s, msg.name) for s in msg.signals}
         for name in REQUIRED_SIGNALS[kind]:
             if name not in signals:
