@@ -189,21 +189,24 @@ def _soe_rescale(
     if traj is not None:
         traj[0] = u0[:2]
     idx = np.array([2, 3])
+    buf = np.empty((every + 1, 4))
     total = 0.0
     status, message, done = "ok", "", n_steps
-    for n in range(1, n_steps + 1):
-        s = stepper.step()
+    for j in range(n_steps // every):
+        _, got = stepper.run(every, buf)
+        n0 = j * every
         if traj is not None:
-            traj[n, 0] = s[0]
-            traj[n, 1] = s[1]
-        if n % every == 0:
-            nrm = math.hypot(s[2], s[3])
-            if not (math.isfinite(nrm) and nrm > 0 and math.isfinite(s[0])):
-                status, message, done = "diverged", f"state non-finite at t={n * h:.3f} s", n
-                break
-            total += math.log(nrm)
-            logs[n // every - 1] = total
-            stepper.rescale(idx, 1.0 / nrm)
+            traj[n0 + 1 : n0 + got + 1] = buf[1 : got + 1, :2]
+        s = buf[got]
+        nrm = math.hypot(s[2], s[3])
+        if got < every or not (math.isfinite(nrm) and nrm > 0 and math.isfinite(s[0])):
+            status, message, done = "diverged", f"state non-finite at t={(n0 + got + 1) * h:.3f} s", n0 + got
+            break
+        total += math.log(nrm)
+        logs[j] = total
+        stepper.rescale(idx, 1.0 / nrm)
+    else:
+        done = (n_steps // every) * every
     k = done // every
     tt, lam = _running(logs[:k], every * h, transient_s)
     return LyapunovResult(

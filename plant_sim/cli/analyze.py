@@ -1,0 +1,302 @@
+"""``mrhil analyze``: classification, bifurcation sweeps, parameter ranges, gain maps, the paper report.
+
+    mrhil analyze classify    [model options] [--t-end S] [--transient S] [--json]
+    mrhil analyze bifurcation --param NAME --start A --stop B --num N [--scheduler tcp://H:P] --out DIR
+    mrhil analyze ranges      --param NAME --start A --stop B --num N --out DIR
+    mrhil analyze gains       --K1-range A B N --K2-range A B N --out DIR
+    mrhil analyze paper       --out DIR [--quick]
+
+Heavy imports (numba kernels, matplotlib, dask) happen inside the handlers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+MODEL_FIELDS = ("m", "k1", "k2", "c1", "c2", "A0", "omega", "K1", "K2", "q1", "q2")
+
+
+def _finite_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from err
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from err
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return v
+
+
+def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: float = 200.0) -> None:
+    """Model and run options as in ``mrhil simulate`` (defaults: the paper's values)."""
+    g = p.add_argument_group("model (SI units; defaults are the paper's)")
+    g.add_argument("--q", type=_finite_float, help="both orders q1 = q2")
+    for name in MODEL_FIELDS:
+        g.add_argument(f"--{name}", type=_finite_float, default=None)
+    r = p.add_argument_group("run")
+    r.add_argument("--y0", type=_finite_float, default=0.0, help="initial y (m) [0]")
+    r.add_argument("--z0", type=_finite_float, default=0.0, help="initial z [0]")
+    r.add_argument("--h", type=_finite_float, default=0.01, help="step (s) [0.01]")
+    r.add_argument("--t-end", type=_finite_float, default=t_end, help=f"run length (s) [{t_end:g}]")
+    r.add_argument("--transient", type=_finite_float, default=transient,
+                   help=f"transient discarded (s) [{transient:g}]")
+    r.add_argument("--method", choices=("direct", "fft", "soe"), default="fft", help="solver [fft]")
+
+
+def params_from_args(args: argparse.Namespace) -> Any:
+    """SuspensionParams from the options; raises UsageError naming a bad value."""
+    from bridge.cli import UsageError
+    from plant_sim.model import SuspensionParams
+
+    changes = {n: getattr(args, n) for n in MODEL_FIELDS if getattr(args, n, None) is not None}
+    if getattr(args, "q", None) is not None:
+        if "q1" in changes or "q2" in changes:
+            raise UsageError("give either --q or --q1/--q2, not both")
+        changes["q1"] = changes["q2"] = args.q
+    try:
+        return SuspensionParams(**changes)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+
+
+def _settings(args: argparse.Namespace, lyapunov: bool) -> Any:
+    from bridge.cli import UsageError
+    from plant_sim.analysis.sweep import SweepSettings
+
+    if not (args.h > 0):
+        raise UsageError(f"--h {args.h} must be > 0")
+    if not (args.t_end > args.transient >= 0):
+        raise UsageError(f"need --t-end > --transient >= 0, got {args.t_end} and {args.transient}")
+    return SweepSettings(y0=args.y0, z0=args.z0, h=args.h, t_end=args.t_end, transient_s=args.transient,
+                         method=args.method, lyapunov=lyapunov)
+
+
+def _add_sweep_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--workers", type=_positive_int, default=None, help="local processes [all CPUs]")
+    p.add_argument("--scheduler", default=None, help="Dask distributed scheduler, tcp://HOST:PORT")
+    p.add_argument("--no-resume", action="store_true", help="discard the checkpoint and start over")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--lyapunov", action="store_true", help="also compute the Lyapunov exponent per point")
+
+
+def _add_param_range(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--param", required=True, help="q, q1, q2, omega, k1, k2, c1, c2, K1, K2, A0 or m")
+    p.add_argument("--start", type=_finite_float, required=True)
+    p.add_argument("--stop", type=_finite_float, required=True)
+    p.add_argument("--num", type=_positive_int, required=True)
+
+
+def add_subparser(subparsers: Any) -> None:
+    """Register ``mrhil analyze`` and its sub-commands."""
+    top = subparsers.add_parser(
+        "analyze", help="classify motion, bifurcation sweeps, ranges, gains, paper report"
+    )
+    sub = top.add_subparsers(dest="analyze_cmd", metavar="ANALYSIS")
+    top.set_defaults(func=_no_analysis, _parser=top)
+
+    p = sub.add_parser("classify", help="classify the motion of one parameter set (with its evidence)")
+    add_model_args(p)
+    p.add_argument("--no-lyapunov", action="store_true", help="skip the Lyapunov exponent")
+    p.add_argument("--no-separation", action="store_true", help="skip the two-trajectory separation")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run_classify)
+
+    p = sub.add_parser("bifurcation", help="bifurcation diagram in one parameter (PNG, CSV, JSON, .rrd)")
+    _add_param_range(p)
+    add_model_args(p)
+    _add_sweep_args(p)
+    p.add_argument("--rerun", action="store_true", help="also write bifurcation.rrd (Rerun)")
+    p.set_defaults(func=run_bifurcation)
+
+    p = sub.add_parser("ranges", help="intervals of each motion class along one parameter")
+    _add_param_range(p)
+    add_model_args(p)
+    _add_sweep_args(p)
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run_ranges)
+
+    p = sub.add_parser("gains", help="K1 x K2 feedback gain map and the smallest period-1 gains")
+    p.add_argument("--K1-range", nargs=3, metavar=("START", "STOP", "NUM"), required=True)
+    p.add_argument("--K2-range", nargs=3, metavar=("START", "STOP", "NUM"), required=True)
+    p.add_argument("--margin", type=int, default=1, help="grid cells of period-1 required around [1]")
+    add_model_args(p)
+    _add_sweep_args(p)
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run_gains)
+
+    p = sub.add_parser("paper", help="reproduce the paper's Sections 4-5: figures and DIR/report.md")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--quick", action="store_true", help="reduced sweeps and run lengths (CI)")
+    p.add_argument("--workers", type=_positive_int, default=None)
+    p.add_argument("--scheduler", default=None, help="Dask distributed scheduler, tcp://HOST:PORT")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run_paper)
+
+
+def _no_analysis(args: argparse.Namespace) -> int:
+    args._parser.print_help()
+    return 2
+
+
+def _json_default(o: Any) -> Any:
+    try:
+        return float(o)
+    except (TypeError, ValueError):
+        return str(o)
+
+
+def run_classify(args: argparse.Namespace) -> int:
+    from bridge.cli import UsageError
+    from plant_sim.analysis.classify import classify
+
+    params = params_from_args(args)
+    _settings(args, False)
+    try:
+        r = classify(params, None, args.y0, args.z0, args.h, args.t_end, args.transient, args.method,
+                     lyapunov=not args.no_lyapunov, separation=not args.no_separation)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    d = r.to_dict()
+    if args.json:
+        print(json.dumps(d, default=_json_default))
+        return 0
+    sep = d["separation"] or {}
+    spec = d["spectrum"] or {}
+    lines = [
+        f"class: {d['class']}" + (f" (period {d['period']})" if d["period"] else ""),
+        f"  Lyapunov exponent: {_fmt(d['lyapunov'])} 1/s",
+        f"  0-1 test K: {_fmt(d['zero_one_K'])}",
+        f"  separation growth: {_fmt(sep.get('growth_rate_per_s'))} 1/s (final {_fmt(sep.get('final'))})",
+        f"  section: {d['section_points']} distinct of {d['n_section']} points",
+        f"  spectrum: harmonic {_fmt(spec.get('harmonic_fraction'))}, subharmonic "
+        f"{_fmt(spec.get('subharmonic_fraction'))}, other {_fmt(spec.get('broadband_fraction'))}",
+        f"  amplitude of x: {_fmt(d['amplitude_m'])} m",
+        f"  settings: y0={args.y0} z0={args.z0} h={args.h} t_end={args.t_end} transient={args.transient} "
+        f"method={args.method}",
+    ]
+    lines += [f"  note: {n}" for n in d["notes"]]
+    print("\n".join(lines))
+    return 0
+
+
+def _fmt(v: Any) -> str:
+    return "n/a" if v is None else f"{v:.4g}"
+
+
+def _sweep_common(args: argparse.Namespace) -> tuple[Any, Any]:
+    from bridge.cli import UsageError
+    from plant_sim.analysis.sweep import check_param
+
+    params = params_from_args(args)
+    settings = _settings(args, args.lyapunov)
+    if hasattr(args, "param"):
+        try:
+            check_param(args.param)
+        except ValueError as err:
+            raise UsageError(str(err)) from err
+        if args.stop < args.start:
+            raise UsageError(f"--stop {args.stop} must be >= --start {args.start}")
+    return params, settings
+
+
+def run_bifurcation(args: argparse.Namespace) -> int:
+    from bridge.cli import CommandError, UsageError
+    from plant_sim.analysis.bifurcation import bifurcation, linspace_values
+
+    params, settings = _sweep_common(args)
+    try:
+        res = bifurcation(args.param, linspace_values(args.start, args.stop, args.num), params, settings,
+                          args.out, args.workers, args.scheduler, not args.no_resume, not args.no_progress,
+                          rerun=args.rerun, title=f"x-{args.param} bifurcation diagram")
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    except OSError as err:
+        raise CommandError(f"cannot write to {args.out}: {err}") from err
+    counts: dict[str, int] = {}
+    for c in res.classes():
+        counts[c] = counts.get(c, 0) + 1
+    print(f"{args.param}: {len(res.values)} values; classes {counts}; wrote {', '.join(res.files.values())}")
+    return 0
+
+
+def run_ranges(args: argparse.Namespace) -> int:
+    from bridge.cli import UsageError
+    from plant_sim.analysis.ranges import Interval, find_ranges, format_intervals
+
+    params, settings = _sweep_common(args)
+    try:
+        doc = find_ranges(args.param, args.start, args.stop, args.num, params, settings, args.out,
+                          args.workers, args.scheduler, not args.no_progress, not args.no_resume)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    if args.json:
+        print(json.dumps(doc, default=_json_default))
+    else:
+        print(format_intervals(args.param, [Interval(**i) for i in doc["intervals"]], doc["resolution"]))
+        print(format_intervals(args.param + " (grouped)", [Interval(**i) for i in doc["grouped"]],
+                               doc["resolution"]))
+    return 0
+
+
+def _range3(name: str, vals: list[str]) -> list[float]:
+    from bridge.cli import UsageError
+    from plant_sim.analysis.bifurcation import linspace_values
+
+    try:
+        a, b, n = float(vals[0]), float(vals[1]), int(vals[2])
+    except ValueError as err:
+        raise UsageError(f"{name} {' '.join(vals)}: expected START STOP NUM") from err
+    if n < 1 or b < a:
+        raise UsageError(f"{name} {' '.join(vals)}: need NUM >= 1 and STOP >= START")
+    return linspace_values(a, b, n)
+
+
+def run_gains(args: argparse.Namespace) -> int:
+    from bridge.cli import UsageError
+    from plant_sim.analysis.gains import gain_map
+
+    params, settings = _sweep_common(args)
+    if args.margin < 0:
+        raise UsageError(f"--margin {args.margin} must be >= 0")
+    gm = gain_map(params, _range3("--K1-range", args.K1_range), _range3("--K2-range", args.K2_range),
+                  settings, args.out, args.margin, args.workers, args.scheduler, not args.no_progress,
+                  not args.no_resume)
+    if args.json:
+        print(json.dumps(gm.to_dict(), default=_json_default))
+    else:
+        s = gm.suggestion
+        if s is None:
+            print(f"no period-1 cell with a {args.margin}-cell period-1 margin in the grid")
+        else:
+            print(f"smallest period-1 gains with a {args.margin}-cell margin: K1={s['K1']:.6g}, "
+                  f"K2={s['K2']:.6g} (amplitude {_fmt(s['amplitude_m'])} m)")
+        print(f"wrote {', '.join(gm.files.values())}")
+    return 0
+
+
+def run_paper(args: argparse.Namespace) -> int:
+    from bridge.cli import CommandError
+    from plant_sim.analysis.report import generate_report
+
+    try:
+        path = generate_report(args.out, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
+                               progress=not args.no_progress)
+    except OSError as err:
+        raise CommandError(f"cannot write the report to {args.out}: {err}") from err
+    print(f"wrote {path}", file=sys.stdout)
+    return 0
