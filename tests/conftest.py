@@ -43,18 +43,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if not any(item.get_closest_marker("vcan") for item in items):
         return
     ok, reason = vcan_available()
-    if ok:
-        return
-    required = os.environ.get(REQUIRE_VCAN_ENV, "") == "1"
+    if ok or os.environ.get(REQUIRE_VCAN_ENV, "") == "1":
+        return  # required-but-missing fails in pytest_runtest_setup
     for item in items:
         if item.get_closest_marker("vcan"):
-            if required:
-                item.add_marker(pytest.mark.usefixtures("_vcan_required_but_missing"))
-            else:
-                item.add_marker(pytest.mark.skip(reason=f"vcan0 not available: {reason}"))
+            item.add_marker(pytest.mark.skip(reason=f"vcan0 not available: {reason}"))
 
 
-@pytest.fixture
-def _vcan_required_but_missing() -> None:
-    _, reason = vcan_available()
-    pytest.fail(f"{REQUIRE_VCAN_ENV}=1 but vcan0 is not available: {reason}", pytrace=False)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    if item.get_closest_marker("vcan") is None or os.environ.get(REQUIRE_VCAN_ENV, "") != "1":
+        return
+    ok, reason = vcan_available()
+    if not ok:
+        pytest.fail(f"{REQUIRE_VCAN_ENV}=1 but vcan0 is not available: {reason}", pytrace=False)
