@@ -188,7 +188,6 @@ class PlantCore:
 
     def __init__(self, config: PlantConfig, contract: Any) -> None:
         from bridge.codec import DamperMode, Decoder, Encoder, Reject
-
         from plant_sim.model import SuspensionParams, SuspensionPlant
 
         self.config = config
@@ -213,6 +212,23 @@ class PlantCore:
         self.last_echo = -1
         self._delay: deque[tuple[float, float]] = deque(maxlen=config.delay_samples + 1)
         self.diverged = False
+
+    def resync(self) -> None:
+        """Forget the E2E alive-counter history of received commands (a new controller took over).
+
+        The HIL rig calls this when it hands the bus to a new controller instance, whose alive
+        counters start afresh (an E2E receiver re-synchronises after such a gap).
+        """
+        self.decoder.reset()
+
+    def reject_counts(self) -> dict[str, int]:
+        """Rejected DAMPER_CMD frames by reason name (over every controller of the run)."""
+        out: dict[str, int] = {}
+        for k, v in getattr(self.decoder, "counts", {}).items():
+            name = getattr(k, "name", str(k))
+            if name != "OK" and v:
+                out[name] = out.get(name, 0) + int(v)
+        return out
 
     # -- the three phases of a period ---------------------------------------------------------
     @property
@@ -273,13 +289,9 @@ class PlantCore:
 
 
 def _counter_modulo(contract: Any, kind: str, corner: int) -> int:
-    """Range of the sample counter of ``kind`` from the DBC (the signal named like ``*COUNTER*``)."""
-    msg = contract.db.get_message_by_frame_id(contract.frame_id(kind, corner=corner))
-    for sig in msg.signals:
-        name = sig.name.upper()
-        if "COUNTER" in name and "ALIVE" not in name and "ECHO" not in name:
-            return 1 << int(sig.length)
-    raise PlantNodeInitializationError(f"no sample counter signal in DBC message {msg.name!r}")
+    """Range of the DBC's ``SampleCounter`` signal of ``kind`` (it wraps modulo ``2**length``)."""
+    spec = contract.message(kind, corner).signals["SampleCounter"]
+    return 1 << int(spec.length)
 
 
 class PlantNode:
@@ -336,12 +348,13 @@ class PlantNode:
         self._send(msg)
         self._faults_since_status = 0
 
-    def _receive(self, deadline: float, wanted_echo: int, stop: Callable[[], bool]) -> bool:
+    def _receive(self, deadline: float, wanted_echo: int, stop: Callable[[], bool],
+                 until_echo: bool = False) -> bool:
         """Receive commands until ``wanted_echo`` arrives (lockstep) or ``deadline`` (perf_counter s)."""
         core = self.core
         bus = self.bus
         got = False
-        lockstep = self.mode == "lockstep"
+        lockstep = self.mode == "lockstep" or until_echo
         m = self.metrics
         while True:
             remaining = deadline - time.perf_counter()
@@ -365,10 +378,13 @@ class PlantNode:
                 m.commands_stale += 1
 
     def run(self, *, periods: int | None = None, duration_s: float | None = None,
-            stop_event: threading.Event | None = None) -> PlantMetrics:
+            stop_event: threading.Event | None = None, first_wait_s: float | None = None) -> PlantMetrics:
         """Run ``periods`` sensor periods (or ``duration_s`` of simulated time) or until ``stop_event``.
 
-        Returns the metrics. Raises PlantNodeOperationError if the plant state becomes non-finite.
+        first_wait_s: start-up handshake: the first period waits up to this long (wall clock) for its
+        command in either mode (a controller starting up); realtime pacing starts after it.
+        Returns the metrics (accumulated over calls). Raises PlantNodeOperationError if the plant
+        state becomes non-finite.
         """
         cfg = self.config
         if periods is None:
@@ -388,14 +404,22 @@ class PlantNode:
         next_deadline = t_wall0 + period
         self._event("info", f"plant node start: mode={self.mode} periods={periods} T={period:g}s")
         try:
-            for _ in range(periods):
+            for i in range(periods):
                 if stop():
                     break
                 wanted = core.counter
                 msg = core.sensor_message()
                 self._sent_ns = time.perf_counter_ns()
                 self._send(msg)
-                if lockstep:
+                if i == 0 and first_wait_s is not None:
+                    got = self._receive(time.perf_counter() + max(first_wait_s, wait), wanted, stop,
+                                        until_echo=True)
+                    if not got and not stop():
+                        m.missing_commands += 1
+                        m.deadline_misses += 1
+                        self._faults_since_status |= FAULT_LATE_CMD
+                    next_deadline = time.perf_counter() + period
+                elif lockstep:
                     got = self._receive(time.perf_counter() + wait, wanted, stop)
                     if not got and not stop():
                         m.missing_commands += 1
@@ -430,9 +454,7 @@ class PlantNode:
             m.sim_time_s = core.t_s
             m.wall_time_s = time.perf_counter() - t_wall0
             m.actuator_timeouts = core.actuator.timeouts
-            counts = getattr(core.decoder, "counts", {})
-            m.rejected = {getattr(k, "name", str(k)): int(v) for k, v in counts.items()
-                          if getattr(k, "name", str(k)) != "OK" and v}
+            m.rejected = core.reject_counts()
             m.round_trip_ns = _percentiles(self._rt)
             self._event("info", f"plant node stop: {m.periods} periods, {m.deadline_misses} deadline misses")
         return m

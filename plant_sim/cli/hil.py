@@ -1,0 +1,127 @@
+"""``mrhil hil``: the main job — a closed-loop HIL run of plant, controller and recorder.
+
+    mrhil hil                       # lockstep on the embedded virtual bus -> out/hil.mcap, out/hil.rrd
+    mrhil hil --q 0.98 --omega 7.78 --K1 0 --K2 0 --duration 300
+    mrhil hil --bus socketcan:vcan0 --mode realtime --sensor-rate 1000 --duration 30
+    mrhil hil --bus socketcan:can0 --no-plant --record out/vehicle.mcap --duration 60   # vehicle mode
+
+The run is an uncontrolled segment (``--before`` seconds, K1 = K2 = 0, through the bus) followed by
+the controlled one (``--duration`` seconds with ``--K1/--K2``) on the same plant. The summary gives the
+motion class of each segment from the recorded MCAP (plant_sim.analysis.classify.classify_series),
+RMS/peak of x and y, latency, deadline misses and faults; ``--json`` prints it as JSON on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from plant_sim.hil.options import (
+    DEFAULT_BUS,
+    add_actuator_args,
+    add_model_args,
+    add_sensor_args,
+    plant_config_from_args,
+)
+
+# Defaults of the main job: the chaos-control case of the paper's Section 5 (q = 0.98, omega = 7.78)
+# and gains that bring it to period-1 through the bus (see tests/test_hil_virtual.py for how found).
+DEFAULT_Q = 0.98
+DEFAULT_OMEGA = 7.78
+DEFAULT_K1 = 0.0
+DEFAULT_K2 = 2.0
+
+
+def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "hil", help="closed-loop HIL run: plant node + controller + recorder (MCAP, Rerun, summary)",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--bus", default=DEFAULT_BUS,
+                   help=f"bus spec (default {DEFAULT_BUS}: embedded, threads; others: separate processes)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="plant pacing: lockstep (deterministic, as fast as the loop) or realtime")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S",
+                   help="controlled segment, simulated seconds (vehicle mode: wall seconds)")
+    p.add_argument("--before", type=float, default=60.0, metavar="S",
+                   help="uncontrolled segment run first (K1 = K2 = 0 through the bus); 0: none")
+    p.add_argument("--transient", type=float, default=20.0, metavar="S",
+                   help="seconds discarded at the start of each segment before classifying")
+    p.add_argument("--K1", type=float, default=DEFAULT_K1, help=f"feedback gain K1 (default {DEFAULT_K1:g})")
+    p.add_argument("--K2", type=float, default=DEFAULT_K2, help=f"feedback gain K2 (default {DEFAULT_K2:g})")
+    p.add_argument("--config", default=None, metavar="FILE.toml", help="controller configuration (TOML)")
+    p.add_argument("--record", default="out/hil.mcap", metavar="FILE.mcap", help="MCAP output")
+    p.add_argument("--rerun", default=None, metavar="spawn|connect|FILE.rrd",
+                   help="Rerun output (default: a .rrd next to the MCAP; 'none' for no Rerun output)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.add_argument("--no-plant", action="store_true", help="vehicle mode: controller and recorder only")
+    topo = p.add_mutually_exclusive_group()
+    topo.add_argument("--processes", dest="processes", action="store_const", const=True, default=None,
+                      help="run plant and controller as separate processes (default off the virtual bus)")
+    topo.add_argument("--threads", dest="processes", action="store_const", const=False,
+                      help="run everything in this process on threads (needs a virtual bus)")
+    p.add_argument("--no-velocity", action="store_true",
+                   help="displacement-only sensor: the controller estimates z (fractional estimator)")
+    add_model_args(p, q_default=DEFAULT_Q, omega_default=DEFAULT_OMEGA)
+    add_sensor_args(p, rate_default=100.0)
+    add_actuator_args(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def _controller_config(args: argparse.Namespace) -> Any:
+    from bridge.cli import UsageError
+    from controller.config import ControllerConfig, load_config
+    from controller.errors import ConfigError
+
+    try:
+        base = load_config(args.config) if args.config else ControllerConfig()
+        return base.replace(K1=float(args.K1), K2=float(args.K2))
+    except ConfigError as err:
+        raise UsageError(str(err)) from err
+
+
+def run(args: argparse.Namespace) -> int:
+    from bridge.cli import CommandError, UsageError
+    from plant_sim.hil.rig import HilConfig, HilError, run_hil
+    from plant_sim.hil.summary import format_summary
+
+    for name in ("duration", "before", "transient"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise UsageError(f"--{name} must be a finite number of seconds >= 0, got {v!r}")
+    if args.duration <= 0:
+        raise UsageError(f"--duration must be > 0, got {args.duration!r}")
+    if args.no_plant and args.bus.startswith("virtual"):
+        raise UsageError(f"--no-plant needs a real bus (the vehicle's), got --bus {args.bus!r}")
+    if args.processes is False and not args.bus.startswith("virtual"):
+        raise UsageError(f"--threads needs a virtual bus, got --bus {args.bus!r}")
+    if not args.no_velocity:
+        args.publish_velocity = True
+    plant = plant_config_from_args(args)
+    try:
+        cfg = HilConfig(
+            plant=plant, controller=_controller_config(args), bus=args.bus, mode=args.mode,
+            before_s=0.0 if args.no_plant else args.before, duration_s=args.duration,
+            transient_s=args.transient, record=args.record, rerun=args.rerun, no_plant=args.no_plant,
+            processes=args.processes,
+        )
+    except HilError as err:
+        raise UsageError(str(err)) from err
+
+    def say(text: str) -> None:
+        print(f"mrhil hil: {text}", file=sys.stderr, flush=True)
+
+    try:
+        summary = run_hil(cfg, log=say)
+    except HilError as err:
+        raise CommandError(str(err)) from err
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(format_summary(summary))
+    return 0

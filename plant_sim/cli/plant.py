@@ -1,0 +1,113 @@
+"""``mrhil plant``: the fractional quarter-car plant node on a CAN bus (stands in for the vehicle).
+
+    mrhil plant --bus socketcan:vcan0 --mode realtime --sensor-rate 1000 --duration 60
+    mrhil plant --bus socketcan:vcan0 --mode lockstep --sensor-rate 100 --q 0.98 --omega 7.78
+
+It publishes SENSOR frames, applies DAMPER_CMD frames through the actuator model and sends
+PLANT_STATUS; ``--record`` writes the plant state (and the frames it sees) to an MCAP.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+from typing import Any
+
+from plant_sim.hil.options import (
+    DEFAULT_BUS,
+    add_actuator_args,
+    add_model_args,
+    add_sensor_args,
+    plant_config_from_args,
+)
+
+
+def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "plant", help="run the plant node (fractional quarter-car + MR actuator) on a CAN bus",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--bus", default=DEFAULT_BUS,
+                   help=f"bus spec for bridge.bus.open_bus (default {DEFAULT_BUS})")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime", help="pacing mode")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds to run (default: until SIGINT/SIGTERM)")
+    p.add_argument("--corner", type=int, default=0, help="corner 0..3 (FL, FR, RL, RR)")
+    p.add_argument("--lockstep-wait", type=float, default=1.0, metavar="S",
+                   help="lockstep: wall-clock wait for each command before counting it missing")
+    p.add_argument("--record", default=None, metavar="FILE.mcap", help="record plant state and frames")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    add_model_args(p)
+    add_sensor_args(p, rate_default=1000.0)
+    add_actuator_args(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from bridge.cli import CommandError, UsageError
+    from bridge.contract import load_contract
+    from plant_sim.node import PlantNode, PlantNodeError
+
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration!r}")
+    if not 0 <= args.corner <= 3:
+        raise UsageError(f"--corner must be in 0..3, got {args.corner!r}")
+    cfg = plant_config_from_args(args, corner=args.corner, lockstep_wait_s=args.lockstep_wait)
+    contract = load_contract()
+    bus = _open(args.bus, contract)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    rec = _recorder(args.record, contract, cfg, args)
+    try:
+        node = PlantNode(cfg, contract, bus, mode=args.mode, recorder=rec)
+        periods = None if args.duration is None else round(args.duration / cfg.period_s)
+        metrics = node.run(periods=periods if periods is not None else 2**62, stop_event=stop)
+    except PlantNodeError as err:
+        raise CommandError(str(err)) from err
+    finally:
+        bus.shutdown()
+        if rec is not None:
+            rec.close()
+    out = metrics.as_dict()
+    if args.json:
+        json.dump(out, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        rt = out.get("round_trip_ns") or {}
+        print(f"mrhil plant: {out['periods']} periods ({out['sim_time_s']:g} s simulated, "
+              f"{out['wall_time_s']:.2f} s wall), commands ok {out['commands_ok']}, "
+              f"deadline misses {out['deadline_misses']}, fail-safe periods {out['fail_safe_periods']}, "
+              f"round trip p99 {rt.get('p99_ns', float('nan')) / 1e3:.1f} us")
+    return 0
+
+
+def _open(spec: str, contract: Any) -> Any:
+    from bridge.bus import open_bus
+
+    from bridge.cli import CommandError
+
+    try:
+        return open_bus(spec, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
+    except Exception as err:
+        raise CommandError(f"cannot open bus {spec!r}: {err}") from err
+
+
+def _recorder(path: str | None, contract: Any, cfg: Any, args: argparse.Namespace) -> Any:
+    if path is None:
+        return None
+    from bridge.cli import CommandError
+    from bridge.mcap_log import Recorder
+
+    meta = {"command": "mrhil plant", "mode": args.mode, "bus": args.bus, "plant": repr(cfg)}
+    try:
+        rec = Recorder(path, contract, metadata=meta)
+        rec.__enter__()
+        return rec
+    except Exception as err:
+        raise CommandError(f"cannot record to {path!r}: {err}") from err

@@ -1,0 +1,151 @@
+"""Command-line options shared by ``mrhil plant`` and ``mrhil hil``: the model, the plant node, the actuator.
+
+The model options mirror ``mrhil simulate`` (SuspensionParams fields; ``--q`` sets both orders).
+Only argparse here: the heavy imports happen in the functions that build configurations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+__all__ = [
+    "DEFAULT_BUS",
+    "actuator_config_from_args",
+    "add_actuator_args",
+    "add_model_args",
+    "add_sensor_args",
+    "params_from_args",
+    "plant_config_from_args",
+    "road_from_args",
+]
+
+DEFAULT_BUS = "virtual:mrhil-hil"
+
+_PARAM_FIELDS = ("m", "k1", "k2", "c1", "c2", "A0", "omega", "q1", "q2")
+
+
+def add_model_args(p: argparse.ArgumentParser, *, q_default: float | None = None,
+                   omega_default: float | None = None) -> None:
+    """Model options (SI): ``--q/--q1/--q2 --omega --A0 --m --k1 --k2 --c1 --c2 --y0 --z0 --h --tol``.
+
+    ``q_default``/``omega_default`` override the paper defaults of SuspensionParams for this command.
+    """
+    g = p.add_argument_group("model (Eq. 12; defaults: the paper's SuspensionParams)")
+    g.add_argument("--q", type=float, default=q_default, help="both fractional orders q1 = q2")
+    g.add_argument("--q1", type=float, default=None, help="order of D^q1 y")
+    g.add_argument("--q2", type=float, default=None, help="order of D^q2 z")
+    g.add_argument("--omega", type=float, default=omega_default, help="road frequency, rad/s")
+    g.add_argument("--A0", type=float, default=None, help="road amplitude, m")
+    g.add_argument("--m", type=float, default=None, help="sprung mass, kg")
+    g.add_argument("--k1", type=float, default=None, help="linear spring, N/m")
+    g.add_argument("--k2", type=float, default=None, help="cubic spring, N/m^3")
+    g.add_argument("--c1", type=float, default=None, help="linear damping, N s/m")
+    g.add_argument("--c2", type=float, default=None, help="cubic damping, N s^3/m^3")
+    g.add_argument("--road", default="sine",
+                   help="road excitation, the grammar of mrhil simulate (sine, sine:A0,OMEGA, iso8608:C, "
+                        "bump:H,L, chirp:A,F0,F1,T, csv:PATH; default: the paper's sine)")
+    g.add_argument("--y0", type=float, default=0.0, help="initial relative displacement, m")
+    g.add_argument("--z0", type=float, default=0.0, help="initial velocity state, m/s")
+    g.add_argument("--h", type=float, default=0.001, help="internal plant step, s (default 0.001: 1 kHz)")
+    g.add_argument("--tol", type=float, default=1e-10, help="tolerance of the online SOE solver")
+
+
+def add_sensor_args(p: argparse.ArgumentParser, *, rate_default: float) -> None:
+    """Sensor options: rate (an integer divisor of 1/h), velocity, noise, delay."""
+    g = p.add_argument_group("sensor")
+    g.add_argument("--sensor-rate", type=float, default=rate_default, metavar="HZ",
+                   help=f"sensor frame rate; must divide 1/h by an integer (default {rate_default:g})")
+    g.add_argument("--publish-velocity", action="store_true", help="send z in the SENSOR frame")
+    g.add_argument("--noise-m", type=float, default=0.0, help="sensor noise std on y, m")
+    g.add_argument("--noise-mps", type=float, default=0.0, help="sensor noise std on z, m/s")
+    g.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    g.add_argument("--delay-samples", type=int, default=0, help="sensor transport delay, periods")
+
+
+def add_actuator_args(p: argparse.ArgumentParser) -> None:
+    """Actuator options: coil lag, command timeout, fail-safe currents."""
+    g = p.add_argument_group("actuator")
+    g.add_argument("--coil-tau", type=float, default=None, metavar="S", help="coil time constant, s")
+    g.add_argument("--cmd-timeout", type=float, default=None, metavar="S",
+                   help="command timeout to the fail-safe current, s")
+    g.add_argument("--plant-fail-safe-current", type=float, nargs=2, default=None, metavar=("I1_A", "I2_A"),
+                   help="the damper's fail-safe coil currents, A")
+
+
+def params_from_args(args: argparse.Namespace) -> Any:
+    """SuspensionParams from the model options, feedback gains zero (the bus carries the feedback).
+
+    Raises bridge.cli.UsageError naming the value SuspensionParams rejects.
+    """
+    from bridge.cli import UsageError
+    from plant_sim.model import SuspensionParams
+
+    changes: dict[str, float] = {}
+    for name in _PARAM_FIELDS:
+        v = getattr(args, name, None)
+        if v is not None:
+            changes[name] = float(v)
+    q = getattr(args, "q", None)
+    if q is not None:
+        changes.setdefault("q1", float(q))
+        changes.setdefault("q2", float(q))
+    changes["K1"] = 0.0
+    changes["K2"] = 0.0
+    for k, v in changes.items():
+        if not math.isfinite(v):
+            raise UsageError(f"--{k} must be finite, got {v!r}")
+    try:
+        return SuspensionParams().replace(**changes)
+    except (ValueError, TypeError) as err:
+        raise UsageError(str(err)) from err
+
+
+def road_from_args(args: argparse.Namespace) -> Any:
+    """The road of ``--road`` (None: the paper's sine of the parameters). Raises UsageError."""
+    from bridge.cli import UsageError
+    from plant_sim.model import RoadError, parse_road
+
+    try:
+        return parse_road(getattr(args, "road", "sine") or "sine")
+    except RoadError as err:
+        raise UsageError(f"--road: {err}") from err
+
+
+def actuator_config_from_args(args: argparse.Namespace) -> Any:
+    from bridge.cli import UsageError
+    from plant_sim.actuator import ActuatorConfig, ActuatorError
+
+    kw: dict[str, float] = {}
+    if getattr(args, "coil_tau", None) is not None:
+        kw["time_constant_s"] = args.coil_tau
+    if getattr(args, "cmd_timeout", None) is not None:
+        kw["timeout_s"] = args.cmd_timeout
+    fs = getattr(args, "plant_fail_safe_current", None)
+    if fs is not None:
+        kw["fail_safe_current1_a"], kw["fail_safe_current2_a"] = float(fs[0]), float(fs[1])
+    try:
+        return ActuatorConfig(**kw)
+    except ActuatorError as err:
+        raise UsageError(str(err)) from err
+
+
+def plant_config_from_args(args: argparse.Namespace, **overrides: Any) -> Any:
+    """PlantConfig from model, sensor and actuator options. Raises bridge.cli.UsageError on a bad value."""
+    from bridge.cli import UsageError
+    from plant_sim.node import PlantConfig, PlantNodeError, divisor_for_rate
+
+    params = params_from_args(args)
+    road = road_from_args(args)
+    try:
+        divisor = divisor_for_rate(args.h, args.sensor_rate)
+        kw: dict[str, Any] = dict(
+            params=params, road=road, h=args.h, sensor_divisor=divisor, y0=args.y0, z0=args.z0, tol=args.tol,
+            publish_velocity=args.publish_velocity, noise_m=args.noise_m, noise_mps=args.noise_mps,
+            seed=args.seed, delay_samples=args.delay_samples, actuator=actuator_config_from_args(args),
+        )
+        kw.update(overrides)
+        return PlantConfig(**kw)
+    except PlantNodeError as err:
+        raise UsageError(str(err)) from err

@@ -1,0 +1,283 @@
+"""The HIL rig with the plant and the controller in separate processes (``multiprocessing`` spawn).
+
+Used for real interfaces (``socketcan:vcan0``; any bus python-can can share between processes). The
+plant process runs ``PlantNode`` and obeys ``("run", periods, first_wait_s)`` / ``("stop",)`` on a pipe;
+each controller process runs one controller loop until its stop event. Their plant/controller state
+and events come back through one bounded queue (``QueueRecorder``) into the rig's single Recorder.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from plant_sim.hil.rig import BusMonitor, HilError, Segment
+
+__all__ = ["ControllerProcess", "PlantProcess", "QueueRecorder", "RecorderDrain", "run_processes"]
+
+_START_TIMEOUT_S = 180.0  # spawn + imports + JIT load on a loaded 2-core CI machine
+
+
+class QueueRecorder:
+    """Stands in for a Recorder in a child process: each call becomes one item on ``q`` (non-blocking)."""
+
+    def __init__(self, q: Any) -> None:
+        self.q = q
+        self.dropped = 0
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        try:
+            self.q.put_nowait(item)
+        except (queue.Full, ValueError, OSError):
+            self.dropped += 1
+
+    def plant_state(self, t_ns: int, **fields: Any) -> None:
+        self._put(("plant_state", (t_ns,), fields))
+
+    def controller_state(self, t_ns: int, **fields: Any) -> None:
+        self._put(("controller_state", (t_ns,), fields))
+
+    def event(self, t_ns: int, level: Any, source: str, text: str) -> None:
+        self._put(("event", (t_ns, level, source, text), {}))
+
+    def sensor(self, t_ns: int, frame: Any) -> None:
+        self._put(("sensor", (t_ns, frame), {}))
+
+    def command(self, t_ns: int, frame: Any) -> None:
+        self._put(("command", (t_ns, frame), {}))
+
+    def status(self, t_ns: int, frame: Any) -> None:
+        self._put(("status", (t_ns, frame), {}))
+
+    def frame(self, msg: Any, direction: str = "rx") -> None:
+        self._put(("frame", (msg, direction), {}))
+
+
+class RecorderDrain:
+    """Moves QueueRecorder items into the real Recorder, from a thread of the rig."""
+
+    _ALLOWED = frozenset({"plant_state", "controller_state", "event", "sensor", "command", "status", "frame"})
+
+    def __init__(self, q: Any, recorder: Any) -> None:
+        self.q = q
+        self.recorder = recorder
+        self.items = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hil-recorder-drain", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                item = self.q.get(timeout=0.05)
+            except queue.Empty:
+                if self._stop.is_set():
+                    return
+                continue
+            except (EOFError, OSError):
+                return
+            name, args, kwargs = item
+            if name in self._ALLOWED:
+                getattr(self.recorder, name)(*args, **kwargs)
+                self.items += 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30.0)
+
+
+# ----------------------------------------------------------------------------- child entry points
+def _plant_main(plant_cfg: Any, spec: str, mode: str, conn: Any, rec_q: Any) -> None:
+    from bridge.bus import open_bus
+
+    from bridge.contract import load_contract
+    from plant_sim.node import PlantCore, PlantNode
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        contract = load_contract()
+        core = PlantCore(plant_cfg, contract)
+        bus = open_bus(spec, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
+        node = PlantNode(plant_cfg, contract, bus, mode=mode, recorder=QueueRecorder(rec_q),  # type: ignore[arg-type]
+                         core=core)
+    except Exception as err:
+        conn.send(("error", f"{type(err).__name__}: {err}"))
+        return
+    conn.send(("ready", os.getpid()))
+    try:
+        while True:
+            cmd = conn.recv()
+            if cmd[0] == "run":
+                t0 = core.t_s
+                core.resync()
+                try:
+                    node.run(periods=int(cmd[1]), first_wait_s=cmd[2])
+                except Exception as err:
+                    conn.send(("error", f"{type(err).__name__}: {err}"))
+                    continue
+                conn.send(("done", t0, core.t_s, node.metrics.as_dict()))
+            else:
+                break
+    finally:
+        bus.shutdown()
+
+
+def _controller_main(ccfg: Any, spec: str, ready: Any, stop: Any, rec_q: Any, conn: Any) -> None:
+    from bridge.bus import open_bus
+
+    from bridge.contract import load_contract
+    from controller.core import warm_up
+    from plant_sim.hil.rig import make_control_loop, metrics_dict, run_control_loop
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        contract = load_contract()
+        warm_up(contract, ccfg)
+        bus = open_bus(spec, contract=contract, kinds=("SENSOR",))
+        loop = make_control_loop(ccfg, contract, bus, QueueRecorder(rec_q))
+    except Exception as err:
+        conn.send(("error", f"{type(err).__name__}: {err}"))
+        ready.set()
+        return
+    ready.set()
+    try:
+        metrics = run_control_loop(loop, stop)
+        conn.send(("done", metrics_dict(metrics)))
+    except Exception as err:
+        conn.send(("error", f"{type(err).__name__}: {err}"))
+    finally:
+        bus.shutdown()
+
+
+# ----------------------------------------------------------------------------- parent-side handles
+class PlantProcess:
+    """The plant node in a spawned process."""
+
+    def __init__(self, ctx: Any, plant_cfg: Any, spec: str, mode: str, rec_q: Any) -> None:
+        self._conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_plant_main, args=(plant_cfg, spec, mode, child, rec_q),
+                                name="mrhil-plant", daemon=True)
+        self.proc.start()
+        reply = self._recv(_START_TIMEOUT_S, "start")
+        if reply[0] != "ready":
+            raise HilError(f"plant process failed to start: {reply[1]}")
+
+    def _recv(self, timeout_s: float, what: str) -> Any:
+        if not self._conn.poll(timeout_s):
+            raise HilError(f"plant process: no reply to {what} within {timeout_s:g} s")
+        return self._conn.recv()
+
+    def start_segment(self, periods: int, first_wait_s: float) -> None:
+        self._conn.send(("run", int(periods), float(first_wait_s)))
+
+    def wait_segment(self, timeout_s: float) -> tuple[float, float, dict[str, Any]]:
+        reply = self._recv(timeout_s, "run")
+        if reply[0] != "done":
+            raise HilError(f"plant: {reply[1]}")
+        return float(reply[1]), float(reply[2]), reply[3]
+
+    def stop(self) -> None:
+        try:
+            self._conn.send(("stop",))
+        except (OSError, BrokenPipeError):
+            pass
+        self.proc.join(timeout=10.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(timeout=5.0)
+
+
+class ControllerProcess:
+    """One controller loop in a spawned process."""
+
+    def __init__(self, ctx: Any, ccfg: Any, spec: str, rec_q: Any) -> None:
+        self.ready = ctx.Event()
+        self.stop_event = ctx.Event()
+        self._conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_controller_main,
+                                args=(ccfg, spec, self.ready, self.stop_event, rec_q, child),
+                                name="mrhil-control", daemon=True)
+        self.proc.start()
+
+    def wait_ready(self, timeout_s: float = _START_TIMEOUT_S) -> None:
+        if not self.ready.wait(timeout_s):
+            raise HilError(f"controller process not ready within {timeout_s:g} s")
+        if self._conn.poll(0):
+            reply = self._conn.recv()
+            if reply[0] == "error":
+                raise HilError(f"controller process failed to start: {reply[1]}")
+
+    def kill(self) -> None:
+        """SIGKILL the controller (fault injection)."""
+        if self.proc.pid is not None:
+            os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.join(timeout=10.0)
+
+    def stop(self, timeout_s: float = 30.0) -> dict[str, Any]:
+        self.stop_event.set()
+        metrics: dict[str, Any] = {}
+        if self._conn.poll(timeout_s):
+            try:
+                reply = self._conn.recv()
+            except EOFError:
+                reply = ("error", "controller process exited without a result")
+            if reply[0] == "error":
+                self.proc.join(timeout=5.0)
+                raise HilError(f"controller: {reply[1]}")
+            metrics = reply[1]
+        self.proc.join(timeout=10.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
+        return metrics
+
+
+def run_processes(cfg: Any, contract: Any, segments: list[Segment], rec: Any,
+                  say: Callable[[str], None]) -> dict[str, Any]:
+    """The rig with separate processes (see the module docstring)."""
+    from bridge.bus import open_bus
+
+    ctx = mp.get_context("spawn")
+    rec_q = ctx.Queue(maxsize=1 << 16)
+    drain = RecorderDrain(rec_q, rec)
+    monitor_bus = open_bus(cfg.bus, contract=contract, kinds=None)
+    monitor = BusMonitor(monitor_bus, contract, rec)
+    monitor.start()
+    out: dict[str, Any] = {"controllers": [], "segments": [], "plant": None}
+    plant: PlantProcess | None = None
+    try:
+        say(f"starting the plant process on {cfg.bus} ...")
+        plant = PlantProcess(ctx, cfg.plant, cfg.bus, cfg.mode, rec_q)
+        for seg in segments:
+            say(f"segment {seg.name}: {seg.periods} periods, K1 = {seg.controller.K1:g}, "
+                f"K2 = {seg.controller.K2:g} (controller process)")
+            ctl = ControllerProcess(ctx, seg.controller, cfg.bus, rec_q)
+            try:
+                ctl.wait_ready()
+                monitor.resync()
+                plant.start_segment(seg.periods, cfg.first_wait_s)
+                per_period = cfg.plant.lockstep_wait_s + 2 * cfg.plant.period_s
+                budget = cfg.first_wait_s + seg.periods * per_period + 60
+                t0, t1, pm = plant.wait_segment(budget)
+            finally:
+                monitor.drain()
+                metrics = ctl.stop()
+            out["controllers"].append(metrics)
+            out["segments"].append({"name": seg.name, "t_start_s": t0, "t_stop_s": t1})
+            out["plant"] = pm
+    finally:
+        if plant is not None:
+            plant.stop()
+        monitor.drain()
+        monitor.stop()
+        monitor_bus.shutdown()
+        time.sleep(0.1)
+        drain.stop()
+    out["monitor"] = {"frames": monitor.frames, "rejected": monitor.rejected}
+    out["drained"] = drain.items
+    return out

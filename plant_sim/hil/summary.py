@@ -1,0 +1,282 @@
+"""The HIL run summary: motion class before/after control, RMS/peak figures, latency, faults.
+
+Everything here is computed from the recorded series (the MCAP's ``/plant/state`` channel read back
+by ``bridge.mcap_log.LogReader``), never from in-memory state of the run, so the summary is evidence
+from the log. The motion class comes from ``plant_sim.analysis.classify.classify_series``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["PlantSeries", "build_summary", "classify_segment", "format_summary", "read_plant_series",
+           "segment_stats"]
+
+
+@dataclass
+class PlantSeries:
+    """Plant state series at the sensor rate (simulated time ``t_s = step * h``)."""
+
+    t_s: FloatArray
+    y_m: FloatArray
+    z_mps: FloatArray
+    x_m: FloatArray
+    u1: FloatArray
+    u2: FloatArray
+    fail_safe: NDArray[np.bool_]
+
+    def window(self, t0_s: float, t1_s: float) -> PlantSeries:
+        """The samples with ``t0_s < t <= t1_s`` (the states a segment's periods ended in)."""
+        eps = 1e-9 * max(1.0, abs(t1_s))
+        sel = (self.t_s > t0_s + eps) & (self.t_s <= t1_s + eps)
+        return PlantSeries(self.t_s[sel], self.y_m[sel], self.z_mps[sel], self.x_m[sel], self.u1[sel],
+                           self.u2[sel], self.fail_safe[sel])
+
+
+def read_plant_series(mcap_path: str | Path, h: float) -> PlantSeries:
+    """Read ``/plant/state`` back from a recorded MCAP; ``h`` is the plant's internal step (s).
+
+    Raises whatever ``bridge.mcap_log.LogReader`` raises on an unreadable file.
+    """
+    from bridge.mcap_log import LogReader
+
+    rows: list[tuple[float, ...]] = []
+    with LogReader(mcap_path) as reader:
+        for msg in _plant_messages(reader):
+            rows.append((float(msg.step) * h, msg.y_m, msg.z_mps, msg.x_m, msg.u1, msg.u2,
+                         float(msg.fail_safe)))
+    if not rows:
+        arr = np.zeros((0, 7))
+    else:
+        arr = np.asarray(rows, dtype=np.float64)
+        arr = arr[np.argsort(arr[:, 0], kind="stable")]
+    return PlantSeries(arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy(), arr[:, 3].copy(),
+                       arr[:, 4].copy(), arr[:, 5].copy(), arr[:, 6] > 0.5)
+
+
+def _plant_messages(reader: Any) -> Any:
+    """Decoded ``PlantState`` protobuf messages from a LogReader (topic ``/plant/state``)."""
+    for item in reader.messages(topics=["/plant/state"]):
+        yield item.message
+
+
+def segment_stats(series: PlantSeries) -> dict[str, float]:
+    """RMS and peak of body displacement x and relative displacement y (metres) over the series."""
+    if series.t_s.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(series.t_s.size),
+        "t_start_s": float(series.t_s[0]),
+        "t_stop_s": float(series.t_s[-1]),
+        "x_rms_m": float(np.sqrt(np.mean(series.x_m**2))),
+        "x_peak_m": float(np.max(np.abs(series.x_m))),
+        "y_rms_m": float(np.sqrt(np.mean(series.y_m**2))),
+        "y_peak_m": float(np.max(np.abs(series.y_m))),
+        "u1_rms": float(np.sqrt(np.mean(series.u1**2))),
+        "u2_rms": float(np.sqrt(np.mean(series.u2**2))),
+        "fail_safe_fraction": float(np.mean(series.fail_safe)),
+    }
+
+
+def classify_segment(series: PlantSeries, omega: float, transient_s: float) -> dict[str, Any]:
+    """Motion class of a segment by ``plant_sim.analysis.classify.classify_series`` with its evidence.
+
+    The segment's own start is its time origin for the transient. Returns ``{"class": ..., "evidence": ...}``;
+    ``class`` is None with an ``error`` when the analysis is unavailable or the segment is too short.
+    """
+    try:
+        from plant_sim.analysis.classify import classify_series
+    except ImportError as err:
+        return {"class": None, "error": f"classification unavailable: {err}"}
+    if series.t_s.size < 4:
+        return {"class": None, "error": f"segment too short ({series.t_s.size} samples)"}
+    t = series.t_s - series.t_s[0]
+    try:
+        result = classify_series(t, series.y_m, series.z_mps, omega, transient_s)
+    except Exception as err:  # the summary must say why, not crash the rig
+        return {"class": None, "error": f"{type(err).__name__}: {err}"}
+    return _jsonable_classification(result)
+
+
+def _jsonable_classification(result: Any) -> dict[str, Any]:
+    if hasattr(result, "as_dict"):
+        d = result.as_dict()
+    elif hasattr(result, "to_dict"):
+        d = result.to_dict()
+    elif hasattr(result, "__dataclass_fields__"):
+        from dataclasses import asdict
+
+        d = asdict(result)
+    elif isinstance(result, dict):
+        d = dict(result)
+    else:
+        d = {"class": str(result)}
+    cls = d.get("cls", d.get("label", d.get("class")))
+    if hasattr(cls, "value"):
+        cls = cls.value
+    return {"class": None if cls is None else str(cls), "evidence": _clean(d)}
+
+
+def _clean(v: Any) -> Any:
+    """Make a value JSON-friendly (numpy scalars/arrays, enums, non-finite floats -> None)."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist()) if v.size <= 64 else f"array(shape={v.shape})"
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if hasattr(v, "value") and hasattr(v, "name"):
+        return v.name
+    return v
+
+
+def _fmt_m(v: Any) -> str:
+    return "-" if v is None else f"{v * 1e3:8.3f} mm"
+
+
+def _fmt_ns(d: dict[str, Any] | None, key: str) -> str:
+    if not d or d.get(key) is None:
+        return "-"
+    if key.endswith("_us"):
+        return f"{d[key]:.1f} us"
+    return f"{d[key] / 1e3:.1f} us"
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The human-readable summary printed by ``mrhil hil``."""
+    lines = [f"mrhil hil: {s.get('mode')} on {s.get('bus')}, sensor {s.get('sensor_rate_hz'):g} Hz, "
+             f"h = {s.get('h_s'):g} s, q1 = {s.get('q1'):g}, q2 = {s.get('q2'):g}, "
+             f"omega = {s.get('omega'):g}"]
+    for seg in s.get("segments", []):
+        cls = seg.get("classification", {})
+        cls_text = cls.get("class") or f"unclassified ({cls.get('error', 'no result')})"
+        st = seg.get("stats", {})
+        lines.append(
+            f"  {seg['name']:<7} K1={seg['K1']:g} K2={seg['K2']:g} "
+            f"t=({seg['t_start_s']:g}, {seg['t_stop_s']:g}] s: "
+            f"{cls_text}"
+        )
+        ev = cls.get("evidence") or {}
+        brief = {k: ev.get(k) for k in ("period", "zero_one_K", "n_section", "section_points", "lyapunov")
+                 if k in ev}
+        if brief:
+            lines.append("          evidence: " + ", ".join(
+                f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in brief.items()))
+        for note in (ev.get("notes") or [])[:3]:
+            lines.append(f"          note: {note}")
+        lines.append(
+            f"          x rms {_fmt_m(st.get('x_rms_m'))}  peak {_fmt_m(st.get('x_peak_m'))}   "
+            f"y rms {_fmt_m(st.get('y_rms_m'))}  peak {_fmt_m(st.get('y_peak_m'))}"
+        )
+    lat = s.get("latency_ns") or {}
+    lines.append(
+        f"  latency (sensor rx -> command tx, controller, last segment): p50 {_fmt_ns(lat, 'p50_us')}  "
+        f"p99 {_fmt_ns(lat, 'p99_us')}  max {_fmt_ns(lat, 'max_us')}"
+    )
+    rt = s.get("round_trip_ns") or {}
+    if rt:
+        lines.append(
+            f"  round trip (plant sensor tx -> command rx): p50 {_fmt_ns(rt, 'p50_ns')}  "
+            f"p99 {_fmt_ns(rt, 'p99_ns')}  max {_fmt_ns(rt, 'max_ns')}"
+        )
+    lines.append(
+        f"  deadline misses: controller {s.get('controller_deadline_misses')}, "
+        f"plant {s.get('plant_deadline_misses')}; faults: {s.get('faults') or 'none'}"
+    )
+    lines.append(f"  wall time {s.get('wall_time_s', 0.0):.1f} s for "
+                 f"{s.get('sim_time_s', 0.0):g} s simulated")
+    lines.append(f"  MCAP: {s.get('mcap')}")
+    lines.append(f"  Rerun: {s.get('rerun')}")
+    return "\n".join(lines)
+
+
+def _find_latency(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The controller's sensor-rx -> command-tx latency figures (``controller.loop.LoopMetrics``)."""
+    out: dict[str, Any] = {}
+    for k, v in metrics.items():
+        if k.startswith("latency_"):
+            out[k[len("latency_"):]] = v
+    return out
+
+
+def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: Path,
+                  wall_s: float) -> dict[str, Any]:
+    """The run summary (JSON-friendly): classification and figures per segment from the MCAP."""
+    p = cfg.plant
+    params = p.params
+    omega = float(getattr(params, "omega", 8.0)) if params is not None else 8.0
+    s: dict[str, Any] = {
+        "mode": cfg.mode, "bus": cfg.bus, "topology": ("vehicle" if cfg.no_plant else
+                                                      "processes" if cfg.use_processes else "embedded"),
+        "sensor_rate_hz": p.sensor_rate_hz, "h_s": p.h,
+        "q1": float(getattr(params, "q1", 1.0)) if params is not None else 1.0,
+        "q2": float(getattr(params, "q2", 1.0)) if params is not None else 1.0,
+        "omega": omega, "transient_s": cfg.transient_s, "mcap": str(mcap), "wall_time_s": wall_s,
+        "before_source": "uncontrolled segment (K1 = K2 = 0 through the bus) run first on the same plant",
+        "segments": [],
+    }
+    ctrls = result.get("controllers", [])
+    seg_times = result.get("segments", [])
+    series = None
+    if not cfg.no_plant:
+        series = read_plant_series(mcap, p.h)
+        s["sim_time_s"] = float(series.t_s[-1]) if series.t_s.size else 0.0
+    for i, seg in enumerate(segments):
+        times = seg_times[i] if i < len(seg_times) else {"t_start_s": 0.0, "t_stop_s": 0.0}
+        entry: dict[str, Any] = {"name": seg.name, "K1": float(seg.controller.K1),
+                                 "K2": float(seg.controller.K2),
+                                 "t_start_s": float(times["t_start_s"]), "t_stop_s": float(times["t_stop_s"])}
+        if series is not None:
+            part = series.window(entry["t_start_s"], entry["t_stop_s"])
+            entry["stats"] = segment_stats(part)
+            entry["classification"] = classify_segment(part, omega, cfg.transient_s)
+        if i < len(ctrls):
+            entry["controller"] = ctrls[i]
+        s["segments"].append(entry)
+    by_name = {e["name"]: e for e in s["segments"]}
+    s["before"] = (by_name.get("before", {}).get("classification") or {}).get("class")
+    s["after"] = (by_name.get("after", {}).get("classification") or {}).get("class")
+    last = ctrls[-1] if ctrls else {}
+    s["latency_ns"] = _find_latency(last) if last else {}
+    s["controller_deadline_misses"] = sum(int(c.get("deadline_misses", 0) or 0) for c in ctrls)
+    plant = result.get("plant") or {}
+    s["plant"] = plant
+    s["round_trip_ns"] = plant.get("round_trip_ns", {})
+    s["plant_deadline_misses"] = plant.get("deadline_misses")
+    faults: dict[str, Any] = {}
+    for seg, c in zip(segments, ctrls, strict=False):
+        for k in ("faults", "rejected", "bad_events", "bus_events", "timeouts", "tx_failures"):
+            if c.get(k):
+                faults[f"controller_{seg.name}_{k}"] = c[k]
+    s["controller_final_state"] = [c.get("final_state") for c in ctrls]
+    if plant.get("rejected"):
+        faults["plant_rejected_commands"] = plant["rejected"]
+    if plant.get("actuator_timeouts"):
+        faults["plant_actuator_timeouts"] = plant["actuator_timeouts"]
+    if plant.get("missing_commands"):
+        faults["plant_missing_commands"] = plant["missing_commands"]
+    mon = result.get("monitor") or {}
+    if mon.get("rejected"):
+        faults["monitor_rejected_frames"] = mon["rejected"]
+    rec = result.get("recorder") or {}
+    if rec.get("dropped"):
+        faults["recorder_dropped"] = rec["dropped"]
+    s["faults"] = faults
+    s["monitor"] = mon
+    s["recorder"] = rec
+    return _clean(s)
