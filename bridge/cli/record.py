@@ -1,0 +1,186 @@
+"""``mrhil record``: record a live bus to MCAP, recover a damaged log, import/export other formats."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import time
+from typing import Any
+
+from bridge.cli import CommandError, UsageError
+
+HELP = "record a CAN bus to MCAP; --recover a damaged log; --import/--export candump .log, .asc, .blf"
+
+EPILOG = """\
+modes:
+  mrhil record --bus SPEC --out FILE.mcap [--duration S]
+      record the contract's frames (raw, both directions as seen, plus decoded signals) from a
+      live bus until --duration elapses or Ctrl-C / SIGTERM; the DBC is attached to the log.
+      While recording the file is FILE.mcap.part; it is renamed when the recording is closed.
+  mrhil record --recover FILE [--out REPAIRED]
+      read a truncated or damaged log (e.g. FILE.mcap.part after a crash) and write a repaired
+      copy (default: FILE without .part, or FILE.recovered.mcap); prints how much was lost.
+  mrhil record --import X.log|X.asc|X.blf --out Y.mcap
+      convert a python-can log (candump, Vector ASC/BLF) to MCAP, decoding contract frames.
+  mrhil record --export X.mcap --out Y.log|Y.asc|Y.blf
+      write the raw frames of an MCAP log in a python-can format (chosen by the suffix).
+
+bus SPEC examples: virtual:hil, socketcan:vcan0, pcan:PCAN_USBBUS1,bitrate=500000
+"""
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser(
+        "record",
+        help=HELP,
+        description=HELP,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--bus", metavar="SPEC", help="record from this bus (see bus SPEC below)")
+    mode.add_argument("--recover", metavar="FILE", help="repair a truncated/damaged MCAP log")
+    mode.add_argument("--import", dest="import_path", metavar="FILE", help="convert a .log/.asc/.blf to MCAP")
+    mode.add_argument(
+        "--export", dest="export_path", metavar="FILE.mcap", help="convert MCAP to .log/.asc/.blf"
+    )
+    p.add_argument("--out", metavar="FILE", help="output file (required except with --recover)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop recording after S seconds")
+    p.add_argument("--dbc", metavar="PATH", help="DBC file of the contract (default: the packaged one)")
+    p.add_argument("--all-ids", action="store_true", help="record every frame, not only the contract's ids")
+    p.add_argument("--no-decode", action="store_true", help="record raw frames only")
+    p.add_argument(
+        "--direction",
+        choices=("rx", "tx"),
+        default="rx",
+        help="direction recorded for frames seen on the bus (default: rx)",
+    )
+    p.set_defaults(func=run)
+
+
+def _contract(args: argparse.Namespace) -> Any:
+    from bridge.contract import load_contract
+    from bridge.errors import ContractError
+
+    try:
+        return load_contract(dbc_path=args.dbc) if args.dbc else load_contract()
+    except ContractError as err:
+        raise UsageError(str(err)) from err
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.recover:
+        return _recover(args)
+    if not args.out:
+        raise UsageError("--out FILE is required with --bus, --import and --export")
+    if args.import_path:
+        return _import(args)
+    if args.export_path:
+        return _export(args)
+    return _record(args)
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from bridge.mcap_log import LogError, recover
+
+    if not os.path.isfile(args.recover):
+        raise UsageError(f"--recover {args.recover!r} is not a file")
+    try:
+        report = recover(args.recover, args.out)
+    except LogError as err:
+        raise CommandError(str(err)) from err
+    print(report.summary())
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from bridge.formats import FormatError, import_frames
+    from bridge.mcap_log import LogError
+
+    contract = None if args.no_decode else _contract(args)
+    try:
+        report = import_frames(args.import_path, args.out, contract=contract)
+    except (FormatError, LogError) as err:
+        raise CommandError(str(err)) from err
+    print(
+        f"imported {report.frames} frames from {report.source} into {report.out_path} "
+        f"({report.decoded} decoded; rejected {report.rejected or 0})"
+    )
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from bridge.formats import FormatError, export_frames
+
+    try:
+        n = export_frames(args.export_path, args.out)
+    except FormatError as err:
+        raise CommandError(str(err)) from err
+    print(f"exported {n} frames from {args.export_path} to {args.out}")
+    return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    from bridge.bus import open_bus
+    from bridge.codec import Decoder
+    from bridge.errors import BridgeInitializationError
+    from bridge.mcap_log import LogInitializationError, Recorder
+    from bridge.mcap_log.decoded import record_decoded
+
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be > 0, got {args.duration!r}")
+    contract = _contract(args)
+    try:
+        bus = open_bus(args.bus, contract=contract, kinds=None if args.all_ids else contract.kinds)
+    except BridgeInitializationError as err:
+        raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
+    decoder = None if args.no_decode else Decoder(contract)
+    meta = {"mode": "record", "bus": args.bus, "dbc": contract.source, "all_ids": args.all_ids}
+    stop = False
+
+    def _on_term(signum: int, frame: object) -> None:
+        nonlocal stop
+        stop = True
+
+    old = signal.signal(signal.SIGTERM, _on_term)
+    frames = 0
+    t_start = time.monotonic()
+    try:
+        try:
+            rec = Recorder(args.out, contract, metadata=meta)
+        except LogInitializationError as err:
+            raise CommandError(str(err)) from err
+        print(f"recording {args.bus} to {args.out} (Ctrl-C to stop)", flush=True)
+        deadline = None if args.duration is None else t_start + args.duration
+        try:
+            while not stop and not rec.failed:
+                timeout = 0.1 if deadline is None else min(0.1, max(0.0, deadline - time.monotonic()))
+                msg = bus.recv(timeout)
+                if msg is not None:
+                    rec.frame(msg, args.direction)
+                    frames += 1
+                    if decoder is not None:
+                        record_decoded(rec, decoder, msg)
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+        except KeyboardInterrupt:
+            pass
+        finally:
+            rec.close()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        bus.shutdown()
+    wall = time.monotonic() - t_start
+    print(
+        f"recorded {frames} frames in {wall:.2f} s ({frames / wall if wall > 0 else 0:.0f} frames/s), "
+        f"{rec.written} messages written, {rec.dropped} dropped"
+    )
+    if decoder is not None:
+        rejects = {k.name: v for k, v in decoder.counts.items() if v and k.name != "OK"}
+        ok = sum(v for k, v in decoder.counts.items() if k.name == "OK")
+        print(f"decoded {ok} frames; rejected: {rejects or 'none'}")
+    if rec.error is not None:
+        raise CommandError(str(rec.error))
+    print(f"wrote {args.out}")
+    return 0
