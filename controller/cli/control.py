@@ -1,0 +1,183 @@
+"""``mrhil control``: run the real-time controller on a bus.
+
+    mrhil control --bus virtual:hil [--config FILE.toml] [--K1 X --K2 X --q Q ...]
+                  [--duration S] [--record FILE.mcap] [--json]
+
+Settings come from ``--config`` (TOML, see ``controller.config``) and are overridden by the flags
+given. The loop runs until ``--duration`` elapses or SIGINT/SIGTERM; then the metrics are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+from typing import Any
+
+_OVERRIDES: tuple[tuple[str, str, Any, str], ...] = (
+    ("--K1", "K1", float, "gain K1 of u1 = K1*y"),
+    ("--K2", "K2", float, "gain K2 of u2 = K2*z"),
+    ("--corner", "corner", int, "corner 0..3 (FL, FR, RL, RR)"),
+    ("--sensor-rate", "sensor_rate_hz", float, "nominal sensor rate, Hz"),
+    ("--timeout-periods", "timeout_periods", float, "sensor timeout in periods"),
+    ("--rate-limit", "rate_limit_a_per_s", float, "coil current rate limit, A/s (inf: off)"),
+    ("--fail-safe-current1", "fail_safe_current1_a", float, "fail-safe current of channel 1, A"),
+    ("--fail-safe-current2", "fail_safe_current2_a", float, "fail-safe current of channel 2, A"),
+    ("--degrade-after", "degrade_after", int, "bad events to DEGRADED"),
+    ("--fail-safe-after", "fail_safe_after", int, "bad events to FAIL_SAFE"),
+    ("--recover-after", "recover_after", int, "good frames in a row to recover"),
+    ("--stroke", "stroke_m", float, "plausible |y| limit, m"),
+    ("--max-step", "max_step_m", float, "plausible |dy| per sample, m"),
+    ("--velocity-source", "velocity_source", str, "frame | fractional | derivative"),
+    ("--q", "q", float, "order of the fractional velocity estimator"),
+    ("--estimator-window", "estimator_window", int, "fractional estimator memory, samples"),
+    ("--fractional-scheme", "fractional_scheme", str, "gl | bdf2"),
+    ("--derivative-tau", "derivative_tau_s", float, "filtered derivative time constant, s"),
+    ("--status-period", "status_period_s", float, "CTRL_STATUS heartbeat period, s"),
+)
+
+
+def add_config_args(p: argparse.ArgumentParser) -> None:
+    """The controller settings as flags (shared by ``mrhil control`` and ``mrhil replay --controller``)."""
+    p.add_argument("--config", metavar="FILE.toml", help="controller configuration (TOML)")
+    for flag, dest, typ, text in _OVERRIDES:
+        p.add_argument(flag, dest=f"cfg_{dest}", type=typ, default=None, help=text,
+                       metavar=typ.__name__.upper())
+    p.add_argument("--semi-active", dest="cfg_semi_active", action="store_const", const=True, default=None,
+                   help="clip energy-injecting feedback to zero")
+
+
+def config_from_args(args: argparse.Namespace, base: Any = None) -> tuple[Any, dict[str, Any]]:
+    """(ControllerConfig, {changed key: value}) from ``--config`` and the override flags.
+
+    Raises bridge.cli.UsageError naming the bad file, key or value.
+    """
+    from bridge.cli import UsageError
+    from controller.config import ControllerConfig, load_config
+    from controller.errors import ConfigError
+
+    changes: dict[str, Any] = {}
+    for _, dest, _, _ in _OVERRIDES:
+        v = getattr(args, f"cfg_{dest}", None)
+        if v is not None:
+            changes[dest] = v
+    if getattr(args, "cfg_semi_active", None):
+        changes["semi_active"] = True
+    rt: dict[str, Any] = {}
+    if getattr(args, "sched_fifo", None) is not None:
+        rt["sched_fifo_priority"] = args.sched_fifo
+    if getattr(args, "cpu", None):
+        try:
+            rt["cpu_affinity"] = tuple(int(c) for c in args.cpu.split(","))
+        except ValueError:
+            raise UsageError(
+                f"--cpu must be a comma-separated list of CPU numbers, got {args.cpu!r}") from None
+    if getattr(args, "mlockall", False):
+        rt["mlockall"] = True
+    if getattr(args, "gc_freeze", False):
+        rt["gc_freeze"] = True
+    try:
+        cfg = base if base is not None else ControllerConfig()
+        if getattr(args, "config", None):
+            cfg = load_config(args.config, cfg)
+        if rt:
+            merged = {**cfg.rt.__dict__, **rt}
+            changes["rt"] = merged
+        return cfg.replace(**changes), changes
+    except ConfigError as err:
+        raise UsageError(str(err)) from err
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser("control", help="run the real-time damper controller on a bus",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--bus", required=True, metavar="SPEC", help="bus, e.g. virtual:hil or socketcan:vcan0")
+    p.add_argument("--dbc", metavar="FILE", help="DBC contract (default: the packaged one)")
+    add_config_args(p)
+    p.add_argument("--listen-only", dest="cfg_listen_only_flag", action="store_true",
+                   help="decode and compute but transmit nothing")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until SIGINT)")
+    p.add_argument("--record", metavar="FILE.mcap", help="record frames and controller state to MCAP")
+    p.add_argument("--sched-fifo", type=int, metavar="PRIO", help="SCHED_FIFO priority 1..99")
+    p.add_argument("--cpu", metavar="N[,N...]", help="pin the loop to these CPUs")
+    p.add_argument("--mlockall", action="store_true", help="mlockall(MCL_CURRENT|MCL_FUTURE)")
+    p.add_argument("--gc-freeze", action="store_true", help="gc.freeze() and disable the GC while running")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.set_defaults(func=run)
+
+
+def _print_metrics(m: Any, out: Any = sys.stdout) -> None:
+    def us(v: float) -> str:
+        return "n/a" if math.isnan(v) else f"{v:.1f} us"
+
+    print(f"controller: {m.sensor_frames} sensor frames, {m.commands_sent} commands sent, "
+          f"{m.timeouts} timeouts, {m.deadline_misses} deadline misses in {m.wall_s:.2f} s", file=out)
+    print(f"latency ({m.latency_samples} samples): p50 {us(m.latency_p50_us)}, p99 {us(m.latency_p99_us)}, "
+          f"max {us(m.latency_max_us)} [{m.latency_source}]", file=out)
+    print(f"final state {m.final_state}, faults {m.faults:#06x}, rejected {m.rejected or 'none'}, "
+          f"bad events {m.bad_events or 'none'}, bus events {m.bus_events or 'none'}", file=out)
+    states = ", ".join(f"{k} {v:.2f} s" for k, v in m.time_in_state_s.items() if v)
+    print(f"time in state: {states}", file=out)
+    for w in m.rt_warnings:
+        print(f"rt warning: {w}", file=out)
+
+
+def run(args: argparse.Namespace) -> int:
+    from bridge.cli import CommandError, UsageError
+
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be > 0, got {args.duration!r}")
+    cfg, _ = config_from_args(args)
+    if args.cfg_listen_only_flag:
+        cfg = cfg.replace(listen_only=True)
+
+    from bridge.bus import open_bus
+
+    from bridge.contract import load_contract
+    from controller.errors import ControllerError
+    from controller.loop import ControlLoop
+    from controller.replay import config_metadata
+
+    try:
+        contract = load_contract(dbc_path=args.dbc) if args.dbc else load_contract()
+    except Exception as err:
+        raise UsageError(f"cannot load the contract: {err}") from err
+    try:
+        bus = open_bus(args.bus, contract=contract, kinds=("SENSOR",))
+    except Exception as err:
+        raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
+    recorder = None
+    stop = threading.Event()
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        if args.record:
+            from bridge.mcap_log import Recorder
+
+            try:
+                recorder = Recorder(args.record, contract, metadata={**config_metadata(cfg), "bus": args.bus})
+            except Exception as err:
+                raise CommandError(f"cannot record to {args.record!r}: {err}") from err
+        try:
+            loop = ControlLoop(cfg, contract, bus, recorder=recorder)
+            metrics = loop.run(stop_event=stop, duration_s=args.duration)
+        except ControllerError as err:
+            raise CommandError(str(err)) from err
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        if recorder is not None:
+            recorder.close()
+        bus.shutdown()
+    if args.json:
+        print(json.dumps(metrics.as_dict(), default=str, sort_keys=True))
+    else:
+        _print_metrics(metrics)
+        if args.record:
+            print(f"recorded to {args.record}")
+    return 0
