@@ -242,9 +242,12 @@ class Encoder:
             raise self._refuse(_BAD, f"{what}={value!r} is not a number ({plan.name})") from None
         if not finite:
             raise self._refuse(Reject.NOT_FINITE, f"{what}={value!r} is not finite; not encoding {plan.name}")
+        q = (value - field.offset) / field.scale  # may overflow to +-inf for huge values: no exception
+        if field.raw_min - 0.5 < q < field.raw_max + 0.5:  # a hair outside by float rounding only
+            return min(max(round(q), field.raw_min), field.raw_max)
         self.saturations[what] += 1
         self.clipped = True
-        return field.raw_max if value > field.phys_max else field.raw_min
+        return field.raw_max if q > field.raw_max else field.raw_min
 
     def _quantize(self, field: _Field, value: float, what: str, plan: _Plan) -> int:
         """``round((value - offset) / scale)``, saturated to the DBC range."""

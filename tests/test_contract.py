@@ -78,7 +78,7 @@ def test_actuator_gains_cover_the_paper_feedback(contract) -> None:
 
 
 def test_gains_come_from_the_dbc(tmp_path) -> None:
-    text = DBC.read_text().replace('Current1 0.5;', 'Current1 0.25;')
+    text = DBC.read_text().replace("Current1 0.5;", "Current1 0.25;")
     path = tmp_path / "g.dbc"
     path.write_text(text)
     assert load_contract(path).actuator_gain(1) == 0.25
@@ -201,14 +201,14 @@ def test_toml_without_contract_table_gives_defaults(tmp_path) -> None:
 @pytest.mark.parametrize(
     ("body", "match"),
     [
-        ('[contract]\nfdd = true\n', "unknown key 'fdd'"),
+        ("[contract]\nfdd = true\n", "unknown key 'fdd'"),
         ('[contract]\nfd = "yes"\n', "fd = 'yes'"),
-        ('[contract]\ndbc = 3\n', "dbc = 3"),
+        ("[contract]\ndbc = 3\n", "dbc = 3"),
         ('[contract.ids]\nSENSOR = "0x120"\n', r"\[contract.ids\] SENSOR = '0x120'"),
-        ('[contract.ids]\nSENSOR = 0x900\n', "SENSOR = 0x900"),
-        ('[contract.ids]\nWHEEL = 0x300\n', "'WHEEL'"),
-        ('[contract.ids]\nSENSOR = 0x100\n', "used by both"),
-        ('[contract\n', "invalid TOML"),
+        ("[contract.ids]\nSENSOR = 0x900\n", "SENSOR = 0x900"),
+        ("[contract.ids]\nWHEEL = 0x300\n", "'WHEEL'"),
+        ("[contract.ids]\nSENSOR = 0x100\n", "used by both"),
+        ("[contract\n", "invalid TOML"),
         ('[contract]\ndbc = "nope.dbc"\n', "nope.dbc"),
     ],
 )

@@ -1,0 +1,188 @@
+"""Fuzz the decoder: random ids, DLCs, bytes and flags never raise, and every call is counted."""
+
+from __future__ import annotations
+
+import random
+from types import SimpleNamespace
+
+import can
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bridge.codec import Decoder, Encoder, Reject
+from bridge.contract import load_contract
+
+CONTRACT = load_contract()
+KNOWN_IDS = sorted(CONTRACT.by_frame_id)
+
+ids = st.one_of(st.sampled_from(KNOWN_IDS), st.integers(0, 0x7FF), st.integers(0, 0x1FFFFFFF))
+frames = st.builds(
+    lambda fid, data, ext, rtr, err, fd: can.Message(
+        arbitration_id=fid, data=data, is_extended_id=ext, is_remote_frame=rtr, is_error_frame=err, is_fd=fd
+    ),
+    ids,
+    st.binary(min_size=0, max_size=64),
+    st.booleans(),
+    st.booleans() | st.just(False),
+    st.booleans() | st.just(False),
+    st.booleans(),
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(frames, min_size=1, max_size=40))
+def test_random_frames_never_raise_and_are_counted(msgs) -> None:
+    dec = Decoder(CONTRACT)
+    for msg in msgs:
+        reject, frame = dec.decode(msg)
+        assert isinstance(reject, Reject)
+        assert (frame is None) == (reject is not Reject.OK)
+        if reject is Reject.OK:
+            # only a contract id with an 8-byte payload whose E2E CRC checks can pass
+            spec = CONTRACT.by_frame_id[msg.arbitration_id]
+            assert len(msg.data) == 8 and spec.e2e.check_crc(msg.data) and not msg.is_error_frame
+    assert sum(dec.counts.values()) == len(msgs)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_corrupted_valid_frames(data) -> None:
+    corner = data.draw(st.integers(0, 3))
+    enc = Encoder(CONTRACT, corner)
+    msg = data.draw(
+        st.sampled_from(
+            [
+                enc.sensor(7, 0.05, -0.3),
+                enc.damper_command(7, 1.0, -2.0),
+                enc.status("PLANT_STATUS", 2, 5, 9),
+            ]
+        )
+    )
+    buf = bytearray(msg.data)
+    n_flips = data.draw(st.integers(1, 3))
+    # any bit but the alive counter nibble (bits 8..11): a counter flip also changes the data ID the
+    # CRC is computed with (profile 2 picks DataIDList[counter]), which can mask it by chance.
+    positions = [b for b in range(64) if not 8 <= b < 12]
+    for bit in data.draw(
+        st.lists(st.sampled_from(positions), min_size=n_flips, max_size=n_flips, unique=True)
+    ):
+        buf[bit // 8] ^= 1 << (bit % 8)
+    bad = can.Message(arbitration_id=msg.arbitration_id, data=buf, is_extended_id=False)
+    dec = Decoder(CONTRACT)
+    reject, frame = dec.decode(bad)
+    # CRC8H2F has Hamming distance 4 up to 119 data bits: all 1..3-bit errors are detected
+    assert reject is Reject.BAD_CRC and frame is None
+    assert dec.counts[Reject.BAD_CRC] == 1
+
+
+def test_dlc_and_id_checks() -> None:
+    enc, dec = Encoder(CONTRACT, 0), Decoder(CONTRACT)
+    good = enc.sensor(1, 0.0)
+    short = can.Message(arbitration_id=good.arbitration_id, data=good.data[:7], is_extended_id=False)
+    long_ = can.Message(arbitration_id=good.arbitration_id, data=good.data + b"\0", is_extended_id=False)
+    ext = can.Message(arbitration_id=good.arbitration_id, data=good.data, is_extended_id=True)
+    rtr = can.Message(arbitration_id=good.arbitration_id, is_remote_frame=True, dlc=8, is_extended_id=False)
+    err = can.Message(
+        arbitration_id=good.arbitration_id, is_error_frame=True, data=good.data, is_extended_id=False
+    )
+    unknown = can.Message(arbitration_id=0x7FF, data=good.data, is_extended_id=False)
+    assert dec.decode(short)[0] is Reject.WRONG_DLC
+    assert dec.decode(long_)[0] is Reject.WRONG_DLC
+    assert dec.decode(rtr)[0] is Reject.WRONG_DLC
+    assert dec.decode(ext)[0] is Reject.UNKNOWN_ID
+    assert dec.decode(err)[0] is Reject.UNKNOWN_ID
+    assert dec.decode(unknown)[0] is Reject.UNKNOWN_ID
+    assert dec.decode(good)[0] is Reject.OK
+    assert (
+        dec.counts[Reject.WRONG_DLC] == 3
+        and dec.counts[Reject.UNKNOWN_ID] == 3
+        and dec.counts[Reject.OK] == 1
+    )
+
+
+def test_malformed_objects_never_raise() -> None:
+    dec = Decoder(CONTRACT)
+    fid = KNOWN_IDS[0]
+    weird = [
+        SimpleNamespace(),  # no attributes at all
+        SimpleNamespace(arbitration_id=[1], is_error_frame=False, is_extended_id=False),  # unhashable id
+        SimpleNamespace(
+            arbitration_id=fid, is_error_frame=False, is_extended_id=False, is_remote_frame=False, data=None
+        ),
+        SimpleNamespace(
+            arbitration_id=fid,
+            is_error_frame=False,
+            is_extended_id=False,
+            is_remote_frame=False,
+            data=[300] * 8,
+        ),
+        SimpleNamespace(
+            arbitration_id=fid,
+            is_error_frame=False,
+            is_extended_id=False,
+            is_remote_frame=False,
+            data="abcdefgh",
+        ),
+        None,
+    ]
+    results = [dec.decode(w)[0] for w in weird]  # type: ignore[arg-type]
+    assert (
+        results[0] is Reject.UNKNOWN_ID
+        and results[1] is Reject.UNKNOWN_ID
+        and results[-1] is Reject.UNKNOWN_ID
+    )
+    assert all(r is Reject.WRONG_DLC for r in results[2:5])
+    assert sum(dec.counts.values()) == len(weird)
+
+
+def test_counter_repeat_skip_and_resync() -> None:
+    enc, dec = Encoder(CONTRACT, 1), Decoder(CONTRACT)
+    msgs = [enc.damper_command(i, 0.0, 0.0) for i in range(8)]
+    assert dec.decode(msgs[0])[0] is Reject.OK
+    assert dec.decode(msgs[0])[0] is Reject.COUNTER_REPEATED
+    assert dec.decode(msgs[1])[0] is Reject.OK
+    assert dec.decode(msgs[3])[0] is Reject.COUNTER_SKIPPED  # msgs[2] lost
+    assert dec.decode(msgs[4])[0] is Reject.OK  # resynchronised on msgs[3]
+    assert dec.decode(msgs[2])[0] is Reject.COUNTER_SKIPPED  # stale frame: delta 14
+    dec.reset()
+    assert dec.decode(msgs[7])[0] is Reject.OK
+    # counters are tracked per frame id: another corner's frames do not interfere
+    other = Encoder(CONTRACT, 2).damper_command(0, 0.0, 0.0)
+    assert dec.decode(other)[0] is Reject.OK
+    assert dec.counts[Reject.COUNTER_SKIPPED] == 2 and dec.counts[Reject.COUNTER_REPEATED] == 1
+
+
+def test_max_delta_counter_tolerates_losses_and_counts_them() -> None:
+    enc, dec = Encoder(CONTRACT, 0), Decoder(CONTRACT, max_delta_counter=3)
+    msgs = [enc.sensor(i, 0.0) for i in range(10)]
+    assert dec.decode(msgs[0])[0] is Reject.OK
+    assert dec.decode(msgs[3])[0] is Reject.OK  # 2 lost, tolerated
+    assert dec.lost == 2
+    assert dec.decode(msgs[8])[0] is Reject.COUNTER_SKIPPED  # 4 lost
+    assert dec.lost == 2
+
+
+def test_random_stream_with_drops_duplicates_and_noise() -> None:
+    """A long mixed stream: every decode is counted, and the OK frames are exactly the clean in-order ones."""
+    rng = random.Random(1234)
+    encs = [Encoder(CONTRACT, c) for c in range(4)]
+    dec = Decoder(CONTRACT)
+    n = 0
+    for step in range(3000):
+        enc = encs[rng.randrange(4)]
+        msg = enc.sensor(step, rng.uniform(-0.2, 0.2), rng.choice([None, rng.uniform(-2, 2)]))
+        action = rng.random()
+        if action < 0.05:
+            continue  # dropped on the bus: the next frame of that id is COUNTER_SKIPPED
+        if action < 0.1:
+            dec.decode(msg)
+            n += 1  # duplicated: second copy is COUNTER_REPEATED
+        if action < 0.15:
+            noise = can.Message(arbitration_id=rng.choice(KNOWN_IDS), data=rng.randbytes(rng.randrange(9)))
+            dec.decode(noise)
+            n += 1
+        dec.decode(msg)
+        n += 1
+    assert sum(dec.counts.values()) == n
+    assert dec.counts[Reject.COUNTER_SKIPPED] > 0 and dec.counts[Reject.COUNTER_REPEATED] > 0
+    assert dec.counts[Reject.OK] > 2000
