@@ -88,6 +88,61 @@ def test_missing_command_in_guest_is_127(vcan_path: str) -> None:
     assert proc.returncode == 127, proc.stdout + proc.stderr
 
 
+# Three threads of one guest process each hold a pattern in zmm16 and zmm1 (AVX-512 state) across
+# 50 sched_yield syscalls; the guest switches threads inside one host process, so the shim must
+# write back each thread's own registers (UML's prefix), not the last thread's.
+ZMM_PROGRAM = r"""
+#include <pthread.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+static int check(uint64_t seed) {
+    uint64_t in[8], hi16[8], lo[8];
+    for (int k = 0; k < 8; k++) in[k] = seed * 0x9E3779B97F4A7C15ull + (uint64_t)k;
+    __asm__ volatile(
+        "vmovdqu64 (%[in]), %%zmm16\n\t" "vmovdqu64 (%[in]), %%zmm1\n\t"
+        "mov $50, %%r12d\n" "1:\n\t" "mov $24, %%eax\n\t" "syscall\n\t"
+        "mov $200000, %%r13d\n" "2:\n\t" "dec %%r13d\n\t" "jnz 2b\n\t" "dec %%r12d\n\t" "jnz 1b\n\t"
+        "vmovdqu64 %%zmm16, (%[hi16])\n\t" "vmovdqu64 %%zmm1, (%[lo])\n\t"
+        : : [in] "r"(in), [hi16] "r"(hi16), [lo] "r"(lo)
+        : "rax", "rcx", "r11", "r12", "r13", "xmm1", "xmm16", "memory");
+    return memcmp(in, hi16, sizeof in) != 0 || memcmp(in, lo, sizeof in) != 0;
+}
+static void *worker(void *arg) {
+    long bad = 0;
+    for (int i = 0; i < 20; i++) bad += check((uint64_t)(uintptr_t)arg);
+    return (void *)bad;
+}
+int main(void) {
+    pthread_t t[3];
+    long total = 0;
+    for (uintptr_t i = 0; i < 3; i++) pthread_create(&t[i], NULL, worker, (void *)(i + 1));
+    for (int i = 0; i < 3; i++) { void *r; pthread_join(t[i], &r); total += (long)r; }
+    printf("zmm mismatches: %ld of 60\n", total);
+    return total != 0;
+}
+"""
+
+
+def test_avx512_state_survives_guest_thread_switches(vcan_path: str, tmp_path: Path) -> None:
+    from bridge.vcan.launcher import shim_needed
+
+    if vcan_path != "uml" or not shim_needed():
+        pytest.skip("only meaningful in the UML VM on an AVX-512/AMX host")
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("gcc is not installed")
+    (tmp_path / "zmm.c").write_text(ZMM_PROGRAM)
+    exe = tmp_path / "zmm"
+    subprocess.run([gcc, "-O2", "-mavx512f", "-pthread", "-o", str(exe), str(tmp_path / "zmm.c")],
+                   check=True, capture_output=True)
+    native = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert native.stdout.strip() == "zmm mismatches: 0 of 60", native.stdout  # the program itself is sound
+    proc = vcan_run("--", str(exe))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.strip() == "zmm mismatches: 0 of 60"
+
+
 def _run_tiny_vcan_suite(tmp_path: Path, require: bool) -> subprocess.CompletedProcess[str]:
     """Run pytest on a one-test vcan-marked suite under the project's real conftest.py."""
     shutil.copy(ROOT / "tests" / "conftest.py", tmp_path / "conftest.py")

@@ -2,23 +2,26 @@
  * mrhil UML ptrace xstate shim (LD_PRELOAD into the User-Mode Linux kernel process).
  *
  * Problem: UML 6.1 saves and restores a guest task's FPU state with
- * PTRACE_GETREGSET / PTRACE_SETREGSET (NT_X86_XSTATE) through a fixed
- * 832-byte buffer (struct _xstate: FXSR 512 + header 64 + YMM_Hi128 256).
- * On hosts with AVX-512 and AMX the kernel's user xstate is much larger
- * (11008 bytes here), GETREGSET truncates quietly, but SETREGSET insists on
- * the full size and fails with EFAULT; UML then panics with
+ * PTRACE_GETREGSET / PTRACE_SETREGSET (NT_X86_XSTATE) through a fixed-size
+ * buffer (2696 bytes in Debian's 6.1um build, measured: legacy + header +
+ * AVX + AVX-512 + PKRU).  On hosts with AMX the kernel's user xstate is
+ * larger (11008 bytes here: TILECFG and 8 KiB of TILEDATA follow).
+ * GETREGSET truncates quietly, but SETREGSET insists on the full size and
+ * fails with EFAULT; UML then panics with
  * "userspace - ptrace set fp regs failed, errno = 14".
  *
  * Fix: keep a full-size copy of the xstate per (host pid, UML buffer).  UML
  * passes the same buffer (the guest thread's regs->fp, or its aux buffer)
  * to GET and SET, so the key identifies one guest thread inside one host
  * process.  On GET we fetch the full state into that copy and hand UML its
- * prefix; on SET we overlay UML's prefix onto the copy and always write the
- * FULL size back, so the AVX-512/AMX parts UML does not know about survive
- * guest context switches.  A SET for a key never seen starts from the
- * target's current full state.  We never fall back to the 512-byte FXSR
- * format (that hangs the guest).  Where UML's buffer is already full size the
- * shim passes every call straight through.
+ * prefix; on SET we overlay UML's prefix (the registers UML manages, which
+ * must win) onto the copy and always write the FULL size back, so the tail
+ * UML does not know about is written back as it was read for that thread.
+ * (Guest processes cannot enable AMX: arch_prctl(ARCH_REQ_XCOMP_PERM) fails
+ * with EPERM under UML, measured, so that tail stays in its init state.)
+ * A SET for a key never seen starts from the target's current full state.
+ * We never fall back to the 512-byte FXSR format (that hangs the guest).
+ * Where UML's buffer is already full size the shim passes every call through.
  *
  * UML issues these calls from its single kernel thread; the table has no lock.
  */
