@@ -105,7 +105,7 @@ def test_converges_to_exact_solution_at_order_min_2_1_plus_q(q: float, problem: 
 def test_each_component_runs_at_its_own_order(q1: float, q2: float) -> None:
     h = 2.0**-10
     sol = solve(mixed_rhs, [q1, q2], [1.0, 0.0], h, round(T_END / h), [q2], method="fft")
-    t, ml = _ml_samples(q1)
+    _, ml = _ml_samples(q1)
     got = sol.u[:: round(ML_SAMPLE_DT / h), 0]
     assert np.max(np.abs(got - ml)) < 5e-4
     assert np.max(np.abs(sol.u[:, 1] - sol.t**2)) < 5e-4
