@@ -6,9 +6,14 @@ The state and the variational (tangent) equations are integrated together (see `
 
     D^q [y, z] = F(t, y, z),    D^q [δy, δz] = J(y, z) [δy, δz],    δ(0) = (1, 0)/‖·‖
 
-and the exponent is the growth rate of ``‖δ‖`` after the transient:
+and the exponent is the growth rate of ``‖δ‖`` after the transient ``t_tr``:
 
-    λ(t) = (ln‖δ(t)‖ - ln‖δ(t_tr)‖) / (t - t_tr),   λ = λ(t_end)   (1/s)
+    λ(t) = (ln‖δ(t)‖ - ln‖δ(t_tr)‖) / (t - t_tr)      (the running estimate, 1/s)
+    λ    = least-squares slope of ln‖δ(t)‖ on [t_tr, t_end]
+
+(ln‖δ‖ is the cumulative sum of the renormalisation logarithms). The slope and λ(t_end) share the
+same limit; the slope is less sensitive to where in the forcing cycle the run happens to end, which
+otherwise puts a ±ln(oscillation of ‖δ‖)/(t_end - t_tr) ripple on the estimate of a periodic orbit.
 
 - **q = 1** (``"benettin-rk4"``): classical RK4 with Benettin renormalisation of δ to unit norm every
   ``renorm_every_s``; the logarithms of the norms are summed.
@@ -103,17 +108,23 @@ def packed(params: Any) -> FloatArray:
     )
 
 
-def _running(log_norms: FloatArray, dt: float, transient_s: float) -> tuple[FloatArray, FloatArray]:
-    """Running λ(t) from cumulative ln‖δ‖ sampled every ``dt`` (first sample at t = dt)."""
+def _running(
+    log_norms: FloatArray, dt: float, transient_s: float
+) -> tuple[FloatArray, FloatArray, float | None]:
+    """Running λ(t) and the least-squares exponent from cumulative ln‖δ‖ sampled every ``dt`` (s).
+
+    Samples are at t = dt, 2 dt, ...; only those after ``transient_s`` are used.
+    """
     t = dt * np.arange(1, log_norms.size + 1)
     k0 = round(transient_s / dt)
-    if k0 >= log_norms.size:
-        return np.empty(0), np.empty(0)
+    if k0 >= log_norms.size - 1:
+        return np.empty(0), np.empty(0), None
     base = log_norms[k0 - 1] if k0 > 0 else 0.0
+    t_base = t[k0 - 1] if k0 > 0 else 0.0
     tt = t[k0:]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = (log_norms[k0:] - base) / (tt - (t[k0 - 1] if k0 > 0 else 0.0))
-    return tt, lam
+    lam = (log_norms[k0:] - base) / (tt - t_base)
+    slope = float(np.polyfit(tt, log_norms[k0:], 1)[0]) if np.all(np.isfinite(log_norms[k0:])) else None
+    return tt, lam, slope
 
 
 def largest_lyapunov(
@@ -155,10 +166,10 @@ def largest_lyapunov(
         traj = np.empty((n_steps + 1, 2))
         logs = np.zeros(n_steps // every)
         done = benettin_rk4(p, u0, h, n_steps, every, traj, logs)
-        tt, lam = _running(np.cumsum(logs[: done // every]), every * h, transient_s)
+        tt, lam, slope = _running(np.cumsum(logs[: done // every]), every * h, transient_s)
         status = "ok" if done == n_steps else "diverged"
         return LyapunovResult(
-            float(lam[-1]) if status == "ok" and lam.size else None, tt, lam, "benettin-rk4", h, t_end,
+            slope if status == "ok" else None, tt, lam, "benettin-rk4", h, t_end,
             transient_s, status, "" if status == "ok" else f"state non-finite at t={done * h:.3f} s",
             time.perf_counter() - start, traj[: done + 1] if keep_trajectory else None,
         )
@@ -208,9 +219,9 @@ def _soe_rescale(
     else:
         done = (n_steps // every) * every
     k = done // every
-    tt, lam = _running(logs[:k], every * h, transient_s)
+    tt, lam, slope = _running(logs[:k], every * h, transient_s)
     return LyapunovResult(
-        float(lam[-1]) if status == "ok" and lam.size else None, tt, lam, "variational-soe-rescale", h,
+        slope if status == "ok" else None, tt, lam, "variational-soe-rescale", h,
         t_end, transient_s, status, message, time.perf_counter() - start,
         traj[: done + 1] if traj is not None else None,
     )
@@ -231,9 +242,9 @@ def _solve_no_renorm(
         status = "diverged"
     else:
         status = "ok" if k == nrm.size else "overflow"
-    tt, lam = _running(np.log(nrm[:k]), every * h, transient_s)
+    tt, lam, slope = _running(np.log(nrm[:k]), every * h, transient_s)
     return LyapunovResult(
-        float(lam[-1]) if status == "ok" and lam.size else None, tt, lam, f"variational-{method}", h, t_end,
+        slope if status == "ok" else None, tt, lam, f"variational-{method}", h, t_end,
         transient_s, status, str(getattr(sol, "message", "")), time.perf_counter() - start,
         u[:, :2].copy() if keep else None,
     )
