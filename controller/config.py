@@ -46,17 +46,25 @@ class RtOptions:
     cpu_affinity: CPUs to pin the loop's thread to, or None.
     mlockall: lock all current and future pages (``mlockall(MCL_CURRENT | MCL_FUTURE)``).
     gc_freeze: ``gc.freeze()`` then ``gc.disable()`` for the duration of the run (process-wide).
+    switch_interval_s: ``sys.setswitchinterval`` for the run (process-wide), or None. With other
+        busy Python threads in the process (the plant on the virtual bus) the default 5 ms GIL
+        switch interval is what a woken loop may wait; 1e-4 s cuts that wait.
     """
 
     sched_fifo_priority: int | None = None
     cpu_affinity: tuple[int, ...] | None = None
     mlockall: bool = False
     gc_freeze: bool = False
+    switch_interval_s: float | None = None
 
     def __post_init__(self) -> None:
         p = self.sched_fifo_priority
         if p is not None and (not isinstance(p, int) or isinstance(p, bool) or not 1 <= p <= 99):
             raise ConfigError(f"rt.sched_fifo_priority must be an int in 1..99, got {p!r}")
+        si = self.switch_interval_s
+        if si is not None and (isinstance(si, bool) or not isinstance(si, (int, float))
+                               or not 1e-6 <= si <= 1.0):
+            raise ConfigError(f"rt.switch_interval_s must be a number in [1e-6, 1] s, got {si!r}")
         if self.cpu_affinity is not None:
             cpus = tuple(self.cpu_affinity)
             if not cpus or any(not isinstance(c, int) or isinstance(c, bool) or c < 0 for c in cpus):

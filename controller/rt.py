@@ -4,7 +4,8 @@
   *thread*, so calling this from the loop's thread affects only that thread);
 * CPU affinity (``os.sched_setaffinity(0, cpus)``, also per thread on Linux);
 * ``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes (process-wide);
-* ``gc.freeze()`` + ``gc.disable()`` for the run (process-wide), undone by :meth:`RtGuard.restore`.
+* ``gc.freeze()`` + ``gc.disable()`` for the run (process-wide), undone by :meth:`RtGuard.restore`;
+* ``sys.setswitchinterval`` (the GIL hand-off interval, process-wide), restored afterwards.
 
 Where a setting is not permitted (no CAP_SYS_NICE, RLIMIT_MEMLOCK, no such CPU, not Linux) it is
 skipped and a warning string is collected and emitted with ``warnings.warn`` - never raised.
@@ -16,6 +17,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 import warnings
 
 from controller.config import RtOptions
@@ -39,6 +41,7 @@ class RtGuard:
         self._old_policy: tuple[int, int] | None = None
         self._old_affinity: set[int] | None = None
         self._gc_frozen = False
+        self._old_switch: float | None = None
 
     def _warn(self, text: str) -> None:
         self.warnings.append(text)
@@ -79,6 +82,10 @@ class RtGuard:
                     self.applied.append("mlockall")
             except (OSError, AttributeError) as exc:
                 self._warn(f"mlockall unavailable: {exc}")
+        if opt.switch_interval_s is not None:
+            self._old_switch = sys.getswitchinterval()
+            sys.setswitchinterval(opt.switch_interval_s)
+            self.applied.append(f"switchinterval={opt.switch_interval_s:g}s")
         if opt.gc_freeze:
             gc.collect()
             gc.freeze()
@@ -88,6 +95,9 @@ class RtGuard:
         return self
 
     def restore(self) -> None:
+        if self._old_switch is not None:
+            sys.setswitchinterval(self._old_switch)
+            self._old_switch = None
         if self._gc_frozen:
             gc.unfreeze()
             if self._gc_was_enabled:

@@ -79,6 +79,8 @@ def config_from_args(args: argparse.Namespace, base: Any = None) -> tuple[Any, d
         rt["mlockall"] = True
     if getattr(args, "gc_freeze", False):
         rt["gc_freeze"] = True
+    if getattr(args, "switch_interval", None) is not None:
+        rt["switch_interval_s"] = args.switch_interval
     try:
         cfg = base if base is not None else ControllerConfig()
         if getattr(args, "config", None):
@@ -105,6 +107,7 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--cpu", metavar="N[,N...]", help="pin the loop to these CPUs")
     p.add_argument("--mlockall", action="store_true", help="mlockall(MCL_CURRENT|MCL_FUTURE)")
     p.add_argument("--gc-freeze", action="store_true", help="gc.freeze() and disable the GC while running")
+    p.add_argument("--switch-interval", type=float, metavar="S", help="sys.setswitchinterval while running")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run)
 
