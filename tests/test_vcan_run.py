@@ -143,6 +143,25 @@ def test_avx512_state_survives_guest_thread_switches(vcan_path: str, tmp_path: P
     assert proc.stdout.strip() == "zmm mismatches: 0 of 60"
 
 
+def test_numba_cache_written_in_guest_is_reused(vcan_path: str, tmp_path: Path) -> None:
+    # The VM lane's tests use numba cache=True: the guest (root over hostfs) must write the cache
+    # next to the source, and a later run must load it rather than recompile.
+    pytest.importorskip("numba")
+    script = tmp_path / "kernel.py"
+    script.write_text(
+        "import numba\n\n@numba.njit(cache=True)\ndef f(x):\n    return 3 * x + 1\n\nprint('f(4) =', f(4))\n"
+    )
+    first = vcan_run("--", sys.executable, str(script), cwd=tmp_path)
+    assert first.returncode == 0, first.stdout + first.stderr
+    assert "f(4) = 13" in first.stdout
+    cached = sorted(p.suffix for p in (tmp_path / "__pycache__").iterdir())
+    assert ".nbi" in cached and ".nbc" in cached, cached
+    env = dict(os.environ, NUMBA_DEBUG_CACHE="1")
+    second = vcan_run("--", sys.executable, str(script), cwd=tmp_path, env=env)
+    assert second.returncode == 0, second.stdout + second.stderr
+    assert "[cache] data loaded from" in second.stdout, second.stdout
+
+
 def _run_tiny_vcan_suite(tmp_path: Path, require: bool) -> subprocess.CompletedProcess[str]:
     """Run pytest on a one-test vcan-marked suite under the project's real conftest.py."""
     shutil.copy(ROOT / "tests" / "conftest.py", tmp_path / "conftest.py")
