@@ -134,8 +134,12 @@ class Actuator:
             t2 = self._fs2
             self.fail_safe = True
         a = self._alpha
-        self.current1_a += a * (t1 - self.current1_a)
-        self.current2_a += a * (t2 - self.current2_a)
+        if a == 1.0:  # no lag: exactly the target
+            self.current1_a = t1
+            self.current2_a = t2
+        else:
+            self.current1_a += a * (t1 - self.current1_a)
+            self.current2_a += a * (t2 - self.current2_a)
         self.u1 = self._g1 * self.current1_a
         self.u2 = self._g2 * self.current2_a
         return self.u1, self.u2

@@ -1,0 +1,96 @@
+"""Lockstep equivalence: a lockstep HIL run over the virtual bus reproduces the offline reference loop.
+
+The reference (``plant_sim.hil.reference``) runs the same discrete loop with no bus: the same
+Encoder/Decoder bytes, the same one-sample delay, the same ``controller.core.Controller``. The HIL
+run goes through python-can's virtual bus with the plant, the live controller loop and the bus
+monitor on threads. Every SENSOR and DAMPER_CMD payload recorded in the MCAP, and every recorded
+plant state, must equal the reference's bit for bit.
+"""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bridge.contract import load_contract
+from bridge.mcap_log import LogReader
+from controller.config import ControllerConfig
+from plant_sim.hil.reference import run_reference
+from plant_sim.hil.rig import HilConfig, plan_segments, run_hil
+from plant_sim.model import SuspensionParams
+from plant_sim.node import PlantConfig
+
+
+def _recorded(mcap: Path, contract: Any) -> dict[str, Any]:
+    sensor_id = contract.frame_id("SENSOR", corner=0)
+    cmd_id = contract.frame_id("DAMPER_CMD", corner=0)
+    sensors: list[bytes] = []
+    commands: list[bytes] = []
+    states: list[tuple[int, float, float, float, float, float]] = []
+    with LogReader(mcap) as reader:
+        for _direction, msg in reader.frames():
+            if msg.arbitration_id == sensor_id:
+                sensors.append(bytes(msg.data))
+            elif msg.arbitration_id == cmd_id:
+                commands.append(bytes(msg.data))
+        for m in reader.messages(topics=["/plant/state"]):
+            p = m.message
+            states.append((p.step, p.y_m, p.z_mps, p.x_m, p.u1, p.u2))
+    states.sort(key=lambda r: r[0])
+    return {"sensors": sensors, "commands": commands, "states": states}
+
+
+def _config(tmp_path: Path, *, velocity: bool, noise_m: float, K1: float, K2: float) -> HilConfig:
+    params = SuspensionParams().replace(q1=0.98, q2=0.98, omega=7.78)
+    plant = PlantConfig(params=params, h=0.001, sensor_divisor=10, publish_velocity=velocity,
+                        noise_m=noise_m, seed=7)
+    return HilConfig(plant=plant, controller=ControllerConfig(K1=K1, K2=K2),
+                     bus=f"virtual:{uuid.uuid4().hex}",
+                     mode="lockstep", before_s=2.0, duration_s=3.0, transient_s=1.0,
+                     record=str(tmp_path / "lockstep.mcap"), rerun="none")
+
+
+@pytest.mark.parametrize(("velocity", "noise_m", "K1", "K2"),
+                         [(True, 0.0, 0.0, 2.0), (False, 1e-4, 1.0, 1.5)])
+def test_lockstep_run_reproduces_reference_bit_for_bit(tmp_path: Path, velocity: bool, noise_m: float,
+                                                       K1: float, K2: float) -> None:
+    cfg = _config(tmp_path, velocity=velocity, noise_m=noise_m, K1=K1, K2=K2)
+    summary = run_hil(cfg)
+    contract = load_contract()
+    got = _recorded(Path(cfg.record), contract)
+    segs = plan_segments(cfg)
+    ref = run_reference(cfg.plant, [(s.periods, s.controller) for s in segs], contract)
+
+    n = sum(s.periods for s in segs)
+    assert len(ref.sensor_data) == n
+    assert summary["plant"]["deadline_misses"] == 0
+    assert got["sensors"] == ref.sensor_data
+    assert got["commands"] == ref.command_data
+    assert len(got["states"]) == n
+    steps = [s[0] for s in got["states"]]
+    assert steps == ref.steps
+    for col, name in enumerate(("y_m", "z_mps", "x_m", "u1", "u2"), start=1):
+        rec = np.array([s[col] for s in got["states"]])
+        exp = np.asarray(getattr(ref, name))
+        assert np.array_equal(rec, exp), f"{name} differs first at period {int(np.argmax(rec != exp))}"
+    # the feedback acted in the controlled segment (else the equivalence would be vacuous there)
+    u2 = np.asarray(ref.u2)
+    assert np.all(u2[: segs[0].periods] == 0.0)
+    assert np.any(u2[segs[0].periods:] != 0.0)
+
+
+def test_reference_detects_a_changed_gain(tmp_path: Path) -> None:
+    """Negative control: the comparison above can fail - a reference with another gain differs."""
+    cfg = _config(tmp_path, velocity=True, noise_m=0.0, K1=0.0, K2=2.0)
+    contract = load_contract()
+    segs = plan_segments(cfg)
+    ref = run_reference(cfg.plant, [(s.periods, s.controller) for s in segs], contract)
+    other = run_reference(cfg.plant, [(segs[0].periods, segs[0].controller),
+                                      (segs[1].periods, segs[1].controller.replace(K2=2.001))], contract)
+    assert ref.sensor_data[: segs[0].periods] == other.sensor_data[: segs[0].periods]
+    assert ref.command_data != other.command_data
+    assert ref.sensor_data != other.sensor_data
