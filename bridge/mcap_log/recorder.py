@@ -178,6 +178,7 @@ class Recorder(can.Listener):
         self._stopped = False
         self._closed = False
         self.error: BaseException | None = None
+        self.writer_cpu_s = 0.0  # CPU time of the writer thread, set when it ends
         self.first_rejection: str | None = None
         try:
             self._stream = open(self.part_path, "wb")
@@ -407,6 +408,8 @@ class Recorder(can.Listener):
                 time.sleep(0.002)
         except Exception as err:
             self._fail(err)
+        finally:
+            self.writer_cpu_s = time.thread_time()
 
     def _fail(self, err: BaseException) -> None:
         self._stopped = True
@@ -475,6 +478,7 @@ class Recorder(can.Listener):
             "dropped": self._dropped,
             "rejected": self._rejected,
             "queue_high_water": self._max_queue,
+            "writer_cpu_s": self.writer_cpu_s,
             "failed": self.failed,
             "error": None if self.error is None else str(self.error),
         }

@@ -1,0 +1,156 @@
+"""Replay onto a virtual bus reproduces the frames and their order, with reported timing error."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from bridge.bus import open_bus
+from bridge.mcap_log import Recorder
+from bridge.replay import ReplayError, replay_onto_bus
+
+N = 400
+DT_S = 0.0005  # 2,000 frames/s in the log
+GAP_S = 0.05
+T0 = 1_700_000_000.0
+
+
+def _log_frames() -> list[tuple[str, can.Message]]:
+    out = []
+    for i in range(N):
+        msg = can.Message(
+            timestamp=T0 + i * DT_S + (GAP_S if i >= N // 2 else 0.0),  # a gap half-way
+            arbitration_id=0x110 + (i % 4) if i % 5 else 0x100 + (i % 4),
+            is_extended_id=False,
+            data=bytes((i + k) % 256 for k in range(8)),
+        )
+        out.append(("tx" if i % 5 == 0 else "rx", msg))
+    return out
+
+
+@pytest.fixture
+def log_path(tmp_path: Path) -> Path:
+    path = tmp_path / "replay.mcap"
+    with Recorder(path, None) as rec:
+        for direction, msg in _log_frames():
+            rec.frame(msg, direction)
+    return path
+
+
+def _drain(bus: can.BusABC) -> list[can.Message]:
+    got = []
+    while (msg := bus.recv(0.2)) is not None:
+        got.append(msg)
+    return got
+
+
+@pytest.fixture
+def channel(request: pytest.FixtureRequest) -> Iterator[tuple[str, can.BusABC]]:
+    spec = f"virtual:replay_{request.node.name}_{os.getpid()}"
+    bus = open_bus(spec)
+    try:
+        yield spec, bus
+    finally:
+        bus.shutdown()
+
+
+def _key(m: can.Message) -> tuple[int, bytes]:
+    return (m.arbitration_id, bytes(m.data))
+
+
+def test_real_time_replay_reproduces_frames_order_and_timing(log_path: Path, channel: tuple) -> None:
+    spec, rx = channel
+    report = replay_onto_bus(log_path, spec, speed=1.0)
+    got = _drain(rx)
+    expected = [m for _, m in _log_frames()]
+    assert [_key(m) for m in got] == [_key(m) for m in expected]
+    assert report.frames_sent == N and report.frames_failed == 0 and report.in_order and report.log_complete
+    span = expected[-1].timestamp - expected[0].timestamp
+    assert report.log_span_s == pytest.approx(span, abs=1e-6)
+    assert report.wall_s >= 0.95 * span  # it really waited for the recorded timing
+    assert report.timing_error_median_us is not None and report.timing_error_p99_us is not None
+    assert 0 <= report.timing_error_median_us <= report.timing_error_p99_us <= report.timing_error_max_us
+    # the gap half-way is reproduced on the receiving side (less any lag the player had built up)
+    gap = got[N // 2].timestamp - got[N // 2 - 1].timestamp
+    assert 0.6 * GAP_S <= gap <= GAP_S + 0.05
+    assert "median" in report.summary() and "p99" in report.summary()
+
+
+def test_scaled_and_fast_replay(log_path: Path, channel: tuple) -> None:
+    spec, rx = channel
+    span = (N - 1) * DT_S + GAP_S
+    fast = replay_onto_bus(log_path, spec, speed=0)
+    assert fast.frames_sent == N and fast.timing_error_median_us is None
+    assert len(_drain(rx)) == N
+    double = replay_onto_bus(log_path, spec, speed=4.0)
+    assert double.frames_sent == N
+    assert double.wall_s >= 0.95 * span / 4
+    assert len(_drain(rx)) == N
+
+
+def test_remap_filter_window_and_directions(log_path: Path, channel: tuple) -> None:
+    spec, rx = channel
+    expected = [(d, m) for d, m in _log_frames()]
+    rep = replay_onto_bus(log_path, spec, speed=0, id_filter=[0x110, 0x111], id_map={0x110: 0x7F0})
+    got = _drain(rx)
+    want = [m for _, m in expected if m.arbitration_id in (0x110, 0x111)]
+    assert [m.arbitration_id for m in got] == [0x7F0 if m.arbitration_id == 0x110 else 0x111 for m in want]
+    assert rep.frames_filtered == N - len(want) and rep.ids_remapped == sum(
+        m.arbitration_id == 0x110 for m in want
+    )
+
+    rep = replay_onto_bus(log_path, spec, speed=0, start_s=0.05, end_s=0.1)
+    got = _drain(rx)
+    want = [m for _, m in expected if 0.05 <= m.timestamp - T0 < 0.1]
+    assert want
+    assert [_key(m) for m in got] == [_key(m) for m in want] and rep.frames_sent == len(want)
+
+    rep = replay_onto_bus(log_path, spec, speed=0, directions=("tx",))
+    assert [_key(m) for m in _drain(rx)] == [_key(m) for d, m in expected if d == "tx"]
+
+
+def test_channel_map_routes_to_another_bus(tmp_path: Path, channel: tuple) -> None:
+    spec, rx = channel
+    other_spec = spec + "_b"
+    path = tmp_path / "two.mcap"
+    with Recorder(path, None) as rec:
+        for i in range(20):
+            chan = "can0" if i % 2 else "can1"
+            rec.frame(can.Message(timestamp=T0 + i * 1e-3, arbitration_id=0x100 + i, channel=chan), "rx")
+    other = open_bus(other_spec)
+    try:
+        rep = replay_onto_bus(path, spec, speed=0, channel_map={"can1": other_spec})
+        assert [m.arbitration_id for m in _drain(rx)] == [0x100 + i for i in range(1, 20, 2)]
+        assert [m.arbitration_id for m in _drain(other)] == [0x100 + i for i in range(0, 20, 2)]
+        assert rep.frames_by_bus == {spec: 10, other_spec: 10}
+    finally:
+        other.shutdown()
+
+
+def test_damaged_log_replays_what_survived(log_path: Path, tmp_path: Path, channel: tuple) -> None:
+    spec, rx = channel
+    small = tmp_path / "small_chunks.mcap"
+    with Recorder(small, None, chunk_size=2048) as rec:
+        for direction, msg in _log_frames():
+            rec.frame(msg, direction)
+    raw = small.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(raw[: len(raw) // 2])
+    rep = replay_onto_bus(cut, spec, speed=0)
+    got = _drain(rx)
+    assert not rep.log_complete and 0 < rep.frames_sent == len(got) < N
+    assert [_key(m) for m in got] == [_key(m) for _, m in _log_frames()[: len(got)]]
+    assert "no footer" in rep.summary()
+
+
+def test_bad_arguments_are_named(log_path: Path, tmp_path: Path) -> None:
+    with pytest.raises(ReplayError, match="speed"):
+        replay_onto_bus(log_path, "virtual:x", speed=-1)
+    with pytest.raises(ReplayError, match="end_s"):
+        replay_onto_bus(log_path, "virtual:x", start_s=2, end_s=1)
+    with pytest.raises(ReplayError, match=r"missing\.mcap"):
+        replay_onto_bus(tmp_path / "missing.mcap", "virtual:x")

@@ -1,0 +1,56 @@
+"""Replay onto a real SocketCAN vcan0 (VM lane): the same frames in the same order, timing reported."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import pytest
+
+from bridge.mcap_log import Recorder
+
+N = 300
+DT_S = 0.001
+T0 = 1_700_000_000.0
+
+
+@pytest.mark.vcan
+def test_replay_onto_vcan_reproduces_frames_and_order(tmp_path: Path) -> None:
+    from conftest import vcan_channel
+
+    from bridge.bus import open_bus
+    from bridge.replay import replay_onto_bus
+
+    spec = f"socketcan:{vcan_channel()}"
+    frames = [
+        can.Message(
+            timestamp=T0 + i * DT_S,
+            arbitration_id=0x100 + (i % 16),
+            is_extended_id=False,
+            data=bytes((i * 3 + k) % 256 for k in range(i % 9)),
+        )
+        for i in range(N)
+    ]
+    path = tmp_path / "vcan.mcap"
+    with Recorder(path, None) as rec:
+        for msg in frames:
+            rec.frame(msg, "rx")
+
+    rx = open_bus(spec)
+    try:
+        report = replay_onto_bus(path, spec, speed=1.0)
+        got = []
+        while len(got) < N and (msg := rx.recv(1.0)) is not None:
+            got.append(msg)
+    finally:
+        rx.shutdown()
+    assert report.frames_sent == N and report.frames_failed == 0 and report.in_order
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
+        (m.arbitration_id, bytes(m.data)) for m in frames
+    ]
+    assert report.wall_s >= 0.95 * (N - 1) * DT_S
+    assert report.timing_error_median_us is not None and report.timing_error_p99_us is not None
+    # kernel receive timestamps reproduce the recorded spacing on average
+    span = got[-1].timestamp - got[0].timestamp
+    assert span == pytest.approx((N - 1) * DT_S, rel=0.2)
+    print(report.summary())
