@@ -1,0 +1,193 @@
+"""The live loop on python-can's virtual bus: a fake sensor talks to ControlLoop running on a thread."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from bridge.codec import DamperCommandFrame, DamperMode, Decoder, Encoder, StatusFrame
+from bridge.contract import load_contract
+from controller.config import ControllerConfig
+from controller.loop import ControlLoop, LoopMetrics
+from controller.safety import Fault, State
+
+CONTRACT = load_contract()
+G1, G2 = CONTRACT.actuator_gain(1), CONTRACT.actuator_gain(2)
+
+
+class Harness:
+    """ControlLoop on its own thread plus a 'sensor' bus on the same virtual channel."""
+
+    def __init__(self, cfg: ControllerConfig, recorder: Any = None) -> None:
+        from bridge.bus import open_bus
+
+        channel = f"virtual:ctl-{uuid.uuid4().hex[:8]}"
+        self.ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
+        self.sensor_bus = open_bus(channel, contract=CONTRACT)
+        self.loop = ControlLoop(cfg, CONTRACT, self.ctl_bus, recorder=recorder)
+        self.loop.warm_up()
+        self.enc = Encoder(CONTRACT, corner=cfg.corner)
+        self.dec = Decoder(CONTRACT)
+        self.stop = threading.Event()
+        self.metrics: LoopMetrics | None = None
+        self.statuses: list[StatusFrame] = []
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        self.metrics = self.loop.run(stop_event=self.stop)
+
+    def recv_command(self, timeout: float = 2.0, echo: int | None = None) -> DamperCommandFrame | None:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            msg = self.sensor_bus.recv(0.05)
+            if msg is None:
+                continue
+            _, frame = self.dec.decode(msg)
+            if isinstance(frame, StatusFrame):
+                self.statuses.append(frame)
+            elif isinstance(frame, DamperCommandFrame) and (echo is None or frame.counter_echo == echo):
+                return frame
+        return None
+
+    def close(self) -> LoopMetrics:
+        self.stop.set()
+        self.thread.join(timeout=10.0)
+        assert not self.thread.is_alive()
+        self.ctl_bus.shutdown()
+        self.sensor_bus.shutdown()
+        assert self.metrics is not None
+        return self.metrics
+
+
+@pytest.fixture
+def harness() -> Iterator[Any]:
+    made: list[Harness] = []
+
+    def make(cfg: ControllerConfig, recorder: Any = None) -> Harness:
+        h = Harness(cfg, recorder)
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        if h.thread.is_alive():
+            h.close()
+
+
+CFG = ControllerConfig(K1=1.0, K2=2.0, sensor_rate_hz=100.0, timeout_periods=30.0, status_period_s=0.05,
+                       degrade_after=1, fail_safe_after=3, recover_after=3, fail_safe_current1_a=0.05)
+
+
+def test_echoes_every_counter_with_the_law(harness: Any) -> None:
+    h = harness(CFG)
+    n = 60
+    for k in range(n):
+        y, z = 0.001 * k, 0.01 * (k % 7)
+        h.sensor_bus.send(h.enc.sensor(k, y, z))
+        cmd = h.recv_command(echo=k)
+        assert cmd is not None, f"no command echoing counter {k}"
+        assert cmd.mode is DamperMode.ACTIVE
+        assert cmd.current1_a == pytest.approx(1.0 * y / G1, abs=3e-4)
+        assert cmd.current2_a == pytest.approx(2.0 * z / G2, abs=3e-4)
+    m = h.close()
+    assert m.sensor_frames == n and m.commands_sent >= n and m.tx_failures == 0
+    assert m.latency_samples == n and 0 < m.latency_p50_us <= m.latency_p99_us <= m.latency_max_us
+    assert m.final_state == "ACTIVE" and m.faults == 0
+    assert m.time_in_state_s["ACTIVE"] > 0
+
+
+def test_killing_the_sensor_ends_in_fail_safe(harness: Any) -> None:
+    cfg = CFG.replace(timeout_periods=3.0)
+    h = harness(cfg)
+    for k in range(5):
+        h.sensor_bus.send(h.enc.sensor(k, 0.01, 0.1))
+        assert h.recv_command(echo=k) is not None
+    # the sensor stops: timeouts every period after 3 periods -> FAIL_SAFE after 3 of them
+    t_end = time.monotonic() + 2.0
+    cmd = None
+    while time.monotonic() < t_end:
+        cmd = h.recv_command(timeout=0.5)
+        if cmd is not None and cmd.mode is DamperMode.PASSIVE:
+            break
+    assert cmd is not None and cmd.mode is DamperMode.PASSIVE
+    assert cmd.current1_a == pytest.approx(0.05, abs=3e-4) and cmd.counter_echo == 4
+    time.sleep(0.15)
+    h.recv_command(timeout=0.2)  # collect heartbeats
+    last = h.statuses[-1]
+    assert last.state == int(State.FAIL_SAFE) and last.faults & int(Fault.SENSOR_TIMEOUT)
+    m = h.close()
+    assert m.final_state == "FAIL_SAFE" and m.timeouts >= 3 and m.bad_events["TIMEOUT"] >= 3
+
+
+def test_bad_crc_frames_then_recovery(harness: Any) -> None:
+    h = harness(CFG)
+    h.sensor_bus.send(h.enc.sensor(0, 0.0, 0.0))
+    assert h.recv_command(echo=0) is not None
+    for k in range(1, 4):
+        msg = h.enc.sensor(k, 0.0, 0.0)
+        msg.data[0] ^= 0x5A
+        h.sensor_bus.send(msg)
+        h.recv_command()
+    cmd = h.recv_command(timeout=0.2) or h.loop.controller.out
+    assert h.loop.controller.state is State.FAIL_SAFE
+    assert h.loop.controller.faults & int(Fault.E2E_ERROR)
+    for k in range(4, 9):  # 4 is an alive-counter skip, then 3 good frames recover
+        h.sensor_bus.send(h.enc.sensor(k, 0.0, 0.0))
+        cmd = h.recv_command(echo=k)
+    assert cmd is not None and cmd.mode is DamperMode.ACTIVE
+    m = h.close()
+    assert m.rejected.get("BAD_CRC") == 3 and m.final_state == "ACTIVE"
+
+
+def test_full_tx_queue_is_counted_not_raised(harness: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    import types
+
+    import bridge.bus
+
+    real_send = bridge.bus.send
+    calls = {"n": 0}
+    full = types.SimpleNamespace(kind=types.SimpleNamespace(name="TX_QUEUE_FULL"))
+
+    def flaky_send(bus: Any, msg: Any) -> Any:
+        calls["n"] += 1
+        return full if calls["n"] % 2 == 0 else real_send(bus, msg)
+
+    monkeypatch.setattr(bridge.bus, "send", flaky_send)
+    h = harness(CFG)
+    for k in range(6):
+        h.sensor_bus.send(h.enc.sensor(k, 0.0, 0.0))
+        time.sleep(0.02)
+    time.sleep(0.1)
+    m = h.close()
+    assert m.tx_failures >= 2 and m.bus_events.get("TX_QUEUE_FULL", 0) >= 2
+    assert m.sensor_frames == 6
+
+
+def test_listen_only_transmits_nothing_and_duration_returns(harness: Any) -> None:
+    from bridge.bus import open_bus
+
+    channel = f"virtual:lo-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
+    sensor_bus = open_bus(channel, contract=CONTRACT)
+    loop = ControlLoop(CFG.replace(listen_only=True), CONTRACT, ctl_bus)
+    result: dict[str, LoopMetrics] = {}
+    th = threading.Thread(target=lambda: result.setdefault("m", loop.run(duration_s=0.6)), daemon=True)
+    th.start()
+    time.sleep(0.2)
+    enc = Encoder(CONTRACT, corner=0)
+    for k in range(3):
+        sensor_bus.send(enc.sensor(k, 0.0, 0.0))
+    heard = [sensor_bus.recv(0.1) for _ in range(3)]
+    th.join(timeout=5.0)
+    ctl_bus.shutdown()
+    sensor_bus.shutdown()
+    m = result["m"]
+    assert all(msg is None for msg in heard)
+    assert m.sensor_frames == 3 and m.commands >= 3 and m.commands_sent == 0 and m.status_sent == 0
+    assert m.final_state == "LISTEN_ONLY" and 0.5 < m.wall_s < 3.0
