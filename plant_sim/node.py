@@ -193,6 +193,8 @@ class PlantCore:
         self.config = config
         self.contract = contract
         params = config.params if config.params is not None else SuspensionParams()
+        if params.K1 != 0.0 or params.K2 != 0.0:  # the feedback comes over the bus, never built in
+            params = params.replace(K1=0.0, K2=0.0)
         self.params = params
         self.plant = SuspensionPlant(params, road=config.road, h=config.h, y0=config.y0, z0=config.z0,
                                      tol=config.tol)
@@ -266,12 +268,18 @@ class PlantCore:
 
     def advance(self) -> None:
         """Step ``divisor`` internal steps with the actuator's feedback terms held over each step."""
+        from plant_sim.model import ModelError
+
         plant = self.plant
         act = self.actuator
         h = self.config.h
-        for _ in range(self.config.sensor_divisor):
-            u1, u2 = act.advance(plant.n * h)
-            y, z = plant.step(u1, u2)
+        try:
+            for _ in range(self.config.sensor_divisor):
+                u1, u2 = act.advance(plant.n * h)
+                y, z = plant.step(u1, u2)
+        except ModelError as err:
+            self.diverged = True
+            raise PlantNodeOperationError(f"plant: {err}") from err
         self.y, self.z = float(y), float(z)
         if not (math.isfinite(self.y) and math.isfinite(self.z)):
             self.diverged = True
@@ -435,7 +443,12 @@ class PlantNode:
                         m.overruns += 1
                         self._status_overruns += 1
                         next_deadline = time.perf_counter() + period
-                core.advance()
+                try:
+                    core.advance()
+                except PlantNodeOperationError:
+                    m.diverged = True
+                    self._status()
+                    raise
                 m.periods += 1
                 if core.actuator.fail_safe:
                     m.fail_safe_periods += 1
