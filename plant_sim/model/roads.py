@@ -443,8 +443,8 @@ def _read_csv(path: Path) -> tuple[FloatArray, FloatArray]:
         if k > 0:
             _require(
                 x[k] > x[k - 1],
-                f"road CSV {str(path)!r} row {line}: time {x[k]!r} is not greater than "
-                f"the previous {x[k - 1]!r}",
+                f"road CSV {str(path)!r} row {line}: time {float(x[k])!r} is not greater than "
+                f"the previous {float(x[k - 1])!r}",
             )
     _require(x.size >= 2, f"road CSV {str(path)!r} needs at least 2 data rows, got {x.size}")
     return x, y
