@@ -147,3 +147,17 @@ def test_live_view_batches_and_sends_everything(tmp_path: Path) -> None:
 def test_open_recording_rejects_unknown_target() -> None:
     with pytest.raises(ValueError, match="nonsense"):
         open_recording("nonsense")
+
+
+def test_mrhil_view_cli_writes_rrd(tmp_path: Path) -> None:
+    from bridge.cli import main
+
+    log = tmp_path / "cli.mcap"
+    _write_log(log)
+    assert main(["view", str(log), "--out", str(tmp_path / "cli.rrd")]) == 0
+    _rerun("rrd", "verify", str(tmp_path / "cli.rrd"))
+    (tmp_path / "cli.rrd").unlink()
+    assert main(["view", str(log)]) == 0  # default: next to the log
+    assert (tmp_path / "cli.rrd").exists()
+    assert main(["view", str(tmp_path / "absent.mcap")]) == 2
+    assert main(["view", str(log), "--out", str(tmp_path / "x.txt")]) == 2

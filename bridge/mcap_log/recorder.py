@@ -224,13 +224,17 @@ class Recorder(can.Listener):
         q.append(item)
 
     def frame(self, msg: can.Message, direction: str = "rx") -> None:
-        """Queue a raw CAN frame; ``msg.timestamp`` (seconds) is the kernel timestamp recorded."""
+        """Queue a raw CAN frame; ``msg.timestamp`` (seconds) is the kernel timestamp recorded.
+
+        A frame never stamped (``timestamp == 0``, python-can's default for a frame built to send)
+        is stamped with ``time.time()`` now.
+        """
         try:
             self._put(
                 (
                     _RAW,
                     direction,
-                    msg.timestamp,
+                    msg.timestamp or time.time(),
                     msg.arbitration_id,
                     msg.is_extended_id,
                     msg.dlc,
