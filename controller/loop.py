@@ -75,12 +75,20 @@ class LoopMetrics:
         return asdict(self)
 
 
+_RECOVERED = ("RESTARTED", "ERROR_ACTIVE")
+_FAILED_RECV = ("RECEIVE_FAILED", "INTERFACE_DOWN")
+
+
 def _event_bits(event: Any) -> tuple[int, str]:
-    """Fault bits and a name for a ``bridge.bus`` event (BUS_OFF -> BUS_OFF, anything else -> BUS_ERROR)."""
+    """Fault bits and a name for a ``bridge.bus.BusEvent``: BUS_OFF -> BUS_OFF; RESTARTED and
+    ERROR_ACTIVE (the controller recovered) -> 0; anything else (queue full, error frames) -> BUS_ERROR."""
     kind = getattr(event, "kind", event)
     name = getattr(kind, "name", None) or str(kind)
-    if "BUS_OFF" in name.upper():
+    upper = name.upper()
+    if "BUS_OFF" in upper:
         return int(Fault.BUS_OFF), name
+    if upper in _RECOVERED:
+        return 0, name
     return int(Fault.BUS_ERROR), name
 
 
@@ -133,6 +141,7 @@ class ControlLoop:
 
         Returns the LoopMetrics. Bus errors and full TX queues are counted, never raised.
         """
+        from bridge.bus import recv as bus_recv
         from bridge.bus import send
 
         self.warm_up()
@@ -141,7 +150,6 @@ class ControlLoop:
         stop = stop_event if stop_event is not None else self._stop
         own_stop = self._stop
         bus = self.bus
-        recv = bus.recv
         decode = self.decoder.decode
         encode_cmd = self.encoder.damper_command
         rec = self.recorder
@@ -189,16 +197,26 @@ class ControlLoop:
                     wait = t_end - now
                 if wait < 0.0:
                     wait = 0.0
-                msg = recv(wait)
+                msg, bus_event = bus_recv(bus, wait)
                 out: ControlOutput | None = None
                 t_rx_ns = 0
-                if msg is None:
+                if bus_event is not None:
+                    # an error frame or a failed receive: flag it, never raise; do not spin on a dead bus
+                    bits, name = _event_bits(bus_event)
+                    bus_events[name] = bus_events.get(name, 0) + 1
+                    if bits:
+                        ctl.on_bus_event(bits, int(clock() * 1e9))
+                    else:
+                        ctl.on_tx_ok()
+                    if name in _FAILED_RECV:
+                        time.sleep(min(max(wait, 0.0), 0.01))
+                elif msg is None:
                     now = clock()
                     if now >= deadline:
                         timeouts += 1
                         deadline += period_s
                         out = ctl.on_timeout(int(now * 1e9))
-                elif msg.arbitration_id == sensor_id and not msg.is_error_frame:
+                elif msg.arbitration_id == sensor_id:
                     frames += 1
                     ts = msg.timestamp
                     if ts <= 0.0:
@@ -211,10 +229,6 @@ class ControlLoop:
                         deadline = ts + timeout_s
                 else:
                     frames += 1
-                    if msg.is_error_frame:
-                        bits, name = _event_bits("ERROR_FRAME")
-                        ctl.on_bus_event(bits, int(clock() * 1e9))
-                        bus_events[name] = bus_events.get(name, 0) + 1
                 cmd = None
                 event = None
                 latency_ns = -1

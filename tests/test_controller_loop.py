@@ -191,3 +191,34 @@ def test_listen_only_transmits_nothing_and_duration_returns(harness: Any) -> Non
     assert all(msg is None for msg in heard)
     assert m.sensor_frames == 3 and m.commands >= 3 and m.commands_sent == 0 and m.status_sent == 0
     assert m.final_state == "LISTEN_ONLY" and 0.5 < m.wall_s < 3.0
+
+
+def test_bus_off_is_flagged_and_cleared_not_raised(harness: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    import bridge.bus
+    from bridge.bus import BusEvent, BusEventKind
+
+    real_recv = bridge.bus.recv
+    injected = {"n": 0}
+
+    def recv_with_bus_off(bus: Any, timeout: float | None = 0.0) -> Any:
+        if injected["n"] == 0:
+            injected["n"] = 1
+            return None, BusEvent(BusEventKind.BUS_OFF, time.time_ns(), "injected")
+        if injected["n"] == 1:
+            injected["n"] = 2
+            raise_event = BusEvent(BusEventKind.RECEIVE_FAILED, time.time_ns(), "injected")
+            return None, raise_event
+        return real_recv(bus, timeout)
+
+    monkeypatch.setattr(bridge.bus, "recv", recv_with_bus_off)
+    h = harness(CFG)
+    t_end = time.monotonic() + 2.0
+    while injected["n"] < 2 and time.monotonic() < t_end:
+        time.sleep(0.01)
+    assert h.loop.controller.faults & int(Fault.BUS_OFF)
+    h.sensor_bus.send(h.enc.sensor(0, 0.0, 0.0))
+    assert h.recv_command(echo=0) is not None  # still running; the send succeeded ...
+    time.sleep(0.05)
+    assert not h.loop.controller.faults & int(Fault.BUS_OFF)  # ... and cleared the bus-off bit
+    m = h.close()
+    assert m.bus_events == {"BUS_OFF": 1, "RECEIVE_FAILED": 1}
