@@ -82,9 +82,11 @@ def _wait_until(t_due: float) -> None:
 
 def _send(bus: Any, msg: Any, send: Any) -> Any:
     """Send with retries while the transmit queue is full; returns None or the last BusEvent."""
+    from bridge.bus import BusEventKind
+
     event = send(bus, msg)
     tries = 0
-    while event is not None and "QUEUE" in str(getattr(event, "kind", event)).upper() and tries < _TX_RETRIES:
+    while event is not None and event.kind is BusEventKind.TX_QUEUE_FULL and tries < _TX_RETRIES:
         time.sleep(_TX_RETRY_SLEEP_S)
         event = send(bus, msg)
         tries += 1
@@ -234,7 +236,7 @@ def _play(
             by_bus[spec] += 1
         else:
             failed += 1
-            events[str(getattr(event, "kind", event))] += 1
+            events[event.kind.value] += 1
         t_last_sent_log = t_log
     wall = time.perf_counter() - wall_start
     err_us = np.abs(np.asarray(errors)) * 1e6

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import signal
+import threading
 import time
 from typing import Any
 
@@ -122,7 +123,9 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from bridge.bus import open_bus
+    import can
+
+    from bridge.bus import classify_error_frame, open_bus
     from bridge.codec import Decoder
     from bridge.errors import BridgeInitializationError
     from bridge.mcap_log import LogInitializationError, Recorder
@@ -132,7 +135,10 @@ def _record(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0, got {args.duration!r}")
     contract = _contract(args)
     try:
-        bus = open_bus(args.bus, contract=contract, kinds=None if args.all_ids else contract.kinds)
+        if args.all_ids:
+            bus = open_bus(args.bus, contract=contract, can_filters=None)
+        else:
+            bus = open_bus(args.bus, contract=contract)  # kernel filters: every kind of the contract
     except BridgeInitializationError as err:
         raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
     decoder = None if args.no_decode else Decoder(contract)
@@ -143,7 +149,12 @@ def _record(args: argparse.Namespace) -> int:
         nonlocal stop
         stop = True
 
-    old = signal.signal(signal.SIGTERM, _on_term)
+    old = (
+        signal.signal(signal.SIGTERM, _on_term)
+        if threading.current_thread() is threading.main_thread()
+        else None
+    )
+    failure = None
     frames = 0
     t_start = time.monotonic()
     try:
@@ -156,8 +167,21 @@ def _record(args: argparse.Namespace) -> int:
         try:
             while not stop and not rec.failed:
                 timeout = 0.1 if deadline is None else min(0.1, max(0.0, deadline - time.monotonic()))
-                msg = bus.recv(timeout)
-                if msg is not None:
+                try:
+                    msg = bus.recv(timeout)
+                except (OSError, can.CanError) as err:
+                    failure = f"receiving from {args.bus!r} failed: {type(err).__name__}: {err}"
+                    rec.event(time.time_ns(), "error", "mrhil record", failure)
+                    break
+                if msg is None:
+                    pass
+                elif msg.is_error_frame:
+                    rec.frame(msg, args.direction)
+                    event = classify_error_frame(msg)
+                    if event is not None:
+                        text = f"{event.kind.value}: {event.detail}"
+                        rec.event(event.timestamp_ns, "warning", "bus", text)
+                else:
                     rec.frame(msg, args.direction)
                     frames += 1
                     if decoder is not None:
@@ -169,7 +193,8 @@ def _record(args: argparse.Namespace) -> int:
         finally:
             rec.close()
     finally:
-        signal.signal(signal.SIGTERM, old)
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
         bus.shutdown()
     wall = time.monotonic() - t_start
     print(
@@ -182,5 +207,7 @@ def _record(args: argparse.Namespace) -> int:
         print(f"decoded {ok} frames; rejected: {rejects or 'none'}")
     if rec.error is not None:
         raise CommandError(str(rec.error))
+    if failure is not None:
+        raise CommandError(f"{failure}; what was received is in {args.out}")
     print(f"wrote {args.out}")
     return 0
