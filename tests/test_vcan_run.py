@@ -83,6 +83,38 @@ def test_timeout_kills_the_command_and_exits_124(vcan_path: str) -> None:
     assert took < limit_s + 30
 
 
+def _processes_with(text: str) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if text.encode() in (entry / "cmdline").read_bytes():
+                    found.append(int(entry.name))
+            except OSError:
+                continue
+    return found
+
+
+def test_killing_mrhil_leaves_no_vm_behind(vcan_path: str) -> None:
+    if vcan_path != "uml":
+        pytest.skip(f"vcan0 is provided natively here ({vcan_path}): no VM to leak")
+    code = "import time; print('started', flush=True); time.sleep(600)"
+    proc = subprocess.Popen([sys.executable, "-m", "bridge", "vcan", "run", "--", sys.executable, "-c", code],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    assert proc.stdout is not None
+    try:
+        assert proc.stdout.readline().strip() == "started"
+        umid = f"umid=mrhil-{proc.pid}-"
+        assert _processes_with(umid), "the VM should be running now"
+    finally:
+        proc.kill()  # SIGKILL: no cleanup code of ours runs
+        proc.wait()
+    deadline = time.monotonic() + 20
+    while _processes_with(umid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _processes_with(umid) == [], "UML processes outlived the killed mrhil"
+
+
 def test_missing_command_in_guest_is_127(vcan_path: str) -> None:
     proc = vcan_run("--", "/nonexistent/mrhil-no-such-program")
     assert proc.returncode == 127, proc.stdout + proc.stderr

@@ -250,6 +250,50 @@ def run(
     return _run_uml(argv, env, cwd, config, chosen, out, log)
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: have the kernel SIGKILL it if we die (even by SIGKILL)."""
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux/glibc: the timeout/finally paths still kill it
+        pass
+
+
+# Watchdog: blocks on stdin; when it closes (we finished, or died even by SIGKILL) it kills the
+# VM's process group (UML's helper processes survive their parent otherwise) and removes the run dir.
+_WATCHDOG = """
+import os, shutil, signal, sys
+sys.stdin.buffer.read()
+try:
+    os.killpg(int(sys.argv[1]), signal.SIGKILL)
+except OSError:
+    pass
+shutil.rmtree(sys.argv[2], ignore_errors=True)
+"""
+
+
+def _start_watchdog(pgid: int, run_dir: str) -> subprocess.Popen[bytes] | None:
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-I", "-S", "-c", _WATCHDOG, str(pgid), run_dir],
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    except OSError:
+        return None
+
+
+def _stop_watchdog(watchdog: subprocess.Popen[bytes] | None) -> None:
+    if watchdog is not None and watchdog.stdin is not None:
+        watchdog.stdin.close()
+        try:
+            watchdog.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            watchdog.kill()
+
+
 def _kill_group(proc: subprocess.Popen[bytes]) -> None:
     try:
         os.killpg(proc.pid, signal.SIGKILL)
@@ -389,10 +433,12 @@ def _run_uml(
             env=uml_env,
             cwd=run_dir,
             start_new_session=True,
+            preexec_fn=_die_with_parent,  # no VM outlives us, even if we are SIGKILLed
         )
     except OSError as err:
         shutil.rmtree(run_dir, ignore_errors=True)
         raise VcanInitializationError(f"cannot start {chosen.uml_binary}: {err}") from err
+    watchdog = _start_watchdog(proc.pid, run_dir)
     console = _Console(out, log, config.verbose, t_launch)
     assert proc.stdout is not None
     reader = threading.Thread(target=console.pump, args=(proc.stdout,), daemon=True)
@@ -415,6 +461,7 @@ def _run_uml(
         return _read_rc(run_dir, status, console)
     finally:
         shutil.rmtree(run_dir, ignore_errors=True)
+        _stop_watchdog(watchdog)
 
 
 def _read_rc(run_dir: str, status: int, console: _Console) -> int:
