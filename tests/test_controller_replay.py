@@ -1,0 +1,108 @@
+"""Replay mode 2: a recorded virtual-bus controller run replays bit for bit; a changed gain diverges."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from bridge.codec import DamperCommandFrame, Decoder, Encoder
+from bridge.contract import load_contract
+from bridge.mcap_log import Recorder
+from controller.config import ControllerConfig
+from controller.loop import ControlLoop
+from controller.replay import config_metadata, replay_through_controller
+
+CONTRACT = load_contract()
+# 20 Hz nominal: 50 ms periods give the reconstructed timeouts a wide margin against scheduling jitter
+CFG = ControllerConfig(K1=0.8, K2=1.5, sensor_rate_hz=20.0, timeout_periods=4.0, velocity_source="frame",
+                       q=0.98, rate_limit_a_per_s=40.0, degrade_after=2, fail_safe_after=4, recover_after=3)
+
+
+def record_run(path: Path, cfg: ControllerConfig) -> int:
+    """Run the loop with a recorder; a fake sensor sends 40 frames, pauses (timeouts), sends 20 more."""
+    from bridge.bus import open_bus
+
+    channel = f"virtual:rp-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
+    sensor_bus = open_bus(channel, contract=CONTRACT)
+    rec = Recorder(str(path), CONTRACT, metadata=config_metadata(cfg))
+    loop = ControlLoop(cfg, CONTRACT, ctl_bus, recorder=rec)
+    loop.warm_up()
+    stop = threading.Event()
+    th = threading.Thread(target=loop.run, kwargs={"stop_event": stop}, daemon=True)
+    th.start()
+    enc, dec = Encoder(CONTRACT, corner=0), Decoder(CONTRACT)
+    echoes = 0
+
+    def send(k: int) -> None:
+        nonlocal echoes
+        y = 0.05 * math.sin(0.3 * k)
+        z = None if k % 3 == 0 else 0.015 * math.cos(0.3 * k)  # some frames without velocity
+        sensor_bus.send(enc.sensor(k, y, z))
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:
+            msg = sensor_bus.recv(0.05)
+            if msg is None:
+                continue
+            _, frame = dec.decode(msg)
+            if isinstance(frame, DamperCommandFrame) and frame.counter_echo == k:
+                echoes += 1
+                return
+
+    try:
+        for k in range(40):
+            send(k)
+            time.sleep(0.01)
+        time.sleep(0.425)  # deadlines at +0.20, 0.25, ... 0.40 s: 5 timeouts, 25 ms from the next
+        for k in range(40, 60):
+            send(k)
+            time.sleep(0.01)
+        time.sleep(0.05)
+    finally:
+        stop.set()
+        th.join(timeout=10.0)
+        rec.close()
+        ctl_bus.shutdown()
+        sensor_bus.shutdown()
+    assert echoes == 60
+    return loop.metrics.timeouts
+
+
+def test_replay_is_bit_identical_and_what_if_diverges(tmp_path: Path) -> None:
+    log = tmp_path / "run.mcap"
+    live_timeouts = record_run(log, CFG)
+    assert live_timeouts >= 4
+
+    report = replay_through_controller(log)
+    assert report.config_source == "log metadata" and report.config == CFG
+    assert report.sensor_frames == 60
+    assert report.timeouts == live_timeouts
+    assert report.recorded_commands == report.replayed_commands >= 60 + 4
+    assert report.identical, report.summary()
+    assert report.matched == report.recorded_commands
+
+    what_if = replay_through_controller(log, changes={"K2": 3.0})
+    assert not what_if.identical
+    div = what_if.first_divergence
+    assert div is not None and div.expected != div.got
+    assert div.index < 5 and div.cause == "sensor"
+    assert div.expected_fields["counter_echo"] == div.got_fields["counter_echo"]
+    assert div.expected_fields["current2_a"] != pytest.approx(div.got_fields["current2_a"])
+    assert "first divergence at command #" in what_if.summary()
+
+
+def test_replay_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from bridge.cli import main
+
+    log = tmp_path / "cli.mcap"
+    record_run(log, CFG.replace(K1=0.0))
+    assert main(["replay", str(log), "--controller"]) == 0
+    assert "bit-identical" in capsys.readouterr().out
+    assert main(["replay", str(log), "--controller", "--K1", "2.0"]) == 0  # what-if: divergence expected
+    assert "first divergence" in capsys.readouterr().out
+    assert main(["replay", str(tmp_path / "nope.mcap"), "--controller"]) == 2
