@@ -8,7 +8,8 @@ Spec strings (:func:`parse_bus_spec`)::
 
 Option values are parsed to ``bool`` (true/false/yes/no/on/off), ``int`` (decimal or 0x/0o/0b),
 ``float``, else kept as ``str``. :func:`open_bus` sets the receive filters to the contract's ids for
-the given kinds (in the kernel for SocketCAN; python-can filters in software for ``virtual``).
+the given kinds (in the kernel for SocketCAN; python-can filters in software for ``virtual``, and
+error frames pass those software filters just as they pass SocketCAN's kernel id filters).
 
 Bus errors come back as :class:`BusEvent` values, not tracebacks: :func:`send` turns a full transmit
 queue (``ENOBUFS``), a timeout or a driver failure into an event, :func:`recv` returns error frames
@@ -234,6 +235,8 @@ def send(bus: can.BusABC, msg: can.Message, timeout: float | None = 0.0) -> BusE
         return _send_failure(bus, err, getattr(err, "error_code", None))
     except OSError as err:
         return _send_failure(bus, err, err.errno)
+    except ValueError as err:  # SocketCAN on a closed bus: select() on fd -1
+        return _send_failure(bus, err, None)
     return None
 
 
@@ -242,8 +245,8 @@ def recv(bus: can.BusABC, timeout: float | None = 0.0) -> tuple[can.Message | No
     or ``(None, None)`` on timeout. Never raises a bus error."""
     try:
         msg = bus.recv(timeout=timeout)
-    except (can.CanError, OSError) as err:
-        code = getattr(err, "error_code", None) if isinstance(err, can.CanError) else err.errno
+    except (can.CanError, OSError, ValueError) as err:  # ValueError: SocketCAN closed (select on fd -1)
+        code = err.errno if isinstance(err, OSError) else getattr(err, "error_code", None)
         event = BusEvent(
             BusEventKind.RECEIVE_FAILED, _now_ns(), f"{type(err).__name__}: {err}", _channel(bus), errno=code
         )
@@ -349,9 +352,23 @@ def open_bus(
     if parsed.interface == "virtual":
         options.setdefault("receive_own_messages", False)
     try:
-        return can.Bus(channel=parsed.channel, interface=parsed.interface, **options)
+        bus = can.Bus(channel=parsed.channel, interface=parsed.interface, **options)
     except Exception as err:  # python-can raises CanError, OSError, ValueError, TypeError, ImportError
         raise BusInitializationError(
             f"cannot open bus {spec!r} (interface {parsed.interface!r}, channel {parsed.channel!r}): "
             f"{type(err).__name__}: {err}"
         ) from err
+    _pass_error_frames(bus)
+    return bus
+
+
+def _pass_error_frames(bus: can.BusABC) -> None:
+    """Let error frames through python-can's *software* id filters, as the SocketCAN kernel does
+    (there, error frames are governed by CAN_RAW_ERR_FILTER, not by the id filters). Buses that
+    filter in the kernel never call ``_matches_filters``, so this changes nothing for them."""
+    id_match = bus._matches_filters
+
+    def matches(msg: can.Message) -> bool:
+        return bool(msg.is_error_frame) or id_match(msg)
+
+    bus._matches_filters = matches  # type: ignore[method-assign]
