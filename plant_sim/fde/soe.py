@@ -165,9 +165,7 @@ class SoeStepper:
                       self._ring_m, self._work, self._ymem, self._coef, self._lw, self._nmodes)
         self._run = _entry_point(soe_run)
         self._step_args: tuple[Any, ...] = (rhs, *self._args[1:])
-        self._advance = _specialised_entry_point(self._step_args)
-        if self._advance is None:  # pragma: no cover - numba internals changed: slower, same numbers
-            self._advance, self._step_args = soe_advance, self._args
+        self._advance: Callable[..., int] | None = None  # compiled on the first step() (prepare_step)
 
     # -- state ---------------------------------------------------------------------------------------
     @property
@@ -192,6 +190,18 @@ class SoeStepper:
         return int(sum(a.nbytes for a in arrays))
 
     # -- stepping ------------------------------------------------------------------------------------
+    def prepare_step(self) -> Callable[..., int]:
+        """Compile (once per rhs and process, ~1 s) the kernel behind ``step``; returns its entry point.
+
+        ``step`` calls it itself; call it up front to keep the JIT out of a real-time loop.
+        """
+        if self._advance is None:
+            ep = _specialised_entry_point(self._step_args)
+            if ep is None:  # pragma: no cover - numba internals changed: slower, same numbers
+                ep, self._step_args = soe_advance, self._args
+            self._advance = ep
+        return self._advance
+
     def step(self) -> FloatArray:
         """Advance one step with the current ``params`` held over it; return the read-only state view.
 
@@ -199,7 +209,8 @@ class SoeStepper:
             FdeOperationError: the new state is not finite or beyond ``divergence_bound`` (the state
                 is left at step ``n``). ``solve_soe`` reports divergence as a status instead.
         """
-        if self._advance(*self._step_args) != STATUS_OK:
+        advance = self._advance if self._advance is not None else self.prepare_step()
+        if advance(*self._step_args) != STATUS_OK:
             raise FdeOperationError(f"solution not finite at t = {self.t0 + (self.n + 1) * self.h:.6g} s "
                                     f"(step {self.n + 1})")
         return self._view

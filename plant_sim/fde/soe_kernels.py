@@ -33,6 +33,7 @@ equations and the ZOH convention). Kernels are pure functions over arrays and al
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -114,12 +115,21 @@ def soe_relative_error(q: float, s: FloatArray, w: FloatArray, tau_lo: float, ta
 def soe_quadrature(q: float, window: int, horizon: float, tol: float) -> tuple[FloatArray, FloatArray]:
     """Exponents ``s``, weights ``w``: ``tau**(q-1) ~ sum_l w_l exp(-s_l tau)`` on ``[window, horizon]``.
 
-    The maximum relative error on that interval is verified to be below ``tol / 2``.
+    The maximum relative error on that interval is verified to be below ``tol / 2``. Results are
+    memoised per argument tuple (fresh copies are returned).
 
     Raises:
         ValueError: for ``q`` outside ``(0, 1]``, ``window < 1``, ``horizon <= window`` or ``tol``
             outside ``[1e-15, 1e-2]``, or if no candidate reaches ``tol`` (not expected in that range).
     """
+    s, w = _soe_quadrature_cached(float(q), int(window), float(horizon), float(tol))
+    return s.copy(), w.copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _soe_quadrature_cached(q: float, window: int, horizon: float, tol: float
+                           ) -> tuple[FloatArray, FloatArray]:
+    """Uncached body of :func:`soe_quadrature`."""
     if not 0.0 < q <= 1.0:
         raise ValueError(f"q must be in (0, 1], got {q}")
     if window < 1:
@@ -132,7 +142,9 @@ def soe_quadrature(q: float, window: int, horizon: float, tol: float) -> tuple[F
         return np.zeros(1), np.ones(1)
     beta = 1.0 - q
     err = math.inf
-    for per_panel in range(4, 64):
+    # Nodes per panel needed grow like 1.5 log10(1/tol) (measured); start a little below that.
+    first = max(4, int(1.5 * math.log10(1.0 / tol)) - 2)
+    for per_panel in range(first, 64):
         s, w = _soe_candidate(beta, float(window), float(horizon), tol, per_panel)
         err = soe_relative_error(q, s, w, float(window), float(horizon))
         if err < 0.5 * tol:

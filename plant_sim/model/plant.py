@@ -76,7 +76,7 @@ class SuspensionPlant:
             raise ModelInitializationError(str(err)) from err
         self.packed = self._stepper.params
         self._state = self._stepper._u
-        self._advance = self._stepper._advance
+        self._advance = self._stepper.prepare_step()  # JIT now, not in the first step
         self._args = self._stepper._step_args
         self._n = 0
 
