@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import can
@@ -37,11 +38,17 @@ def test_replay_onto_vcan_reproduces_frames_and_order(tmp_path: Path) -> None:
             rec.frame(msg, "rx")
 
     rx = open_bus(spec)
+    got: list[can.Message] = []
+
+    def receive() -> None:  # concurrently, so the socket's receive buffer never overflows
+        while len(got) < N and (msg := rx.recv(2.0)) is not None:
+            got.append(msg)
+
+    receiver = threading.Thread(target=receive)
+    receiver.start()
     try:
         report = replay_onto_bus(path, spec, speed=1.0)
-        got = []
-        while len(got) < N and (msg := rx.recv(1.0)) is not None:
-            got.append(msg)
+        receiver.join(10)
     finally:
         rx.shutdown()
     assert report.frames_sent == N and report.frames_failed == 0 and report.in_order
