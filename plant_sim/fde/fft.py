@@ -16,7 +16,7 @@ kept outputs). Inside a leaf the remaining near history is summed term by term b
 ``L = base * 2^{tz(b+1)}`` (``tz``: trailing zeros), so the Python loop is flat, not recursive.
 
 Cost: O(N log² N) arithmetic (a level of size L does N/(2L) FFTs of length 2L), O(N) memory.
-``numpy.fft`` does the transforms; the weight spectra of small levels are computed once.
+``numpy.fft`` does the transforms; the weight spectra of each level are computed once.
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ from plant_sim.fde.direct import AbmArrays, abm_block
 LEAF_STEPS = 128
 """Default leaf block length (steps summed term by term)."""
 
-_SPECTRUM_CACHE_MAX_L = 1 << 15
+_SPECTRUM_CACHE_MAX_BYTES = 512 * 1024 * 1024
+"""Weight spectra are kept per level while their total stays below this (64·d·L bytes per level)."""
 
 
 def _trailing_zeros(x: int) -> int:
@@ -44,6 +45,7 @@ class _Spectra:
         self.bw = bw
         self.aw = aw
         self.cache: dict[int, np.ndarray] = {}
+        self.cached_bytes = 0
 
     def get(self, L: int) -> np.ndarray:
         spec = self.cache.get(L)
@@ -55,8 +57,9 @@ class _Spectra:
         seg[0, :, :m] = self.bw[:, :m]
         seg[1, :, :m] = self.aw[:, :m]
         spec = np.fft.rfft(seg, axis=-1)
-        if L <= _SPECTRUM_CACHE_MAX_L:
+        if self.cached_bytes + spec.nbytes <= _SPECTRUM_CACHE_MAX_BYTES:
             self.cache[L] = spec
+            self.cached_bytes += spec.nbytes
         return spec
 
 
