@@ -41,6 +41,8 @@ TIMEOUT_EXIT_CODE = 124
 UML_BINARIES = ("linux.uml", "linux")
 MODULE_ROOTS = ("/usr/lib/uml/modules",)
 VCAN_MODULE = "kernel/drivers/net/can/vcan.ko"
+GUEST_PATH = "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin"  # as in guest_init.sh
+GUEST_TOOLS = {"modprobe": "kmod", "ip": "iproute2", "mount": "mount", "stty": "coreutils"}
 _MEMORY_RE = re.compile(r"^[1-9][0-9]*[KMG]$")
 _READY = b"@@mrhil-vcan:guest-ready@@"
 _EXEC = b"@@mrhil-vcan:exec@@"
@@ -114,7 +116,7 @@ def _kernel_has_can() -> bool:
 
 def _try_native_setup(channel: str) -> tuple[bool, str]:
     """Try ``modprobe vcan`` + ``ip link add``; returns (worked, what happened)."""
-    modprobe, ip = shutil.which("modprobe"), shutil.which("ip")
+    modprobe, ip = shutil.which("modprobe", path=GUEST_PATH), shutil.which("ip", path=GUEST_PATH)
     if modprobe is None or ip is None:
         return False, "modprobe or ip is not installed"
     if not _kernel_has_can():
@@ -179,7 +181,7 @@ def plan(config: UmlConfig | None = None, *, try_native: bool = False) -> Plan:
             if ok:
                 return Plan("native", what)
             why = f"{why}; {what}"
-        elif _kernel_has_can() and shutil.which("modprobe") and shutil.which("ip"):
+        elif _kernel_has_can() and all(shutil.which(t, path=GUEST_PATH) for t in ("modprobe", "ip")):
             what = "the kernel has AF_CAN, so `modprobe vcan` + `ip link add` will be tried"
             return Plan("native", f"{why}; {what}")
     else:
@@ -187,6 +189,11 @@ def plan(config: UmlConfig | None = None, *, try_native: bool = False) -> Plan:
     binary, missing = _find_uml(config)
     if binary is None:
         return Plan("unavailable", f"{why}; {missing}")
+    lacking = [tool for tool in GUEST_TOOLS if shutil.which(tool, path=GUEST_PATH) is None]
+    if lacking:  # the guest runs the host's own binaries (hostfs root)
+        pkgs = " ".join(sorted({GUEST_TOOLS[t] for t in lacking}))
+        return Plan("unavailable", f"{why}; the guest needs {', '.join(lacking)}: apt-get install {pkgs}",
+                    binary)
     version = _uml_version(binary)
     module_dir, missing = _find_module_dir(config, version)
     if module_dir is None:
