@@ -410,6 +410,23 @@ class LiveView:
                 self._latency.extend(cols["latency_ns"].tolist())
 
 
+def _log_poincare_sim(
+    rec: Any, t_s: np.ndarray, cols: Mapping[str, np.ndarray], period_s: float | None, h_s: float | None
+) -> int:
+    """Poincaré section of a recorded plant. With the step size ``h_s`` known the strobe runs on the
+    simulated time ``step * h_s`` (exact for lockstep or slowed runs) and the points are placed on
+    the log timeline by interpolation; otherwise it runs on the log time."""
+    if period_s is None or len(t_s) < 2:
+        return 0
+    steps = cols.get("step")
+    if h_s is None or steps is None or not np.all(np.diff(steps) > 0):
+        return _log_poincare(rec, t_s, cols["y_m"], cols["z_mps"], period_s)
+    t_sim = steps * h_s
+    tk, pts = poincare_points(t_sim, cols["y_m"], cols["z_mps"], period_s)
+    _points(rec, "/plant/poincare", np.interp(tk, t_sim, t_s), pts)
+    return len(tk)
+
+
 def _log_poincare_open(rec: Any, t: np.ndarray, y: np.ndarray, z: np.ndarray, period_s: float) -> None:
     """Section points in the half-open interval ``(t[0], t[-1]]`` so consecutive batches do not repeat."""
     if len(t) < 2:
@@ -433,11 +450,13 @@ class ViewReport:
     log_complete: bool
 
 
-def _find_omega(metadata: Mapping[str, Mapping[str, str]]) -> float | None:
+def _find_number(metadata: Mapping[str, Mapping[str, str]], keys: tuple[str, ...]) -> float | None:
+    """The first positive number stored under one of ``keys`` in the metadata (JSON values searched)."""
+
     def walk(obj: Any) -> float | None:
         if isinstance(obj, dict):
             for k, v in obj.items():
-                if k == "omega" and isinstance(v, int | float) and v > 0:
+                if k in keys and isinstance(v, int | float) and v > 0:
                     return float(v)
                 found = walk(v)
                 if found is not None:
@@ -446,11 +465,12 @@ def _find_omega(metadata: Mapping[str, Mapping[str, str]]) -> float | None:
 
     for record in metadata.values():
         for key, value in record.items():
-            if key == "omega":
+            if key in keys:
                 try:
-                    return float(value)
+                    if float(value) > 0:
+                        return float(value)
                 except ValueError:
-                    continue
+                    pass
             try:
                 found = walk(json.loads(value))
             except (ValueError, TypeError):
@@ -461,7 +481,7 @@ def _find_omega(metadata: Mapping[str, Mapping[str, str]]) -> float | None:
 
 
 _PROTO_COLS = {
-    "/plant/state": ("y_m", "x_m", "z_mps", "road_m", "u1", "u2", "current1_a", "current2_a"),
+    "/plant/state": ("y_m", "x_m", "z_mps", "road_m", "u1", "u2", "current1_a", "current2_a", "step"),
     "/controller/state": (
         "y_m",
         "z_mps",
@@ -489,10 +509,12 @@ def log_mcap(
     from bridge.mcap_log import LogReader
 
     with LogReader(log_path) as reader:
+        metadata = reader.metadata()
         period = poincare_period_s
         if period is None:
-            omega = _find_omega(reader.metadata())
+            omega = _find_number(metadata, ("omega",))
             period = 2 * math.pi / omega if omega else None
+        h_s = _find_number(metadata, ("h_s", "h"))
         t_by: dict[str, list[int]] = {topic: [] for topic in (*_PROTO_COLS, "/events")}
         v_by: dict[str, list[tuple[float, ...]]] = {topic: [] for topic in _PROTO_COLS}
         levels: list[str] = []
@@ -518,7 +540,7 @@ def log_mcap(
         cols = {name: arr[:, i] for i, name in enumerate(names)}
         if topic == "/plant/state":
             _log_plant(rec, t_s, cols)
-            n_poincare = _log_poincare(rec, t_s, cols["y_m"], cols["z_mps"], period)
+            n_poincare = _log_poincare_sim(rec, t_s, cols, period, h_s)
         elif topic == "/controller/state":
             _log_controller(rec, t_s, cols)
             _log_latency_histogram(rec, cols["latency_ns"])

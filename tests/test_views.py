@@ -161,3 +161,19 @@ def test_mrhil_view_cli_writes_rrd(tmp_path: Path) -> None:
     assert (tmp_path / "cli.rrd").exists()
     assert main(["view", str(tmp_path / "absent.mcap")]) == 2
     assert main(["view", str(log), "--out", str(tmp_path / "x.txt")]) == 2
+
+
+def test_poincare_strobes_simulated_time_when_the_step_is_known(tmp_path: Path) -> None:
+    """A run slower than real time (log clock at half speed): the strobe follows step * h_s."""
+    log = tmp_path / "slow.mcap"
+    t0 = 1_000_000_000_000
+    with Recorder(log, None, metadata={"omega": OMEGA, "h_s": H}) as rec:
+        for i in range(N):
+            s = i * H
+            y, z = 0.05 * math.sin(OMEGA * s + 0.3), 0.4 * math.cos(OMEGA * s + 0.3)
+            rec.plant_state(t0 + int(2 * s * 1e9), step=i, y_m=y, z_mps=z)
+    report = mcap_to_rrd(log, tmp_path / "slow.rrd")
+    period = 2 * math.pi / OMEGA
+    assert report.poincare_points == math.floor((N - 1) * H / period) + 1  # not twice as many
+    rows = _rows(tmp_path / "slow.rrd")
+    assert rows[("/plant/poincare", "Points2D:positions")] == report.poincare_points
