@@ -72,7 +72,7 @@ def test_guest_log_shows_kernel_and_interfaces(vcan_path: str) -> None:
 
 
 def test_timeout_kills_the_command_and_exits_124(vcan_path: str) -> None:
-    limit_s = 25
+    limit_s = 15
     code = "import time; print('started', flush=True); time.sleep(600)"
     t0 = time.monotonic()
     proc = vcan_run("--timeout", str(limit_s), "--", sys.executable, "-c", code)
