@@ -95,7 +95,6 @@ class RecorderDrain:
 # ----------------------------------------------------------------------------- child entry points
 def _plant_main(plant_cfg: Any, spec: str, mode: str, conn: Any, rec_q: Any) -> None:
     from bridge.bus import open_bus
-
     from bridge.contract import load_contract
     from plant_sim.node import PlantCore, PlantNode
 
@@ -130,7 +129,6 @@ def _plant_main(plant_cfg: Any, spec: str, mode: str, conn: Any, rec_q: Any) -> 
 
 def _controller_main(ccfg: Any, spec: str, ready: Any, stop: Any, rec_q: Any, conn: Any) -> None:
     from bridge.bus import open_bus
-
     from bridge.contract import load_contract
     from controller.core import warm_up
     from plant_sim.hil.rig import make_control_loop, metrics_dict, run_control_loop
@@ -265,8 +263,8 @@ def run_processes(cfg: Any, contract: Any, segments: list[Segment], rec: Any,
                 budget = cfg.first_wait_s + seg.periods * per_period + 60
                 t0, t1, pm = plant.wait_segment(budget)
             finally:
-                monitor.drain()
                 metrics = ctl.stop()
+                monitor.drain()
             out["controllers"].append(metrics)
             out["segments"].append({"name": seg.name, "t_start_s": t0, "t_stop_s": t1})
             out["plant"] = pm

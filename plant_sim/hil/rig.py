@@ -324,7 +324,6 @@ def _metadata(cfg: HilConfig, segments: list[Segment]) -> dict[str, Any]:
 def _run_embedded(cfg: HilConfig, contract: Any, segments: list[Segment], rec: Any,
                   say: Callable[[str], None]) -> dict[str, Any]:
     from bridge.bus import open_bus
-
     from controller.core import warm_up
     from plant_sim.node import PlantCore, PlantNode, PlantNodeError
 
@@ -351,8 +350,9 @@ def _run_embedded(cfg: HilConfig, contract: Any, segments: list[Segment], rec: A
             except PlantNodeError as err:
                 ctl.stop()
                 raise HilError(f"plant: {err}") from err
-            monitor.drain()
+            # stop the controller first: once the plant is silent it would send timeout holds
             out["controllers"].append(ctl.stop())
+            monitor.drain()
             out["segments"].append({"name": seg.name, "t_start_s": t0, "t_stop_s": core.t_s})
         monitor.drain()
     finally:
@@ -366,7 +366,6 @@ def _run_embedded(cfg: HilConfig, contract: Any, segments: list[Segment], rec: A
 
 def _run_vehicle(cfg: HilConfig, contract: Any, rec: Any, say: Callable[[str], None]) -> dict[str, Any]:
     from bridge.bus import open_bus
-
     from controller.core import warm_up
 
     ccfg = controller_config_for(cfg, cfg.controller)

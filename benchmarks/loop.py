@@ -1,0 +1,160 @@
+"""Closed-loop latency of the HIL rig in realtime mode: plant node <-> controller over a bus.
+
+For each sensor rate, one realtime ``mrhil hil`` run (no uncontrolled segment, gains K2 = 2 at the
+chaos-control case q = 0.98, omega = 7.78) of ``--duration`` wall seconds. Reported per rate:
+
+- controller latency, sensor frame received -> command sent (``controller.loop`` metrics; on the
+  virtual bus from the sender's ``time.time()`` at send, on socketcan from the kernel rx timestamp):
+  p50 / p99 / max, and its deadline misses (latency above one sensor period);
+- plant round trip, sensor frame sent -> matching command received (``perf_counter_ns``), and the
+  plant's deadline misses (a period whose own command did not arrive before the next tick);
+- baseline, measured in the same run on the same bus: a bare python-can echo (no codec, controller,
+  plant or recorder) between two threads/processes' buses - its round trip p50/p99 and the ratio of
+  the rig's round trip to it.
+
+Targets on the virtual bus: controller p99 < 300 us at 1 kHz, no deadline misses at 100 Hz.
+
+    .venv/bin/python benchmarks/loop.py                          # virtual bus, 1 kHz and 100 Hz, 60 s each
+    .venv/bin/python benchmarks/loop.py --rates 1000 --duration 10
+    .venv/bin/mrhil vcan run -- .venv/bin/python benchmarks/loop.py --bus socketcan:vcan0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def bare_echo_round_trip_ns(spec: str, n: int, period_s: float) -> dict[str, float]:
+    """Round trip of a bare echo on ``spec`` (two buses of this process, one echo thread), paced."""
+    import can
+
+    from bridge.bus import open_bus
+
+    a = open_bus(spec, contract=None, kinds=None)
+    b = open_bus(spec, contract=None, kinds=None)
+    stop = threading.Event()
+
+    def echo() -> None:
+        while not stop.is_set():
+            m = b.recv(0.05)
+            if m is not None and m.arbitration_id == 0x7A0:
+                b.send(can.Message(arbitration_id=0x7A1, is_extended_id=False, data=m.data))
+
+    th = threading.Thread(target=echo, daemon=True)
+    th.start()
+    rts = np.empty(n, dtype=np.int64)
+    got = 0
+    try:
+        t_next = time.perf_counter()
+        for i in range(n):
+            t0 = time.perf_counter_ns()
+            a.send(can.Message(arbitration_id=0x7A0, is_extended_id=False, data=i.to_bytes(8, "little")))
+            while True:
+                m = a.recv(1.0)
+                if m is None or m.arbitration_id == 0x7A1:
+                    break
+            if m is not None:
+                rts[got] = time.perf_counter_ns() - t0
+                got += 1
+            t_next += period_s
+            delay = t_next - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+    finally:
+        stop.set()
+        th.join(2.0)
+        a.shutdown()
+        b.shutdown()
+    r = rts[:got]
+    return {"n": float(got), "p50_ns": float(np.percentile(r, 50)),
+            "p99_ns": float(np.percentile(r, 99)), "max_ns": float(r.max())}
+
+
+def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path) -> dict[str, Any]:
+    from controller.config import ControllerConfig
+    from plant_sim.hil.rig import HilConfig, run_hil
+    from plant_sim.model import SuspensionParams
+    from plant_sim.node import PlantConfig, divisor_for_rate
+
+    h = 0.001
+    params = SuspensionParams().replace(q1=0.98, q2=0.98, omega=7.78)
+    plant = PlantConfig(params=params, h=h, sensor_divisor=divisor_for_rate(h, rate_hz),
+                        publish_velocity=True)
+    spec = bus if not bus.startswith("virtual") else f"virtual:bench-{uuid.uuid4().hex[:8]}"
+    cfg = HilConfig(plant=plant, controller=ControllerConfig(K1=0.0, K2=2.0), bus=spec, mode="realtime",
+                    before_s=0.0, duration_s=duration_s, transient_s=min(20.0, duration_s / 2),
+                    record=str(out_dir / f"loop_{int(rate_hz)}.mcap"), rerun="none")
+    s = run_hil(cfg)
+    ctl = s["segments"][-1].get("controller", {})
+    return {
+        "rate_hz": rate_hz, "duration_s": duration_s, "bus": bus, "topology": s["topology"],
+        "controller_latency_us": {k: ctl.get(f"latency_{k}_us") for k in ("p50", "p99", "max", "mean")},
+        "controller_latency_samples": ctl.get("latency_samples"),
+        "controller_deadline_misses": ctl.get("deadline_misses"),
+        "controller_timeouts": ctl.get("timeouts"),
+        "plant_round_trip_ns": s.get("round_trip_ns"),
+        "plant_deadline_misses": s.get("plant_deadline_misses"),
+        "plant_overruns": (s.get("plant") or {}).get("overruns"),
+        "periods": (s.get("plant") or {}).get("periods"),
+        "recorder_dropped": (s.get("recorder") or {}).get("dropped"),
+        "after_class": s.get("after"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bus", default="virtual:bench")
+    ap.add_argument("--rates", default="1000,100", help="comma-separated sensor rates, Hz")
+    ap.add_argument("--duration", type=float, default=60.0,
+                    help="wall seconds per rate (>= 60 for the report)")
+    ap.add_argument("--baseline-samples", type=int, default=5000)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    rates = [float(r) for r in args.rates.split(",") if r]
+    results: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="mrhil-loop-") as tmp:
+        spec = args.bus if not args.bus.startswith("virtual") else f"virtual:base-{uuid.uuid4().hex[:8]}"
+        base = bare_echo_round_trip_ns(spec, args.baseline_samples, 0.001)
+        for rate in rates:
+            r = run_rate(args.bus, rate, args.duration, Path(tmp))
+            rt = r["plant_round_trip_ns"] or {}
+            r["baseline_round_trip_ns"] = base
+            if rt.get("p50_ns") and base.get("p50_ns"):
+                r["round_trip_ratio_p50"] = rt["p50_ns"] / base["p50_ns"]
+                r["round_trip_ratio_p99"] = rt["p99_ns"] / base["p99_ns"]
+            results.append(r)
+    if args.json:
+        json.dump(results, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    print(f"bare echo baseline on {args.bus}: round trip p50 {base['p50_ns'] / 1e3:.1f} us, "
+          f"p99 {base['p99_ns'] / 1e3:.1f} us, max {base['max_ns'] / 1e3:.1f} us ({int(base['n'])} samples)")
+    for r in results:
+        lat = r["controller_latency_us"]
+        rt = r["plant_round_trip_ns"] or {}
+        print(f"{r['rate_hz']:6.0f} Hz, {r['duration_s']:g} s on {r['bus']} ({r['topology']}), "
+              f"{r['periods']} periods:")
+        print(f"    controller latency p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  "
+              f"max {lat['max']:.1f} us  ({r['controller_latency_samples']} samples), "
+              f"deadline misses {r['controller_deadline_misses']}, timeouts {r['controller_timeouts']}")
+        if rt:
+            print(f"    plant round trip p50 {rt['p50_ns'] / 1e3:.1f} us  p99 {rt['p99_ns'] / 1e3:.1f} us  "
+                  f"max {rt['max_ns'] / 1e3:.1f} us; ratio to bare echo "
+                  f"p50 {r.get('round_trip_ratio_p50', 0):.2f}x p99 {r.get('round_trip_ratio_p99', 0):.2f}x")
+        print(f"    plant deadline misses {r['plant_deadline_misses']}, overruns {r['plant_overruns']}, "
+              f"recorder dropped {r['recorder_dropped']}, motion after control: {r['after_class']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
