@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from numba import njit, types
 
-from plant_sim.fde.rhs import RHS_TYPE
+from plant_sim.fde.rhs import RHS_TYPE, RhsPointer
 from plant_sim.fde.weights import abm_weights, step_factors
 
 _i8 = types.int64
@@ -130,7 +130,7 @@ class AbmArrays:
 
 
 def solve_direct(
-    rhs: Callable[..., None],
+    rhs: RhsPointer,
     q: np.ndarray,
     u0: np.ndarray,
     h: float,

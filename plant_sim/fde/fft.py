@@ -26,6 +26,7 @@ from collections.abc import Callable
 import numpy as np
 
 from plant_sim.fde.direct import AbmArrays, abm_block
+from plant_sim.fde.rhs import RhsPointer
 
 LEAF_STEPS = 128
 """Default leaf block length (steps summed term by term)."""
@@ -64,7 +65,7 @@ class _Spectra:
 
 
 def solve_fft(
-    rhs: Callable[..., None],
+    rhs: RhsPointer,
     q: np.ndarray,
     u0: np.ndarray,
     h: float,

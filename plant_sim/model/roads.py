@@ -410,10 +410,10 @@ def _read_csv(path: Path) -> tuple[FloatArray, FloatArray]:
         float(first)
     except ValueError:
         header = rows[0][1]
-        ti = _column_index(header, _TIME_NAMES)
-        di = _column_index(header, _DISP_NAMES)
-        if ti is None or di is None:
-            ti, di = 0, 1
+        ti_found = _column_index(header, _TIME_NAMES)
+        di_found = _column_index(header, _DISP_NAMES)
+        if ti_found is not None and di_found is not None:
+            ti, di = ti_found, di_found
         names = [header[ti].strip() if ti < len(header) else "time",
                  header[di].strip() if di < len(header) else "displacement"]  # fmt: skip
         rows = rows[1:]
