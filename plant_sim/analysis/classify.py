@@ -84,6 +84,8 @@ class ClassifyResult:
     notes: list[str] = field(default_factory=list)
     lyapunov_detail: dict[str, Any] | None = None
     section: PoincareSection | None = field(default=None, repr=False)
+    series: Any = field(default=None, repr=False)  # SimulationResult if classify(keep_series=True)
+    lyapunov_running: tuple[FloatArray, FloatArray] | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (``class`` is the verdict; the section's x values are included, rounded)."""
@@ -213,6 +215,7 @@ def classify(
     lyapunov: bool = True,
     separation: bool = True,
     config: ClassifyConfig | None = None,
+    keep_series: bool = False,
 ) -> ClassifyResult:
     """Simulate the model (``plant_sim.model.simulate``) and classify with all five indicators.
 
@@ -226,12 +229,14 @@ def classify(
     res = simulate(params, road=road, y0=y0, z0=z0, h=h, t_end=t_end, method=method)
     lam = None
     lam_detail = None
+    running = None
     if lyapunov and road is None and res.status == "ok":
         from plant_sim.analysis.lyapunov import largest_lyapunov
 
         lr = largest_lyapunov(params, y0, z0, h, t_end, transient_s)
         lam = lr.exponent
         lam_detail = lr.to_dict()
+        running = (lr.running_t, lr.running)
     sep = None
     if separation and res.status == "ok":
         res2 = simulate(params, road=road, y0=y0 + cfg.separation_eps, z0=z0, h=h, t_end=t_end, method=method)
@@ -246,6 +251,9 @@ def classify(
         status=res.status, config=cfg,
     )
     out.lyapunov_detail = lam_detail
+    out.lyapunov_running = running
+    if keep_series:
+        out.series = res
     out.settings.update(
         {"y0": y0, "z0": z0, "h": h, "t_end": t_end, "method": method, "road": "sine" if road is None else
          type(road).__name__, "params": _params_dict(params)}
