@@ -75,11 +75,14 @@ class ControllerReplayReport:
     config_source: str
     changed: dict[str, Any] = field(default_factory=dict)
     final_state: str = ""
+    segments: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
         head = (f"{self.path}: {self.sensor_frames} sensor frames, {self.timeouts} timeouts, "
                 f"{self.recorded_commands} recorded / {self.replayed_commands} replayed commands, "
                 f"{self.matched} identical")
+        if len(self.segments) > 1:
+            head += f"; segments {', '.join(self.segments)}"
         if self.changed:
             head += f"; changed {self.changed}"
         if self.identical:
@@ -135,18 +138,110 @@ def _dedupe(frames: list[Any]) -> list[Any]:
     return out
 
 
+@dataclass
+class _SegmentResult:
+    n_out: int = 0
+    matched: int = 0
+    timeouts: int = 0
+    divergence: Divergence | None = None
+    final_state: str = ""
+
+
+def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerConfig, contract: Any,
+                    cmd_offset: int, sensor_offset: int) -> _SegmentResult:
+    """One fresh Controller/Encoder/Decoder over one segment's frames (what the live rig restarted)."""
+    from bridge.codec import Decoder, Encoder
+
+    ctl = Controller(config, contract)
+    dec = Decoder(contract)
+    enc = Encoder(contract, corner=config.corner)
+    check = Decoder(contract)
+    check_rec = Decoder(contract)
+    timeout_s = config.timeout_periods * config.period_s
+    t_last = recorded[-1].timestamp if recorded else sensors[-1].timestamp
+    res = _SegmentResult()
+
+    def compare(out: Any, sensor_index: int) -> None:
+        got = ctl.encode(out, enc)
+        i = res.n_out
+        res.n_out += 1
+        if res.divergence is not None:
+            return
+        exp = recorded[i] if i < len(recorded) else None
+        if exp is not None and bytes(exp.data) == bytes(got.data):
+            res.matched += 1
+            _fields(check_rec, exp)  # keep both checkers' alive counters in step
+            _fields(check, got)
+            return
+        res.divergence = Divergence(
+            index=cmd_offset + i, t_ns=out.t_ns, expected=None if exp is None else bytes(exp.data).hex(),
+            got=bytes(got.data).hex(), expected_fields=None if exp is None else _fields(check_rec, exp),
+            got_fields=_fields(check, got), sensor_index=sensor_offset + sensor_index, cause=out.cause)
+
+    deadline = math.inf
+    for k, msg in enumerate(sensors):
+        ts = msg.timestamp
+        while deadline < ts:
+            res.timeouts += 1
+            out = ctl.on_timeout(int(deadline * 1e9))
+            deadline += config.period_s
+            if out is not None:
+                compare(out, k - 1)
+        reject, frame = dec.decode(msg)
+        out = ctl.on_sensor(reject, frame, int(ts * 1e9))
+        if out is not None:
+            deadline = ts + timeout_s
+            compare(out, k)
+    while deadline <= t_last:
+        res.timeouts += 1
+        out = ctl.on_timeout(int(deadline * 1e9))
+        deadline += config.period_s
+        if out is not None:
+            compare(out, len(sensors) - 1)
+    if res.divergence is None and res.n_out < len(recorded):
+        exp = recorded[res.n_out]
+        res.divergence = Divergence(
+            index=cmd_offset + res.n_out, t_ns=int(exp.timestamp * 1e9), expected=bytes(exp.data).hex(),
+            got=None, expected_fields=_fields(check_rec, exp), got_fields=None,
+            sensor_index=sensor_offset + len(sensors) - 1, cause="missing")
+    ctl.finish(int(t_last * 1e9))
+    res.final_state = ctl.state.name
+    return res
+
+
+def _segments(reader: Any, n_sensors: int) -> list[tuple[str, int, dict[str, Any]]]:
+    """``[(name, sensor frames, {K1, K2})]`` from the log's ``segments`` metadata (the HIL rig runs a
+    fresh controller per segment), else one segment of everything."""
+    raw = reader.run_metadata().get("segments")
+    try:
+        items = json.loads(raw) if isinstance(raw, str) else None
+    except ValueError:
+        items = None
+    if not items or not isinstance(items, list):
+        return [("all", n_sensors, {})]
+    out = []
+    for i, seg in enumerate(items):
+        if not isinstance(seg, dict) or "periods" not in seg:
+            return [("all", n_sensors, {})]
+        gains = {k: float(seg[k]) for k in ("K1", "K2") if k in seg}
+        out.append((str(seg.get("name", i)), int(seg["periods"]), gains))
+    return out
+
+
 def replay_through_controller(path: str | os.PathLike[str], *, config: ControllerConfig | None = None,
                               changes: Mapping[str, Any] | None = None, contract: Any = None,
-                              corner: int | None = None) -> ControllerReplayReport:
-    """Replay ``path`` through a fresh Controller and compare its commands with the recorded ones.
+                              corner: int | None = None,
+                              segment: str | None = None) -> ControllerReplayReport:
+    """Replay ``path`` through fresh Controllers and compare their commands with the recorded ones.
 
     config: the configuration to use (default: the one recorded in the log, else defaults);
-    changes: settings to change on top of it ("what if", e.g. ``{"K2": 3.0}``);
+    changes: settings to change on top of it ("what if", e.g. ``{"K2": 3.0}``), in every segment;
     contract: default: the DBC attached to the log (else the packaged one); corner: default the
-    config's. Raises ControllerOperationError if the log cannot be read or holds no sensor frames;
-    ConfigError for a bad change.
+    config's; segment: replay only the segment of this name (logs of ``mrhil hil`` hold segments,
+    each run by a fresh controller with its own gains - metadata ``segments``).
+    Raises ControllerOperationError if the log cannot be read, holds no sensor frames or has no
+    such segment; ConfigError for a bad change.
     """
-    from bridge.codec import Decoder, Encoder
     from bridge.mcap_log import LogReader
 
     try:
@@ -162,7 +257,7 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
             config = config.replace(corner=corner)
         changed = dict(changes or {})
         if changed:
-            config = config.replace(**changed)
+            config.replace(**changed)  # validate early
         if contract is None:
             contract = _contract_from_log(reader)
         sensor_id = contract.frame_id("SENSOR", corner=config.corner)
@@ -180,72 +275,61 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
                 cmds_any.append(msg)
                 if direction == "tx":
                     cmds_tx.append(msg)
-    sensors = _dedupe(sensors_rx or sensors_any)
-    recorded = _dedupe(cmds_tx or cmds_any)
+        sensors = _dedupe(sensors_rx or sensors_any)
+        recorded = _dedupe(cmds_tx or cmds_any)
+        plan = _segments(reader, len(sensors))
     if not sensors:
         raise ControllerOperationError(
             f"{os.fspath(path)!r} holds no SENSOR frames of corner {config.corner}")
+    if segment is not None and segment not in [name for name, _, _ in plan]:
+        raise ControllerOperationError(
+            f"{os.fspath(path)!r} has no segment {segment!r} (segments: {', '.join(n for n, _, _ in plan)})")
 
-    ctl = Controller(config, contract)
-    dec = Decoder(contract)
-    enc = Encoder(contract, corner=config.corner)
-    check = Decoder(contract)
-    check_rec = Decoder(contract)
-    timeout_s = config.timeout_periods * config.period_s
-    t_last = recorded[-1].timestamp if recorded else sensors[-1].timestamp
-    matched = 0
-    n_out = 0
-    timeouts = 0
-    divergence: Divergence | None = None
+    # split the sensor frames by segment length, the commands by the segments' start times
+    bounds: list[tuple[int, int]] = []
+    start = 0
+    for i, (_, n, _) in enumerate(plan):
+        stop = len(sensors) if i == len(plan) - 1 else min(len(sensors), start + n)
+        bounds.append((start, stop))
+        start = stop
+    t_starts = [sensors[a].timestamp if a < len(sensors) else math.inf for a, _ in bounds]
+    cmd_bounds: list[tuple[int, int]] = []
+    j = 0
+    for i in range(len(plan)):
+        t_next = t_starts[i + 1] if i + 1 < len(plan) else math.inf
+        a = j
+        while j < len(recorded) and recorded[j].timestamp < t_next:
+            j += 1
+        cmd_bounds.append((a, j))
 
-    def compare(out: Any, sensor_index: int) -> None:
-        nonlocal n_out, matched, divergence
-        got = ctl.encode(out, enc)
-        i = n_out
-        n_out += 1
-        if divergence is not None:
-            return
-        exp = recorded[i] if i < len(recorded) else None
-        if exp is not None and bytes(exp.data) == bytes(got.data):
-            matched += 1
-            _fields(check_rec, exp)
-            _fields(check, got)
-            return
-        divergence = Divergence(
-            index=i, t_ns=out.t_ns, expected=None if exp is None else bytes(exp.data).hex(),
-            got=bytes(got.data).hex(), expected_fields=None if exp is None else _fields(check_rec, exp),
-            got_fields=_fields(check, got), sensor_index=sensor_index, cause=out.cause)
-
-    deadline = math.inf
-    for k, msg in enumerate(sensors):
-        ts = msg.timestamp
-        while deadline < ts:
-            timeouts += 1
-            out = ctl.on_timeout(int(deadline * 1e9))
-            deadline += config.period_s
-            if out is not None:
-                compare(out, k - 1)
-        reject, frame = dec.decode(msg)
-        out = ctl.on_sensor(reject, frame, int(ts * 1e9))
-        if out is not None:
-            deadline = ts + timeout_s
-            compare(out, k)
-    while deadline <= t_last:
-        timeouts += 1
-        out = ctl.on_timeout(int(deadline * 1e9))
-        deadline += config.period_s
-        if out is not None:
-            compare(out, len(sensors) - 1)
-    if divergence is None and n_out < len(recorded):
-        exp = recorded[n_out]
-        divergence = Divergence(index=n_out, t_ns=int(exp.timestamp * 1e9), expected=bytes(exp.data).hex(),
-                                got=None, expected_fields=_fields(check_rec, exp), got_fields=None,
-                                sensor_index=len(sensors) - 1, cause="missing")
+    total = _SegmentResult()
+    used = config
+    for (name, _, gains), (sa, sb), (ca, cb) in zip(plan, bounds, cmd_bounds, strict=True):
+        if segment is not None and name != segment:
+            continue
+        if sa >= sb:
+            continue
+        seg_cfg = config.replace(**{**gains, **changed})
+        used = seg_cfg
+        res = _replay_segment(sensors[sa:sb], recorded[ca:cb], seg_cfg, contract, ca, sa)
+        total.n_out += res.n_out
+        total.matched += res.matched
+        total.timeouts += res.timeouts
+        total.final_state = res.final_state
+        if total.divergence is None and res.divergence is not None:
+            total.divergence = res.divergence
+    if segment is not None:
+        i = [n for n, _, _ in plan].index(segment)
+        n_sensors = bounds[i][1] - bounds[i][0]
+        n_recorded = cmd_bounds[i][1] - cmd_bounds[i][0]
+    else:
+        n_sensors, n_recorded = len(sensors), len(recorded)
     return ControllerReplayReport(
-        path=os.fspath(path), sensor_frames=len(sensors), timeouts=timeouts, recorded_commands=len(recorded),
-        replayed_commands=n_out, matched=matched, identical=divergence is None and n_out == len(recorded),
-        first_divergence=divergence, config=config, config_source=source, changed=changed,
-        final_state=ctl.state.name)
+        path=os.fspath(path), sensor_frames=n_sensors, timeouts=total.timeouts, recorded_commands=n_recorded,
+        replayed_commands=total.n_out, matched=total.matched,
+        identical=total.divergence is None and total.n_out == n_recorded, first_divergence=total.divergence,
+        config=used, config_source=source, changed=changed, final_state=total.final_state,
+        segments=[name for name, _, _ in plan])
 
 
 __all__ = ["METADATA_KEY", "ControllerReplayReport", "Divergence", "config_metadata",

@@ -12,7 +12,7 @@ import pytest
 
 from bridge.codec import DamperCommandFrame, Decoder, Encoder
 from bridge.contract import load_contract
-from bridge.mcap_log import Recorder
+from bridge.mcap_log import LogReader, Recorder
 from controller.config import ControllerConfig
 from controller.loop import ControlLoop
 from controller.replay import config_metadata, replay_through_controller
@@ -106,3 +106,53 @@ def test_replay_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["replay", str(log), "--controller", "--K1", "2.0"]) == 0  # what-if: divergence expected
     assert "first divergence" in capsys.readouterr().out
     assert main(["replay", str(tmp_path / "nope.mcap"), "--controller"]) == 2
+
+
+def write_offline_segments(path: Path, segments: list[tuple[str, int, float]]) -> None:
+    """A log like ``mrhil hil`` writes: one fresh controller per segment, all frames recorded as rx."""
+    import json
+
+    from controller.core import Controller
+
+    base = CFG.replace(sensor_rate_hz=100.0, velocity_source="fractional")
+    meta = {**config_metadata(base.replace(K2=segments[-1][2])),
+            "segments": json.dumps([{"name": n, "periods": p, "K1": base.K1, "K2": k2}
+                                    for n, p, k2 in segments])}
+    sensor_enc = Encoder(CONTRACT, corner=0)
+    t = 1_700_000_000.0
+    k = 0
+    with Recorder(str(path), CONTRACT, metadata=meta, blocking=True) as rec:
+        for _, periods, k2 in segments:
+            ctl = Controller(base.replace(K2=k2), CONTRACT)
+            enc, dec = Encoder(CONTRACT, corner=0), Decoder(CONTRACT)
+            for _ in range(periods):
+                smsg = sensor_enc.sensor(k, 0.05 * math.sin(0.2 * k), None)
+                smsg.timestamp = t
+                rec.frame(smsg, "rx")
+                reject, frame = dec.decode(smsg)
+                out = ctl.on_sensor(reject, frame, int(t * 1e9))
+                cmsg = ctl.encode(out, enc)
+                cmsg.timestamp = t + 1e-4
+                rec.frame(cmsg, "rx")  # a bus monitor records every frame as rx
+                t += 0.01
+                k += 1
+
+
+def test_segmented_log_replays_each_segment_with_its_own_controller(tmp_path: Path) -> None:
+    log = tmp_path / "seg.mcap"
+    write_offline_segments(log, [("before", 30, 0.0), ("after", 50, 2.5)])
+    report = replay_through_controller(log)
+    assert report.segments == ["before", "after"]
+    assert report.identical and report.matched == 80, report.summary()
+    only = replay_through_controller(log, segment="after", changes={"K2": 1.0})
+    assert only.sensor_frames == 50 and not only.identical
+    assert only.first_divergence is not None and only.first_divergence.index >= 30
+    # without the segment split (one controller for everything) the log does not replay
+    from controller.replay import _replay_segment
+
+    with LogReader(log) as reader:
+        frames = [m for _, m in reader.frames()]
+    sid, cid = CONTRACT.frame_id("SENSOR", 0), CONTRACT.frame_id("DAMPER_CMD", 0)
+    whole = _replay_segment([m for m in frames if m.arbitration_id == sid],
+                            [m for m in frames if m.arbitration_id == cid], report.config, CONTRACT, 0, 0)
+    assert whole.divergence is not None

@@ -59,6 +59,7 @@ def add_subparser(subparsers: Any) -> None:
     g2 = p.add_argument_group("mode 2 (through the controller): settings change the recorded ones")
     add_config_args(g2)  # type: ignore[arg-type]
     g2.add_argument("--dbc", metavar="FILE", help="contract (default: the DBC attached to the log)")
+    g2.add_argument("--segment", metavar="NAME", help="replay only this segment of an mrhil hil log")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -117,7 +118,8 @@ def _mode_controller(args: argparse.Namespace, CommandError: Any, UsageError: An
         except Exception as err:
             raise UsageError(f"cannot load the contract: {err}") from err
     try:
-        report = replay_through_controller(args.log, config=cfg, changes=changes, contract=contract)
+        report = replay_through_controller(args.log, config=cfg, changes=changes, contract=contract,
+                                           segment=args.segment)
     except ConfigError as err:
         raise UsageError(str(err)) from err
     except ControllerError as err:
