@@ -198,3 +198,14 @@ def test_bad_inputs_are_named(kwargs: dict, needle: str) -> None:
 def test_rhs_must_be_jitted() -> None:
     with pytest.raises(FdeInitializationError, match="rhs"):
         solve(lambda t, u, du, p: None, 0.5, [1.0], 0.01, 10, [1.0])
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_initial_time_shifts_the_grid(method: str) -> None:
+    """An autonomous problem started at t0 gives the same states on the grid t0 + n h."""
+    a = solve(relax_rhs, 0.7, [1.0], 0.01, 300, [2.0], method=method, t0=0.0)
+    b = solve(relax_rhs, 0.7, [1.0], 0.01, 300, [2.0], method=method, t0=5.0)
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_allclose(b.t, 5.0 + a.t, rtol=0, atol=1e-12)
+    shifted = solve(forced_rhs, 0.7, [0.0], 0.01, 300, [0.7], method=method, t0=0.5)
+    assert np.max(np.abs(shifted.u[:, 0] - shifted.t**2)) > 0.1  # forcing is read at t0 + n h, not n h
