@@ -209,3 +209,46 @@ def test_disk_full_during_run_stops_recorder_without_raising(tmp_path: Path) -> 
     report = recover(path.with_name("full.mcap.part"))
     assert report.messages_recovered > 0
     assert os.path.getsize(report.out_path or "") > 0
+
+
+def test_full_disk_at_open_is_reported_at_once(tmp_path: Path) -> None:
+    path = tmp_path / "tiny.mcap"
+    script = textwrap.dedent(
+        f"""
+        import resource, signal
+        from bridge.contract import load_contract
+        from bridge.mcap_log import LogInitializationError, Recorder
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        contract = load_contract()
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2_000, 2_000))  # the DBC attachment does not fit
+        try:
+            Recorder({str(path)!r}, contract)
+        except LogInitializationError as err:
+            print("raised:", err)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "raised: cannot write MCAP log" in out.stdout and "tiny.mcap.part" in out.stdout
+    assert not path.exists() and not path.with_name("tiny.mcap.part").exists()
+
+
+def test_recorder_is_a_can_listener(tmp_path: Path) -> None:
+    from bridge.bus import open_bus
+
+    spec = f"virtual:listener_{id(tmp_path)}"
+    rx, tx = open_bus(spec), open_bus(spec)
+    try:
+        with Recorder(tmp_path / "l.mcap", None) as rec:
+            notifier = can.Notifier(rx, [rec], timeout=0.05)
+            for i in range(50):
+                tx.send(can.Message(arbitration_id=0x120, is_extended_id=False, data=bytes([i])))
+            deadline = time.monotonic() + 5
+            while rec.written + len(rec._queue) < 50 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            notifier.stop()
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+    got = [m.message.data[0] for m in LogReader(tmp_path / "l.mcap").messages([S.TOPIC_CAN_RX])]
+    assert got == list(range(50))

@@ -207,7 +207,14 @@ class Recorder(can.Listener):
             self._stream.flush()
             os.fsync(self._stream.fileno())
         except OSError as err:
-            self._stream.close()
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+            try:
+                os.unlink(self.part_path)  # nothing worth keeping: no message was written yet
+            except OSError:
+                pass
             raise LogInitializationError(f"cannot write MCAP log {self.part_path!r}: {err}") from err
         self._thread = threading.Thread(target=self._run, name=f"mcap-recorder:{self.path}", daemon=True)
         self._thread.start()
