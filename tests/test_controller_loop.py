@@ -222,3 +222,43 @@ def test_bus_off_is_flagged_and_cleared_not_raised(harness: Any, monkeypatch: py
     assert not h.loop.controller.faults & int(Fault.BUS_OFF)  # ... and cleared the bus-off bit
     m = h.close()
     assert m.bus_events == {"BUS_OFF": 1, "RECEIVE_FAILED": 1}
+
+
+def test_mrhil_control_cli_records_a_replayable_run(tmp_path: Any,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from bridge.bus import open_bus
+    from bridge.cli import main
+    from controller.replay import replay_through_controller
+
+    channel = f"virtual:cli-{uuid.uuid4().hex[:8]}"
+    sensor_bus = open_bus(channel, contract=CONTRACT)
+    log = tmp_path / "control.mcap"
+    rc: dict[str, int] = {}
+    argv = ["control", "--bus", channel, "--K1", "0.5", "--K2", "1.0", "--sensor-rate", "100",
+            "--timeout-periods", "50", "--duration", "1.5", "--record", str(log), "--json"]
+    th = threading.Thread(target=lambda: rc.setdefault("rc", main(argv)), daemon=True)
+    th.start()
+    enc, dec = Encoder(CONTRACT, corner=0), Decoder(CONTRACT)
+    time.sleep(0.5)  # start-up (JIT from cache)
+    echoed = 0
+    for k in range(30):
+        sensor_bus.send(enc.sensor(k, 0.002 * k, None))
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            msg = sensor_bus.recv(0.05)
+            if msg is not None:
+                _, frame = dec.decode(msg)
+                if isinstance(frame, DamperCommandFrame) and frame.counter_echo == k:
+                    echoed += 1
+                    break
+    th.join(timeout=10.0)
+    sensor_bus.shutdown()
+    assert rc.get("rc") == 0 and echoed == 30
+    metrics = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert metrics["sensor_frames"] == 30 and metrics["rejected"] == {}
+    # the sensor stopped ~1 s before the end: only timeouts, which end in FAIL_SAFE
+    assert set(metrics["bad_events"]) == {"TIMEOUT"} and metrics["final_state"] == "FAIL_SAFE"
+    report = replay_through_controller(log)
+    assert report.config.K1 == 0.5 and report.identical, report.summary()
