@@ -53,3 +53,23 @@ def test_bad_settings_are_named():
         largest_lyapunov(p, t_end=10.0, transient_s=20.0)
     with pytest.raises(LyapunovError, match="rk4 is for"):
         largest_lyapunov(_params(4.0, 0.0, 1.0, 0.0, 0.0, 1.0, q=0.9), method="rk4")
+
+
+def test_fractional_linear_system_exponent_is_negative_and_renormalisation_is_exact():
+    # D^q y = -K1 y (z stays 0): δy(t) = E_q(-K1 t^q), a Mittag-Leffler decay, so the finite-time
+    # estimate is negative; renormalising with SoeStepper.rescale must not change it (linear δ).
+    p = _params(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, k1=2.0, q=0.8)
+    soe = largest_lyapunov(p, h=0.01, t_end=100.0, transient_s=10.0, method="soe")
+    fft = largest_lyapunov(p, h=0.01, t_end=100.0, transient_s=10.0, method="fft")
+    assert soe.method == "variational-soe-rescale" and fft.method == "variational-fft"
+    assert soe.exponent is not None and soe.exponent < -0.005
+    assert soe.exponent == pytest.approx(fft.exponent, rel=1e-6)
+
+
+def test_fractional_suspension_renormalised_equals_unrenormalised():
+    p = _params(16000 / 240, -30000 / 240, 250 / 240, -25 / 240, 0.05, 7.78, q=0.98)
+    soe = largest_lyapunov(p, h=0.01, t_end=150.0, transient_s=50.0, method="soe")
+    fft = largest_lyapunov(p, h=0.01, t_end=150.0, transient_s=50.0, method="fft")
+    assert soe.status == fft.status == "ok"
+    assert abs(soe.exponent - fft.exponent) < 1e-6
+    assert np.allclose(soe.running, fft.running, atol=1e-6)
