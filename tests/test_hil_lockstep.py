@@ -9,6 +9,7 @@ plant state, must equal the reference's bit for bit.
 
 from __future__ import annotations
 
+import time
 import uuid
 from pathlib import Path
 from typing import Any
@@ -44,12 +45,13 @@ def _recorded(mcap: Path, contract: Any) -> dict[str, Any]:
     return {"sensors": sensors, "commands": commands, "states": states}
 
 
-def _config(tmp_path: Path, *, velocity: bool, noise_m: float, K1: float, K2: float) -> HilConfig:
+def _config(tmp_path: Path, *, velocity: bool, noise_m: float, K1: float, K2: float,
+            bus: str | None = None) -> HilConfig:
     params = SuspensionParams().replace(q1=0.98, q2=0.98, omega=7.78)
     plant = PlantConfig(params=params, h=0.001, sensor_divisor=10, publish_velocity=velocity,
                         noise_m=noise_m, seed=7)
     return HilConfig(plant=plant, controller=ControllerConfig(K1=K1, K2=K2),
-                     bus=f"virtual:{uuid.uuid4().hex}",
+                     bus=bus or f"virtual:{uuid.uuid4().hex}",
                      mode="lockstep", before_s=2.0, duration_s=3.0, transient_s=1.0,
                      record=str(tmp_path / "lockstep.mcap"), rerun="none")
 
@@ -59,6 +61,11 @@ def _config(tmp_path: Path, *, velocity: bool, noise_m: float, K1: float, K2: fl
 def test_lockstep_run_reproduces_reference_bit_for_bit(tmp_path: Path, velocity: bool, noise_m: float,
                                                        K1: float, K2: float) -> None:
     cfg = _config(tmp_path, velocity=velocity, noise_m=noise_m, K1=K1, K2=K2)
+    check_equivalence(cfg)
+
+
+def check_equivalence(cfg: HilConfig) -> None:
+    """Run ``cfg`` (lockstep) and compare its MCAP with the offline reference, bit for bit."""
     summary = run_hil(cfg)
     contract = load_contract()
     got = _recorded(Path(cfg.record), contract)
@@ -94,3 +101,43 @@ def test_reference_detects_a_changed_gain(tmp_path: Path) -> None:
     assert ref.sensor_data[: segs[0].periods] == other.sensor_data[: segs[0].periods]
     assert ref.command_data != other.command_data
     assert ref.sensor_data != other.sensor_data
+
+
+def _udp_multicast_spec() -> str | None:
+    """A python-can udp_multicast bus (shared between processes without kernel CAN), if it works here."""
+    import random
+
+    import can
+
+    group = f"239.74.{random.randint(0, 255)}.{random.randint(1, 254)}"
+    spec = f"udp_multicast:{group},port={random.randint(40000, 60000)}"
+    from bridge.bus import open_bus
+
+    try:
+        a = open_bus(spec)
+        b = open_bus(spec)
+    except Exception:
+        return None
+    try:
+        a.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"probe"))
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:
+            m = b.recv(0.2)
+            if m is not None and m.arbitration_id == 0x7FF:
+                return spec
+        return None
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+@pytest.mark.slow
+def test_lockstep_with_separate_processes_reproduces_reference(tmp_path: Path) -> None:
+    """The process topology (spawned plant and controller processes, as on vcan0) over a bus that
+    crosses processes without kernel CAN (python-can udp_multicast on loopback)."""
+    spec = _udp_multicast_spec()
+    if spec is None:
+        pytest.skip("python-can udp_multicast does not work on this host (no multicast loopback)")
+    cfg = _config(tmp_path, velocity=False, noise_m=0.0, K1=0.5, K2=2.0, bus=spec)
+    assert cfg.use_processes
+    check_equivalence(cfg)

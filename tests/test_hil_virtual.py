@@ -92,3 +92,24 @@ def test_chaos_control_through_the_bus(tmp_path: Path) -> None:
     # and it reduced the body motion
     st = {seg["name"]: seg["stats"] for seg in s["segments"]}
     assert st["after"]["x_rms_m"] < st["before"]["x_rms_m"]
+
+
+def test_replay_mode_2_reproduces_the_hil_commands_and_finds_a_changed_gain(tmp_path: Path) -> None:
+    """controller.replay (mode 2) on this rig's MCAP: bit for bit; K2 changed -> first divergence."""
+    from controller.replay import replay_through_controller
+
+    mcap = tmp_path / "replay.mcap"
+    s = _run_json(["hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "0", "--duration", "5",
+                   "--transient", "1", "--record", str(mcap), "--rerun", "none", "--json"])
+    assert [seg["name"] for seg in s["segments"]] == ["after"]
+    same = replay_through_controller(mcap)
+    assert same.sensor_frames == 500 and same.recorded_commands == 500
+    assert same.identical and same.matched == 500 and same.first_divergence is None
+    other = replay_through_controller(mcap, changes={"K2": 2.5})
+    assert not other.identical
+    div = other.first_divergence
+    assert div is not None and div.cause == "sensor"
+    assert div.expected_fields is not None and div.got_fields is not None
+    assert div.expected_fields["counter_echo"] == div.got_fields["counter_echo"] == div.sensor_index
+    assert div.expected_fields["current2_a"] != div.got_fields["current2_a"]
+    assert other.matched == div.index  # everything before the first divergence matched
