@@ -96,7 +96,7 @@ def solve(
         corrector_iterations: corrector evaluations per step (1 is the classical PECE).
         t0: initial time.
         divergence_bound: stop with status ``"diverged"`` when some ``|u_i|`` exceeds it or a value is
-            not finite.
+            not finite (direct and fft; ``soe`` applies its own check).
         progress: optional callback ``progress(steps_done, n_steps)`` (direct and fft).
 
     Returns:
