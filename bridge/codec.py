@@ -162,6 +162,19 @@ class _Field:
         """``raw`` positioned in a payload word."""
         return (raw & self.mask) << self.shift
 
+    def flat(self) -> tuple[Any, ...]:
+        """``(shift, mask, sign_bit, modulus, scale, offset, raw_min, raw_max)`` for inlined hot paths."""
+        return (
+            self.shift,
+            self.mask,
+            self.sign_bit,
+            self.modulus,
+            self.scale,
+            self.offset,
+            self.raw_min,
+            self.raw_max,
+        )
+
 
 _HOT_SIGNALS: dict[str, tuple[str, ...]] = {
     "SENSOR": ("VelocityValid", "Displacement", "Velocity", "SampleCounter"),
@@ -175,7 +188,19 @@ _HOT_SIGNALS: dict[str, tuple[str, ...]] = {
 class _Plan:
     """All fields of one message, its id and its E2E data IDs."""
 
-    __slots__ = ("alive", "corner", "data_ids", "fields", "frame_id", "hot", "is_extended_id", "kind", "name")
+    __slots__ = (
+        "alive",
+        "corner",
+        "data_ids",
+        "enc",
+        "fields",
+        "flat",
+        "frame_id",
+        "hot",
+        "is_extended_id",
+        "kind",
+        "name",
+    )
 
     def __init__(self, spec: MessageSpec) -> None:
         self.kind = spec.kind
@@ -186,6 +211,10 @@ class _Plan:
         self.data_ids = spec.e2e.data_ids
         self.fields = {name: _Field(sig) for name, sig in spec.signals.items()}
         self.hot: tuple[_Field, ...] = tuple(self.fields[name] for name in _HOT_SIGNALS[spec.kind])
+        self.flat: tuple[tuple[Any, ...], ...] = tuple(f.flat() for f in self.hot)
+        self.enc: tuple[tuple[Any, ...], ...] = tuple(
+            (f.shift, f.mask, f.scale, f.offset, f.phys_min, f.phys_max) for f in self.hot
+        )
         self.alive = 0
 
 
@@ -228,6 +257,8 @@ class Encoder:
         self._fd = contract.fd
         self._plans = {kind: _Plan(contract.message(kind, corner)) for kind in KINDS}
         self._mode_raw, _ = _mode_tables(contract)
+        self._sensor_plan = self._plans["SENSOR"]
+        self._command_plan = self._plans["DAMPER_CMD"]
 
     def _refuse(self, reject: Reject, text: str) -> EncodeError:
         """Count ``reject`` and build the :class:`EncodeError` to raise."""
@@ -294,7 +325,28 @@ class Encoder:
 
     def sensor(self, counter: int, displacement_m: float, velocity_mps: float | None = None) -> can.Message:
         """SENSOR frame: ``counter`` (wraps mod 2^16), displacement y [m], velocity z [m/s] or ``None``."""
-        plan = self._plans["SENSOR"]
+        plan = self._sensor_plan
+        (vs, vm, _, _, _, _), (ys, ym, yk, yo, ylo, yhi), z_f, (ns, nm, _, _, _, _) = plan.enc
+        self.clipped = False
+        try:  # fast path: in-range numbers; anything odd goes through the checked path
+            word = (counter & nm) << ns
+            if ylo <= displacement_m <= yhi:
+                word |= (round((displacement_m - yo) / yk) & ym) << ys
+            else:
+                word |= plan.hot[1].place(self._saturate(plan.hot[1], displacement_m, "displacement_m", plan))
+            if velocity_mps is not None:
+                zs, zm, zk, zo, zlo, zhi = z_f
+                if zlo <= velocity_mps <= zhi:
+                    word |= (round((velocity_mps - zo) / zk) & zm) << zs
+                else:
+                    word |= plan.hot[2].place(self._saturate(plan.hot[2], velocity_mps, "velocity_mps", plan))
+                word |= (1 & vm) << vs
+        except TypeError:
+            return self._sensor_checked(counter, displacement_m, velocity_mps)
+        return self._emit(plan, word)
+
+    def _sensor_checked(self, counter: int, displacement_m: float, velocity_mps: float | None) -> can.Message:
+        plan = self._sensor_plan
         f_valid, f_y, f_z, f_n = plan.hot
         self.clipped = False
         word = f_n.place(self._counter(f_n, counter, "counter", plan))
@@ -312,13 +364,35 @@ class Encoder:
         mode: DamperMode | str = DamperMode.ACTIVE,
     ) -> can.Message:
         """DAMPER_CMD frame: currents I1 (K1*y) and I2 (K2*z) [A], saturated to the DBC range."""
-        plan = self._plans["DAMPER_CMD"]
-        f_mode, f_i1, f_i2, f_echo = plan.hot
+        plan = self._command_plan
+        (ms, mm, _, _, _, _), (s1, m1, k1, o1, lo1, hi1), (s2, m2, k2, o2, lo2, hi2), (es, em, _, _, _, _) = (
+            plan.enc
+        )
         self.clipped = False
         try:
             mode_raw = self._mode_raw[mode]
         except (KeyError, TypeError):
             raise self._refuse(_BAD, f"mode={mode!r} is not a DamperMode ({plan.name})") from None
+        try:  # fast path: in-range numbers; anything odd goes through the checked path
+            word = ((mode_raw & mm) << ms) | ((counter_echo & em) << es)
+            if lo1 <= current1_a <= hi1:
+                word |= (round((current1_a - o1) / k1) & m1) << s1
+            else:
+                word |= plan.hot[1].place(self._saturate(plan.hot[1], current1_a, "current1_a", plan))
+            if lo2 <= current2_a <= hi2:
+                word |= (round((current2_a - o2) / k2) & m2) << s2
+            else:
+                word |= plan.hot[2].place(self._saturate(plan.hot[2], current2_a, "current2_a", plan))
+        except TypeError:
+            return self._damper_checked(counter_echo, current1_a, current2_a, mode_raw)
+        return self._emit(plan, word)
+
+    def _damper_checked(
+        self, counter_echo: int, current1_a: float, current2_a: float, mode_raw: int
+    ) -> can.Message:
+        plan = self._command_plan
+        f_mode, f_i1, f_i2, f_echo = plan.hot
+        self.clipped = False
         word = f_mode.place(mode_raw)
         word |= f_i1.place(self._quantize(f_i1, current1_a, "current1_a", plan))
         word |= f_i2.place(self._quantize(f_i2, current2_a, "current2_a", plan))
@@ -381,7 +455,10 @@ class Decoder:
         self._last.clear()
 
     def decode(self, msg: can.Message) -> tuple[Reject, Frame | None]:
-        """Decode ``msg``; returns ``(Reject.OK, frame)`` or ``(reject, None)``. Never raises."""
+        """Decode ``msg``; returns ``(Reject.OK, frame)`` or ``(reject, None)``. Never raises.
+
+        Hot path: the per-field shift/mask/scale plans are unpacked from flat tuples into locals.
+        """
         result = self._decode(msg)
         self.counts[result[0]] += 1
         return result
@@ -397,15 +474,16 @@ class Decoder:
             data = msg.data
             if msg.is_remote_frame or len(data) != 8:
                 return _R_DLC
-            if data[0] != profile2_crc8(data, plan.data_ids[data[1] & 0x0F]):
+            alive = data[1] & 0x0F  # E2E profile 2 position (E2E_AliveCounter at 8|4, checked at load)
+            if data[0] != profile2_crc8(data, plan.data_ids[alive]):
                 return _R_CRC
             word = int.from_bytes(data, "little")
         except Exception:  # data not a byte sequence
             return _R_DLC
+        last_by_id = self._last
         fid = plan.frame_id
-        alive = (word >> 8) & 0x0F  # E2E profile 2 position, validated by load_contract
-        last = self._last.get(fid)
-        self._last[fid] = alive
+        last = last_by_id.get(fid)
+        last_by_id[fid] = alive
         if last is not None:
             delta = (alive - last) % COUNTER_MODULO
             if delta != 1:
@@ -416,46 +494,51 @@ class Decoder:
                 self.lost += delta - 1
         kind = plan.kind
         if kind == "SENSOR":
-            return self._sensor(plan, word, alive)
-        if kind == "DAMPER_CMD":
-            return self._command(plan, word, alive)
-        return self._status(plan, word, alive)
-
-    def _sensor(self, plan: _Plan, word: int, alive: int) -> tuple[Reject, Frame | None]:
-        f_valid, fy, fz, f_n = plan.hot
-        y = fy.extract(word)
-        if not fy.raw_min <= y <= fy.raw_max:
-            return _R_RANGE
-        valid = bool(f_valid.extract(word))
-        z: float | None = None
-        if valid:
-            zr = fz.extract(word)
-            if not fz.raw_min <= zr <= fz.raw_max:
+            (vs, vm, _, _, _, _, _, _), y_f, z_f, (ns, nm, nsb, nmod, _, _, _, _) = plan.flat
+            ys, ym, ysb, ymod, yk, yo, ylo, yhi = y_f
+            y = (word >> ys) & ym
+            if y & ysb:
+                y -= ymod
+            if not ylo <= y <= yhi:
                 return _R_RANGE
-            z = zr * fz.scale + fz.offset
-        return _OK, SensorFrame(
-            plan.corner, f_n.extract(word), y * fy.scale + fy.offset, z, valid, alive
-        )
-
-    def _command(self, plan: _Plan, word: int, alive: int) -> tuple[Reject, Frame | None]:
-        f_mode, f1, f2, f_echo = plan.hot
-        i1, i2 = f1.extract(word), f2.extract(word)
-        mode = self._mode_from_raw[f_mode.extract(word)]
-        if mode is None or not (f1.raw_min <= i1 <= f1.raw_max and f2.raw_min <= i2 <= f2.raw_max):
-            return _R_RANGE
-        return _OK, DamperCommandFrame(
-            plan.corner,
-            f_echo.extract(word),
-            i1 * f1.scale + f1.offset,
-            i2 * f2.scale + f2.offset,
-            mode,
-            alive,
-        )
+            n = (word >> ns) & nm
+            if n & nsb:
+                n -= nmod
+            if (word >> vs) & vm:
+                zs, zm, zsb, zmod, zk, zo, zlo, zhi = z_f
+                z = (word >> zs) & zm
+                if z & zsb:
+                    z -= zmod
+                if not zlo <= z <= zhi:
+                    return _R_RANGE
+                return _OK, SensorFrame(plan.corner, n, y * yk + yo, z * zk + zo, True, alive)
+            return _OK, SensorFrame(plan.corner, n, y * yk + yo, None, False, alive)
+        if kind == "DAMPER_CMD":
+            (ms, mm, _, _, _, _, _, _), i1_f, i2_f, (es, em, esb, emod, _, _, _, _) = plan.flat
+            mode = self._mode_from_raw[(word >> ms) & mm]
+            s1, m1, sb1, mod1, k1, o1, lo1, hi1 = i1_f
+            s2, m2, sb2, mod2, k2, o2, lo2, hi2 = i2_f
+            i1 = (word >> s1) & m1
+            if i1 & sb1:
+                i1 -= mod1
+            i2 = (word >> s2) & m2
+            if i2 & sb2:
+                i2 -= mod2
+            if mode is None or not (lo1 <= i1 <= hi1 and lo2 <= i2 <= hi2):
+                return _R_RANGE
+            echo = (word >> es) & em
+            if echo & esb:
+                echo -= emod
+            return _OK, DamperCommandFrame(plan.corner, echo, i1 * k1 + o1, i2 * k2 + o2, mode, alive)
+        return self._status(plan, word, alive)
 
     def _status(self, plan: _Plan, word: int, alive: int) -> tuple[Reject, Frame | None]:
         fs, ff, fo = plan.hot
         state, faults, over = fs.extract(word), ff.extract(word), fo.extract(word)
-        if not (fs.raw_min <= state <= fs.raw_max and ff.raw_min <= faults <= ff.raw_max
-                and fo.raw_min <= over <= fo.raw_max):
+        if not (
+            fs.raw_min <= state <= fs.raw_max
+            and ff.raw_min <= faults <= ff.raw_max
+            and fo.raw_min <= over <= fo.raw_max
+        ):
             return _R_RANGE
         return _OK, StatusFrame(plan.kind, plan.corner, state, faults, over, alive)
