@@ -24,7 +24,7 @@ from bridge.errors import BridgeInitializationError, BridgeOperationError
 
 __all__ = ["ReplayError", "ReplayReport", "replay_onto_bus"]
 
-_SPIN_S = 0.0005  # sleep until this long before a frame is due, then spin
+_SPIN_S = 0.0002  # sleep until this long before a frame is due, then spin (CPU vs jitter)
 _TX_RETRIES = 20  # retries of a frame the bus refused with a full transmit queue
 _TX_RETRY_SLEEP_S = 0.0005
 
