@@ -52,6 +52,8 @@ class ReplayReport:
     log_complete: bool  # False: the log had no footer and was read as far as it survived
     bus_events: dict[str, int] = field(default_factory=dict)
     frames_by_bus: dict[str, int] = field(default_factory=dict)
+    lost_bytes: int = 0  # damaged log: bytes that could not be read (truncated tail, bad chunks)
+    damaged_chunks: int = 0
 
     def summary(self) -> str:
         rate = self.frames_sent / self.wall_s if self.wall_s > 0 else 0.0
@@ -67,7 +69,11 @@ class ReplayReport:
                 f"p99 {self.timing_error_p99_us:.1f} us, max {self.timing_error_max_us:.1f} us"
             )
         if not self.log_complete:
-            lines.append("the log had no footer (damaged or still being written): replayed what survived")
+            lines.append(
+                "the log had no footer (damaged or still being written): replayed what survived; "
+                f"{self.lost_bytes} bytes unreadable ({self.damaged_chunks} damaged chunk(s)); "
+                "`mrhil record --recover LOG` says more"
+            )
         return "\n".join(lines)
 
 
@@ -239,6 +245,7 @@ def _play(
             events[event.kind.value] += 1
         t_last_sent_log = t_log
     wall = time.perf_counter() - wall_start
+    stats = getattr(reader, "scan_stats", None)
     err_us = np.abs(np.asarray(errors)) * 1e6
     have = err_us.size > 0
     return ReplayReport(
@@ -257,4 +264,6 @@ def _play(
         log_complete=bool(reader.complete),
         bus_events=dict(events),
         frames_by_bus=dict(by_bus),
+        lost_bytes=0 if stats is None else stats.truncated_tail_bytes + stats.skipped_bytes,
+        damaged_chunks=0 if stats is None else stats.damaged_chunks,
     )

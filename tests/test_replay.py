@@ -144,7 +144,7 @@ def test_damaged_log_replays_what_survived(log_path: Path, tmp_path: Path, chann
     got = _drain(rx)
     assert not rep.log_complete and 0 < rep.frames_sent == len(got) < N
     assert [_key(m) for m in got] == [_key(m) for _, m in _log_frames()[: len(got)]]
-    assert "no footer" in rep.summary()
+    assert "no footer" in rep.summary() and rep.lost_bytes > 0
 
 
 def test_bad_arguments_are_named(log_path: Path, tmp_path: Path) -> None:
