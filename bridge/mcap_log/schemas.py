@@ -18,8 +18,16 @@ from typing import Any, Final
 
 from google.protobuf.message import Message as ProtoMessage
 
-from bridge.mcap_log import mrhil_pb2
-from bridge.mcap_log.foxglove import Log_pb2
+try:
+    from bridge.mcap_log import mrhil_pb2
+    from bridge.mcap_log.foxglove import Log_pb2
+except Exception as _err:  # protobuf's VersionError: runtime older than the gencode
+    import google.protobuf as _pb
+
+    raise ImportError(
+        f"bridge.mcap_log's generated protobuf code needs protobuf >= 7.35 "
+        f"(installed {_pb.__version__}): {_err}"
+    ) from _err
 
 TOPIC_CAN_RX: Final = "/can/rx"
 TOPIC_CAN_TX: Final = "/can/tx"
