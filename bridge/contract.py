@@ -312,9 +312,12 @@ def load_contract(
     """
     text, source = _read_dbc(dbc_path)
     try:
-        db = cantools.database.load_string(text, database_format="dbc", strict=True)
+        loaded = cantools.database.load_string(text, database_format="dbc", strict=True)
     except Exception as err:  # cantools raises ParseError, Error, ValueError, ...
         raise ContractError(f"cannot parse DBC {source!r}: {err}") from err
+    if not isinstance(loaded, cantools.database.can.Database):
+        raise ContractError(f"DBC {source!r} did not load as a CAN database")
+    db = loaded
 
     db_attrs = db.dbc.attributes if db.dbc is not None else {}
     corners = int(db_attrs["CornerCount"].value) if "CornerCount" in db_attrs else 4
