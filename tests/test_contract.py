@@ -153,6 +153,8 @@ def test_fd_variant() -> None:
     assert all(m.is_fd for m in c.db.messages)
     db = cantools.database.load_string(c.dbc_text)
     assert len(db.messages) == 16
+    assert all(m.is_fd for m in db.messages)  # the attached DBC says FD (VFrameFormat StandardCAN_FD)
+    assert not any(m.is_fd for m in load_contract().db.messages)
 
 
 def test_bad_dbc_files(tmp_path) -> None:
