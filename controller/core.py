@@ -233,8 +233,9 @@ class Controller:
 
         u1_applied = self._prev1 * self._gain1
         d = self.estimator.update(y)
-        if self._use_frame_z and frame.velocity_valid:
-            z = frame.velocity_mps
+        z_frame = frame.velocity_mps  # None unless velocity_valid
+        if self._use_frame_z and z_frame is not None:
+            z = z_frame
             z_source = "frame"
         else:
             z = d + u1_applied

@@ -76,8 +76,8 @@ class RtGuard:
             try:
                 libc = ctypes.CDLL(name, use_errno=True)
                 if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
-                    err = ctypes.get_errno()
-                    self._warn(f"mlockall failed: {os.strerror(err)} (RLIMIT_MEMLOCK?); pages stay swappable")
+                    code = ctypes.get_errno()
+                    self._warn(f"mlockall failed: {os.strerror(code)} (RLIMIT_MEMLOCK?); pages stay pageable")
                 else:
                     self.applied.append("mlockall")
             except (OSError, AttributeError) as exc:
