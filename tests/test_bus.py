@@ -85,6 +85,8 @@ def test_driver_failure_is_wrapped_with_cause() -> None:
         open_bus("virtual:x", kinds=("SENSOR",))
     with pytest.raises(BusInitializationError, match="'WHEELS'"):
         open_bus("virtual:x", contract=CONTRACT, kinds=("WHEELS",))
+    with pytest.raises(BusInitializationError, match="empty"):
+        open_bus("virtual:x", contract=CONTRACT, kinds=())
 
 
 def test_virtual_round_trip_with_contract_filters() -> None:
