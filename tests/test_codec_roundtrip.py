@@ -317,3 +317,25 @@ def test_overridden_ids_are_used() -> None:
     assert msg.arbitration_id == 0x403
     assert Decoder(c).decode(msg)[0] is Reject.OK
     assert Decoder(CONTRACT).decode(msg)[0] is Reject.UNKNOWN_ID
+
+
+def test_bad_corner_and_mode_numbers_come_from_the_dbc(tmp_path) -> None:
+    with pytest.raises(ValueError, match="corner 4"):
+        Encoder(CONTRACT, 4)
+    choices = CONTRACT.message("DAMPER_CMD").signals["Mode"].choices
+    assert {name: raw for raw, name in choices.items()} == {m.name: int(m) for m in DamperMode}
+    # A DBC that numbers the modes differently: the wire follows the DBC, the enum follows the name.
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "bridge" / "mrhil.dbc").read_text()
+    text = text.replace(
+        'Mode 3 "TEST" 2 "LISTEN_ONLY" 1 "ACTIVE" 0 "PASSIVE"',
+        'Mode 3 "PASSIVE" 2 "TEST" 1 "LISTEN_ONLY" 0 "ACTIVE"',
+    )
+    path = tmp_path / "renumbered.dbc"
+    path.write_text(text)
+    other = load_contract(path)
+    msg = Encoder(other, 0).damper_command(0, 0.0, 0.0, DamperMode.PASSIVE)
+    assert other.cantools_message("DAMPER_CMD", 0).decode(msg.data, decode_choices=False)["Mode"] == 3
+    reject, frame = Decoder(other).decode(msg)
+    assert reject is Reject.OK and frame.mode is DamperMode.PASSIVE
