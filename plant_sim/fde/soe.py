@@ -15,8 +15,18 @@ older intervals are carried by ``M`` exponential modes per component and per sum
     Y^T_l <- e^{-s_l} Y^T_l + c_left(s_l) F+_j + c_right(s_l) F-_{j+1}
 
 when interval ``j`` leaves the window. Cost per step is O(L + M), memory is constant, and nothing is allocated
-per step. ``tol`` bounds the relative error of the kernel approximation (verified at construction) and hence
-the relative error of the history sums; ``q = 1`` uses one exact mode (``s = 0``), so it is exact.
+per step. ``q = 1`` uses one exact mode (``s = 0``), so it is exact.
+
+Tolerance
+---------
+``tol`` bounds the maximum relative error of the kernel's exponential sum on ``[L, horizon_steps]``
+(verified at construction on 3000 points; ``M`` is about 50 modes at 1e-6, 90-110 at 1e-10). Each
+history sum is then perturbed by at most ``tol * c_P * sum_j b_{n-j} |F_j|``; for a problem that does
+not amplify perturbations (dissipative, non-chaotic) the deviation from ``direct`` stays below
+``tol * max_n c_P sum_j b_{n-j} |F_j|`` (tested at N = 2e4 vs direct and 1e5 vs fft; observed 0.5-2 %
+of that bound). At the default 1e-10 that is ~1e-10 relative on the suspension, against ~1e-2 for the
+scheme's own error at h = 0.01 (``benchmarks/solver.py``). A chaotic trajectory amplifies any
+perturbation (round-off included) exponentially, for every method alike.
 
 Zero-order hold (commands between steps)
 ----------------------------------------

@@ -269,17 +269,35 @@ def _advance_py(rhs, u, u0, params, cfg, iw, ring_p, ring_m, work, ymem, coef, l
     for i in range(d):
         acc_p = 0.0
         acc_c = 0.0
+        # Node n - k sits in ring slot (slot - k) mod R; walk down without integer division.
+        r = slot
         for k in range(kmax + 1):
-            fpk = ring_p[(n - k) % nring, i]
+            fpk = ring_p[r, i]
             acc_p += lw[0, i, k] * fpk
             acc_c += lw[1, i, k] * fpk
-        for k in range(1, kmax + 1):
-            acc_c += lw[2, i, k] * ring_m[(n - k + 1) % nring, i]
-        hist_p = 0.0
-        hist_c = 0.0
-        for m in range(nmodes[i]):
-            hist_p += coef[1, i, m] * ymem[0, i, m]
-            hist_c += coef[2, i, m] * ymem[1, i, m]
+            if k >= 1:
+                rm = r + 1 if r + 1 < nring else 0  # slot of node n - k + 1
+                acc_c += lw[2, i, k] * ring_m[rm, i]
+            r = r - 1 if r > 0 else nring - 1
+        # Four partial sums each (a fixed order, so still deterministic) break the add latency chain.
+        p0 = p1 = p2 = p3 = 0.0
+        c0 = c1 = c2 = c3 = 0.0
+        nm = nmodes[i]
+        m4 = nm - nm % 4
+        for m in range(0, m4, 4):
+            p0 += coef[1, i, m] * ymem[0, i, m]
+            p1 += coef[1, i, m + 1] * ymem[0, i, m + 1]
+            p2 += coef[1, i, m + 2] * ymem[0, i, m + 2]
+            p3 += coef[1, i, m + 3] * ymem[0, i, m + 3]
+            c0 += coef[2, i, m] * ymem[1, i, m]
+            c1 += coef[2, i, m + 1] * ymem[1, i, m + 1]
+            c2 += coef[2, i, m + 2] * ymem[1, i, m + 2]
+            c3 += coef[2, i, m + 3] * ymem[1, i, m + 3]
+        for m in range(m4, nm):
+            p0 += coef[1, i, m] * ymem[0, i, m]
+            c0 += coef[2, i, m] * ymem[1, i, m]
+        hist_p = (p0 + p1) + (p2 + p3)
+        hist_c = (c0 + c1) + (c2 + c3)
         up[i] = u0[i] + lw[3, i, 0] * (acc_p + hist_p)
         base[i] = acc_c + hist_c
     for _ in range(iw[1]):
