@@ -12,7 +12,8 @@ with u1 the K1 feedback term being applied. Two estimators of the derivative par
   Weights: ``"gl"`` Grünwald–Letnikov, the coefficients of (1 - ζ)^q (first order);
   ``"bdf2"`` Lubich's fractional BDF2, the coefficients of (3/2 - 2ζ + ζ²/2)^q (second order for
   smooth y; at q = 1 it is the BDF2 derivative (3y_n - 4y_{n-1} + y_{n-2}) / 2h).
-  Subtracting y_0 makes it the Caputo derivative (the plant's solvers are Caputo).
+  Subtracting y_0 makes it the Caputo derivative (the plant's solvers are Caputo). The second
+  sample always uses the one-step GL formula (a two-step formula has no second point yet).
 * :class:`FilteredDerivative` - a backward difference (y_n - y_{n-1}) / h through a first-order
   low-pass of time constant tau; consistent with (1) only at q = 1.
 
@@ -60,8 +61,12 @@ def bdf2_weights(q: float, n: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _fd_update(y: float, buf: np.ndarray, w: np.ndarray, state: np.ndarray, inv_hq: float) -> float:
-    """Push y into the ring ``buf`` and return h^-q * sum_j w_j (y_{n-j} - y_0)."""
+def _fd_update(y: float, buf: np.ndarray, w: np.ndarray, state: np.ndarray, inv_hq: float,
+               q_gl1: float) -> float:
+    """Push y into the ring ``buf`` and return h^-q * sum_j w_j (y_{n-j} - y_0).
+
+    ``q_gl1`` = q: at the second sample the GL pair (1, -q) is used whatever the scheme.
+    """
     size = buf.shape[0]
     count = int(state[_COUNT])
     if count == 0:
@@ -71,6 +76,12 @@ def _fd_update(y: float, buf: np.ndarray, w: np.ndarray, state: np.ndarray, inv_
     if count < size:
         count += 1
     # newest sample at `head`, older ones at head-1, head-2, ... (wrapping)
+    if count == 2:
+        # second sample: the one-step (GL) formula; a multistep BDF2 start would overshoot by 1.5^q
+        prev = head - 1 if head > 0 else size - 1
+        state[_HEAD] = head + 1 if head + 1 < size else 0
+        state[_COUNT] = count
+        return (buf[head] - q_gl1 * buf[prev]) * inv_hq
     acc = 0.0
     j = 0
     i = head
@@ -138,14 +149,14 @@ class FractionalDerivative:
     def update(self, y_m: float) -> float:
         """Add the newest sample y_n (m) and return D^q y(t_n) (m/s^q)."""
         self._last_y = y_m
-        return _fd_update(y_m, self._buf, self.weights, self._state, self._inv_hq)
+        return _fd_update(y_m, self._buf, self.weights, self._state, self._inv_hq, self.q)
 
     def hold(self, samples: int) -> None:
         """Fill ``samples`` missing samples with the last value, keeping the time grid."""
         if self._state[_COUNT] == 0:
             return
         for _ in range(min(samples, self.window)):
-            _fd_update(self._last_y, self._buf, self.weights, self._state, self._inv_hq)
+            _fd_update(self._last_y, self._buf, self.weights, self._state, self._inv_hq, self.q)
 
 
 class FilteredDerivative:

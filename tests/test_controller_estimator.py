@@ -105,3 +105,11 @@ def test_on_plant_trajectories(q: float) -> None:
         assert bdf < der / 5
     else:
         assert der == pytest.approx(gl, rel=1e-9)  # GL of order 1 is the backward difference
+
+
+def test_bdf2_start_is_exact_for_a_ramp_at_q1() -> None:
+    h = 0.01
+    est = FractionalDerivative(1.0, h, 64, "bdf2")
+    out = [est.update(2.0 * h * n) for n in range(10)]
+    assert out[0] == 0.0
+    np.testing.assert_allclose(out[1:], 2.0, rtol=1e-12)
