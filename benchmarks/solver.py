@@ -3,7 +3,8 @@
 For each N (default 2e4, 1e5, 1e6) it times ``direct`` (only up to ``--direct-max``), ``fft`` and
 ``soe`` in the same run, prints each time's ratio against ``direct`` (or, where direct was skipped,
 against ``fft``, labelled), and each method's maximum deviation from the reference over the whole
-trajectory (relative to max |u_ref|). JIT compilation is done before any timing.
+trajectory (relative to max |u_ref|). JIT compilation is done before any timing; runs shorter than
+2 s are repeated (best of 3) because the machine is shared.
 
 It then measures the online cost: medians of ``SuspensionPlant.step()`` batch times (from Python, 1 kHz
 plant, h = 0.001) near step 1e3, 1e5, 1e6 and 1e7, plus ``SoeStepper.step()``.
@@ -75,8 +76,13 @@ def bench_methods(sizes: list[int], direct_max: int) -> list[dict[str, Any]]:
             wall, sol = _timed(lambda method=method, n=n: _solve(method, n))
             if sol.status != "ok":
                 raise SystemExit(f"{method} at N={n}: {sol.message}")
+            runs = 1
+            while wall < 2.0 and runs < 3:  # noisy shared machine: best of up to 3 for short runs
+                wall = min(wall, _timed(lambda method=method, n=n: _solve(method, n))[0])
+                runs += 1
             sols[method] = sol
             row[f"{method}_s"] = wall
+            row[f"{method}_runs"] = runs
         ref_name = "direct" if "direct" in sols else "fft"
         row["reference"] = ref_name
         ref = sols[ref_name].u
