@@ -73,3 +73,21 @@ def test_fractional_suspension_renormalised_equals_unrenormalised():
     assert soe.status == fft.status == "ok"
     assert abs(soe.exponent - fft.exponent) < 1e-6
     assert np.allclose(soe.running, fft.running, atol=1e-6)
+
+
+def test_exponent_from_data_alone_matches_the_model_on_duffing():
+    p = _params(-1.0, 1.0, 0.3, 0.0, 0.5 / 1.2**2, 1.2)
+    r = largest_lyapunov(p, y0=1.0, h=0.01, t_end=1500.0, transient_s=100.0, keep_trajectory=True)
+    t = np.arange(r.trajectory.shape[0]) * 0.01
+    c = classify_series(t, r.trajectory[:, 0], r.trajectory[:, 1], 1.2, transient_s=100.0, lyapunov="data")
+    assert c.settings["lyapunov_source"].startswith("data")
+    assert c.lyapunov is not None and c.lyapunov > 0.05
+    assert c.cls == "chaotic"
+    # a regular two-frequency signal: the data estimate is near zero and the verdict regular
+    w2 = 1.2 * (np.sqrt(5) - 1) / 2
+    y = np.sin(1.2 * t) + 0.3 * np.sin(w2 * t)
+    q = classify_series(t, y, np.gradient(y, 0.01), 1.2, transient_s=100.0, lyapunov="data")
+    assert q.lyapunov is not None and abs(q.lyapunov) < 0.01
+    assert q.cls == "quasi-periodic"
+    with pytest.raises(ValueError, match="'data'"):
+        classify_series(t, y, y, 1.2, 100.0, lyapunov="model")

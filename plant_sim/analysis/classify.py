@@ -145,7 +145,7 @@ def classify_series(
     z: FloatArray,
     omega: float,
     transient_s: float,
-    lyapunov: float | None = None,
+    lyapunov: float | str | None = None,
     x: FloatArray | None = None,
     separation: dict[str, float | None] | None = None,
     status: str = "ok",
@@ -156,7 +156,9 @@ def classify_series(
 
     Samples after ``transient_s`` are used; ``t`` may be non-uniform (the section is then interpolated
     with the generic cubic on the actual sample times). ``lyapunov`` (1/s) may be supplied from
-    elsewhere, or left None. ``status`` other than ``"ok"`` (e.g. a solver's "diverged") means escape.
+    elsewhere, left None, or ``"data"``: estimated from the series itself by nearest-neighbour
+    divergence (:func:`data_lyapunov.lyapunov_from_data`, Rosenstein). ``status`` other than ``"ok"``
+    (e.g. a solver's "diverged") means escape.
     Raises PoincareError for inconsistent arrays.
     """
     cfg = config or ClassifyConfig()
@@ -168,6 +170,21 @@ def classify_series(
                 "t_start": float(t[0]) if t.size else None, "t_stop": float(t[-1]) if t.size else None,
                 "config": asdict(cfg)}
     finite = bool(np.all(np.isfinite(y)) and np.all(np.isfinite(z)))
+    lyap_note = None
+    if isinstance(lyapunov, str):
+        if lyapunov != "data":
+            raise ValueError(f"lyapunov must be a number, None or 'data', got {lyapunov!r}")
+        lyapunov = None
+        escaping = status != "ok" or not finite or float(np.max(np.abs(y), initial=0.0)) > cfg.escape_bound_m
+        if not escaping and t.size >= 16:
+            from plant_sim.analysis.data_lyapunov import lyapunov_from_data
+
+            est = lyapunov_from_data(t, y, z, omega, transient_s)
+            lyapunov = est["exponent_per_s"]
+            settings["lyapunov_source"] = "data (Rosenstein nearest-neighbour divergence)"
+            lyap_note = f"Lyapunov exponent estimated from the data alone: {est}"
+    elif lyapunov is not None:
+        settings["lyapunov_source"] = "given"
     escaped = status != "ok" or not finite or (y.size > 0 and float(np.max(np.abs(y))) > cfg.escape_bound_m)
     if escaped or t.size < 16:
         if escaped:
@@ -187,6 +204,10 @@ def classify_series(
     k = zero_one_test(sec.y, seed=cfg.zero_one_seed)[0] if len(sec) >= 20 else None
     spec: SpectrumStats = spectrum_fractions(t[keep], y[keep], omega)
     cls, notes = verdict(False, period, lyapunov, k, cfg)
+    if lyap_note:
+        notes.append(lyap_note)
+    if lyapunov is None and len(sec) < 300:
+        notes.append(f"only {len(sec)} section points: the 0-1 test is unreliable below a few hundred")
     return ClassifyResult(
         cls=cls,
         period=period,
@@ -251,6 +272,8 @@ def classify(
         status=res.status, config=cfg,
     )
     out.lyapunov_detail = lam_detail
+    if lam_detail is not None:
+        out.settings["lyapunov_source"] = f"model ({lam_detail['method']})"
     out.lyapunov_running = running
     if keep_series:
         out.series = res
