@@ -26,7 +26,7 @@ Decisions
   ``faults``: ``Reject.OUT_OF_RANGE``); it counts these in ``Encoder.counts`` and does not advance
   the alive counter, so no frame with a NaN can be produced. Counters (``counter``,
   ``counter_echo``) wrap modulo 2^16; ``overruns`` saturates at 2^24 - 1.
-* Frames are ``slots`` dataclasses, not frozen (a frozen one costs ~1 us more per decode); treat
+* Frames are ``slots`` dataclasses, not frozen (a frozen one cost ~0.8 us more per decode here); treat
   them as immutable values. Each call allocates only the returned ``can.Message`` / frame.
 """
 
@@ -190,6 +190,7 @@ class _Plan:
 
     __slots__ = (
         "alive",
+        "alive_shift",
         "corner",
         "data_ids",
         "enc",
@@ -216,6 +217,7 @@ class _Plan:
             (f.shift, f.mask, f.scale, f.offset, f.phys_min, f.phys_max) for f in self.hot
         )
         self.alive = 0
+        self.alive_shift = self.fields["E2E_AliveCounter"].shift
 
 
 def _mode_tables(contract: Contract) -> tuple[dict[Any, int], tuple[DamperMode | None, ...]]:
@@ -310,7 +312,7 @@ class Encoder:
 
     def _emit(self, plan: _Plan, word: int) -> can.Message:
         alive = plan.alive
-        buf = bytearray((word | plan.fields["E2E_AliveCounter"].place(alive)).to_bytes(8, "little"))
+        buf = bytearray((word | (alive << plan.alive_shift)).to_bytes(8, "little"))
         buf[0] = profile2_crc8(buf, plan.data_ids[alive])
         plan.alive = (alive + 1) % COUNTER_MODULO
         self.counts[Reject.OK] += 1
