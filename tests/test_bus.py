@@ -246,3 +246,17 @@ def test_recv_returns_error_frames_as_events() -> None:
     # recv on a closed bus is an event, not a traceback
     msg, event = recv(rx, timeout=0.0)
     assert msg is None and event.kind is BusEventKind.RECEIVE_FAILED
+
+
+def test_fd_contract_on_virtual_bus() -> None:
+    fd = load_contract(fd=True)
+    name = channel_name()
+    with (
+        open_bus(f"virtual:{name}", contract=fd, kinds="SENSOR") as rx,
+        open_bus(f"virtual:{name}", contract=fd) as tx,
+    ):
+        assert send(tx, Encoder(fd, 3).sensor(9, 0.1, None)) is None
+        msg, event = recv(rx, timeout=0.1)
+        assert event is None and msg is not None and msg.is_fd and msg.bitrate_switch
+        reject, frame = Decoder(fd).decode(msg)
+        assert reject is Reject.OK and frame.corner == 3 and frame.counter == 9
