@@ -15,8 +15,10 @@ effect from the predictor of the step it is passed to and never rewrites the pas
 Road: the paper's sine (``road=None`` or a ``SineRoad``) is evaluated analytically inside the rhs.
 Any other road uses the rhs's ring table (``P_TABLE``, mode 1): the plant keeps ``2 * ROAD_BLOCK``
 nodes ``f''(t_j)`` and, before the step that would need a node beyond them, overwrites the older half
-with the next ``ROAD_BLOCK`` nodes (one vectorised ``road.d2f`` call per ``ROAD_BLOCK`` steps, so the
-per-step cost stays flat; node times are ``j * h`` exactly as offline).
+with the next ``ROAD_BLOCK`` nodes (one vectorised ``road.d2f`` call per ``ROAD_BLOCK`` steps; node
+times are ``j * h`` exactly as offline, so results match ``simulate`` bit for bit). The road's own cost
+is then paid in that burst: negligible for a chirp or bump, ~20 us per node amortised for a
+564-harmonic ISO 8608 road (its ``d2f`` sums every harmonic per node).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from plant_sim.model.roads import Road, SineRoad
 from plant_sim.model.suspension import P_TABLE, P_U1, P_U2, pack_params, suspension_rhs
 
 #: Road-table nodes computed per refill (non-sine roads); the ring holds twice as many.
-ROAD_BLOCK = 512
+ROAD_BLOCK = 64
 
 
 class SuspensionPlant:
