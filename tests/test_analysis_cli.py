@@ -56,3 +56,15 @@ def test_bifurcation_and_ranges_cli(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert doc["resolution"] == pytest.approx(0.05)
     assert sum(i["n"] for i in doc["intervals"]) == 2
+
+
+def test_classify_from_saved_trajectory(tmp_path, capsys):
+    path = tmp_path / "run.npz"
+    assert main(["simulate", "--q", "0.9", "--t-end", "60", "--out", str(path)]) == 0
+    capsys.readouterr()
+    assert main(["analyze", "classify", "--from", str(path), "--transient", "20", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["class"] == "period-1"
+    assert d["settings"]["lyapunov_source"].startswith("data")
+    assert d["settings"]["source"] == str(path)
+    assert main(["analyze", "classify", "--from", str(tmp_path / "missing.npz")]) == 1

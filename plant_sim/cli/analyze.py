@@ -114,6 +114,9 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--no-lyapunov", action="store_true", help="skip the Lyapunov exponent")
     p.add_argument("--no-separation", action="store_true", help="skip the two-trajectory separation")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--from", dest="from_file", type=Path, default=None, metavar="FILE",
+                   help="classify a saved trajectory (mrhil simulate --out .npz/.csv) instead of simulating; "
+                        "the Lyapunov exponent is then estimated from the data")
     p.set_defaults(func=run_classify)
 
     p = sub.add_parser("bifurcation", help="bifurcation diagram in one parameter (PNG, CSV, JSON, .rrd)")
@@ -164,13 +167,16 @@ def run_classify(args: argparse.Namespace) -> int:
     from bridge.cli import UsageError
     from plant_sim.analysis.classify import classify
 
-    params = params_from_args(args)
-    _settings(args, False)
-    try:
-        r = classify(params, None, args.y0, args.z0, args.h, args.t_end, args.transient, args.method,
-                     lyapunov=not args.no_lyapunov, separation=not args.no_separation)
-    except ValueError as err:
-        raise UsageError(str(err)) from err
+    if args.from_file is not None:
+        r = _classify_file(args)
+    else:
+        params = params_from_args(args)
+        _settings(args, False)
+        try:
+            r = classify(params, None, args.y0, args.z0, args.h, args.t_end, args.transient, args.method,
+                         lyapunov=not args.no_lyapunov, separation=not args.no_separation)
+        except ValueError as err:
+            raise UsageError(str(err)) from err
     d = r.to_dict()
     if args.json:
         print(json.dumps(d, default=_json_default))
@@ -186,12 +192,36 @@ def run_classify(args: argparse.Namespace) -> int:
         f"  spectrum: harmonic {_fmt(spec.get('harmonic_fraction'))}, subharmonic "
         f"{_fmt(spec.get('subharmonic_fraction'))}, other {_fmt(spec.get('broadband_fraction'))}",
         f"  amplitude of x: {_fmt(d['amplitude_m'])} m",
-        f"  settings: y0={args.y0} z0={args.z0} h={args.h} t_end={args.t_end} transient={args.transient} "
-        f"method={args.method}",
+        f"  settings: {_settings_line(args)}",
     ]
     lines += [f"  note: {n}" for n in d["notes"]]
     print("\n".join(lines))
     return 0
+
+
+def _settings_line(args: argparse.Namespace) -> str:
+    if args.from_file is not None:
+        return f"from {args.from_file}, transient={args.transient}"
+    return (f"y0={args.y0} z0={args.z0} h={args.h} t_end={args.t_end} transient={args.transient} "
+            f"method={args.method}")
+
+
+def _classify_file(args: argparse.Namespace) -> Any:
+    """classify_series on a saved SimulationResult (ω from --omega or the file's parameters)."""
+    from bridge.cli import CommandError
+    from plant_sim.analysis.classify import classify_series
+    from plant_sim.model import SimulationResult
+
+    try:
+        res = SimulationResult.load(args.from_file)
+    except (OSError, ValueError) as err:
+        raise CommandError(f"cannot read {args.from_file}: {err}") from err
+    omega = args.omega if args.omega is not None else float(res.params.omega)
+    lyap = None if args.no_lyapunov else "data"
+    r = classify_series(res.t, res.y, res.z, omega, args.transient, lyapunov=lyap, x=res.x, status=res.status)
+    r.settings.update({"source": str(args.from_file), "params": res.params.as_dict(), "h": res.h,
+                       "method": res.method})
+    return r
 
 
 def _fmt(v: Any) -> str:
