@@ -23,10 +23,10 @@ G1, G2 = CONTRACT.actuator_gain(1), CONTRACT.actuator_gain(2)
 class Harness:
     """ControlLoop on its own thread plus a 'sensor' bus on the same virtual channel."""
 
-    def __init__(self, cfg: ControllerConfig, recorder: Any = None) -> None:
+    def __init__(self, cfg: ControllerConfig, recorder: Any = None, channel: str | None = None) -> None:
         from bridge.bus import open_bus
 
-        channel = f"virtual:ctl-{uuid.uuid4().hex[:8]}"
+        channel = channel or f"virtual:ctl-{uuid.uuid4().hex[:8]}"
         self.ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
         self.sensor_bus = open_bus(channel, contract=CONTRACT)
         self.loop = ControlLoop(cfg, CONTRACT, self.ctl_bus, recorder=recorder)
@@ -69,8 +69,8 @@ class Harness:
 def harness() -> Iterator[Any]:
     made: list[Harness] = []
 
-    def make(cfg: ControllerConfig, recorder: Any = None) -> Harness:
-        h = Harness(cfg, recorder)
+    def make(cfg: ControllerConfig, recorder: Any = None, channel: str | None = None) -> Harness:
+        h = Harness(cfg, recorder, channel)
         made.append(h)
         return h
 
@@ -84,8 +84,18 @@ CFG = ControllerConfig(K1=1.0, K2=2.0, sensor_rate_hz=100.0, timeout_periods=30.
                        degrade_after=1, fail_safe_after=3, recover_after=3, fail_safe_current1_a=0.05)
 
 
-def test_echoes_every_counter_with_the_law(harness: Any) -> None:
-    h = harness(CFG)
+def _vcan_spec() -> str:
+    from conftest import vcan_channel
+
+    return f"socketcan:{vcan_channel()}"
+
+
+BUSES = [pytest.param("virtual", id="virtual"), pytest.param("vcan", id="vcan0", marks=pytest.mark.vcan)]
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_echoes_every_counter_with_the_law(harness: Any, bus: str) -> None:
+    h = harness(CFG, channel=_vcan_spec() if bus == "vcan" else None)
     n = 60
     for k in range(n):
         y, z = 0.001 * k, 0.01 * (k % 7)
@@ -102,9 +112,10 @@ def test_echoes_every_counter_with_the_law(harness: Any) -> None:
     assert m.time_in_state_s["ACTIVE"] > 0
 
 
-def test_killing_the_sensor_ends_in_fail_safe(harness: Any) -> None:
+@pytest.mark.parametrize("bus", BUSES)
+def test_killing_the_sensor_ends_in_fail_safe(harness: Any, bus: str) -> None:
     cfg = CFG.replace(timeout_periods=3.0)
-    h = harness(cfg)
+    h = harness(cfg, channel=_vcan_spec() if bus == "vcan" else None)
     for k in range(5):
         h.sensor_bus.send(h.enc.sensor(k, 0.01, 0.1))
         assert h.recv_command(echo=k) is not None
