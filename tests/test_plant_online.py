@@ -12,6 +12,7 @@ from plant_sim.fde import solve
 from plant_sim.model import (
     BumpRoad,
     ChirpRoad,
+    Iso8608Road,
     ModelInitializationError,
     ModelOperationError,
     SuspensionParams,
@@ -36,6 +37,18 @@ def test_zero_commands_equal_offline_soe_bit_for_bit(road: object) -> None:
     assert plant.y == ref.y[-1] and plant.z == ref.z[-1]
     assert plant.x == pytest.approx(ref.x[-1], abs=1e-15)
     assert plant.road_m == pytest.approx(ref.f[-1], abs=1e-15)
+
+
+def test_iso_road_matches_offline_to_round_off() -> None:
+    # Not bit for bit: the road's d2f sums its harmonics with a matrix-vector product whose BLAS
+    # summation order depends on how many nodes are evaluated at once (64 online, all offline).
+    road = Iso8608Road(speed_mps=10.0)
+    n = 2 * ROAD_BLOCK + 300
+    plant = SuspensionPlant(P, road, h=H, y0=0.01)
+    got = np.array([plant.step(0.0, 0.0) for _ in range(n)])
+    ref = simulate(P, road, 0.01, 0.0, H, n * H, method="soe")
+    assert np.abs(got[:, 0] - ref.y[1:]).max() <= 1e-13 * np.abs(ref.y).max()
+    assert np.abs(got[:, 1] - ref.z[1:]).max() <= 1e-13 * np.abs(ref.z).max()
 
 
 def test_constant_commands_equal_offline_soe_with_the_u_slots_set() -> None:
