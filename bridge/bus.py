@@ -260,6 +260,9 @@ def recv(bus: can.BusABC, timeout: float | None = 0.0) -> tuple[can.Message | No
 
 # ---- bus specs ---------------------------------------------------------------------------------
 
+_SEND_ONLY_FILTER: tuple[dict[str, Any], ...] = ({"can_id": 0, "can_mask": 0x1FFFFFFF, "extended": True},)
+"""Filter for ``kinds=()``: only extended id 0, which the contract (11-bit ids) never sends."""
+
 _KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _TRUE = {"true", "yes", "on"}
 _FALSE = {"false", "no", "off"}
@@ -331,9 +334,11 @@ def open_bus(
     """Open the python-can bus named by ``spec`` (see :func:`parse_bus_spec`).
 
     With ``contract``, receive filters are set to its ids for ``kinds`` (default: every kind), all
-    corners; an explicit ``can_filters=`` in ``kw`` replaces them. ``kw`` adds to or overrides the
-    spec's options. A contract with ``fd=True`` passes ``fd=True`` to socketcan/virtual buses
-    unless given. ``virtual`` buses default to ``receive_own_messages=False``.
+    corners; ``kinds=()`` makes a send-only bus (it receives only extended id 0, which the
+    contract never uses, plus error frames); an explicit ``can_filters=`` in ``kw`` replaces them.
+    ``kw`` adds to or overrides the spec's options. A contract with ``fd=True`` passes ``fd=True``
+    to socketcan/virtual buses unless given. ``virtual`` buses default to
+    ``receive_own_messages=False``.
 
     Raises :class:`BusInitializationError` naming the spec for a malformed spec, ``kinds`` without
     a contract, an unknown kind, or any failure of python-can to open the bus (``from`` the cause).
@@ -344,9 +349,12 @@ def open_bus(
         raise BusInitializationError(f"open_bus({spec!r}): kinds={kinds!r} needs a contract for the ids")
     if contract is not None and "can_filters" not in options:
         try:
-            options["can_filters"] = contract.receive_filters(kinds)
+            filters = contract.receive_filters(kinds)
         except ValueError as err:
             raise BusInitializationError(f"open_bus({spec!r}): {err}") from err
+        # kinds=() is a send-only bus: python-can reads [] as "no filter", so match one id the
+        # contract never uses instead, and nothing piles up in the receive queue.
+        options["can_filters"] = filters or list(_SEND_ONLY_FILTER)
         if contract.fd and parsed.interface in _FD_AWARE:
             options.setdefault("fd", True)
     if parsed.interface == "virtual":

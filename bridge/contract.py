@@ -164,7 +164,8 @@ class Contract:
     def receive_filters(self, kinds: Iterable[str] | str | None = None) -> list[dict[str, Any]]:
         """python-can filter list (exact id match) for ``kinds`` (default: all kinds), all corners.
 
-        Raises ``ValueError`` for an unknown kind or an empty ``kinds``.
+        An empty ``kinds`` gives ``[]`` -- which python-can reads as "no filter": see
+        :func:`bridge.bus.open_bus` for a send-only bus. Raises ``ValueError`` for an unknown kind.
         """
         if kinds is None:
             wanted: tuple[str, ...] = KINDS
@@ -172,8 +173,6 @@ class Contract:
             wanted = (kinds,)
         else:
             wanted = tuple(kinds)
-        if not wanted:
-            raise ValueError("kinds is empty: python-can would receive every frame (None means all kinds)")
         for kind in wanted:
             if kind not in KINDS:
                 raise ValueError(f"unknown message kind {kind!r}; expected one of {_KIND_LIST}")

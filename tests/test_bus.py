@@ -85,8 +85,6 @@ def test_driver_failure_is_wrapped_with_cause() -> None:
         open_bus("virtual:x", kinds=("SENSOR",))
     with pytest.raises(BusInitializationError, match="'WHEELS'"):
         open_bus("virtual:x", contract=CONTRACT, kinds=("WHEELS",))
-    with pytest.raises(BusInitializationError, match="empty"):
-        open_bus("virtual:x", contract=CONTRACT, kinds=())
 
 
 def test_virtual_round_trip_with_contract_filters() -> None:
@@ -260,3 +258,20 @@ def test_fd_contract_on_virtual_bus() -> None:
         assert event is None and msg is not None and msg.is_fd and msg.bitrate_switch
         reject, frame = Decoder(fd).decode(msg)
         assert reject is Reject.OK and frame.corner == 3 and frame.counter == 9
+
+
+def test_send_only_bus_receives_no_contract_frames() -> None:
+    name = channel_name()
+    with (
+        open_bus(f"virtual:{name}", contract=CONTRACT, kinds=()) as sender,
+        open_bus(f"virtual:{name}") as other,
+    ):
+        for corner in range(4):
+            enc = Encoder(CONTRACT, corner)
+            for msg in (enc.sensor(0, 0.0), enc.damper_command(0, 0.0, 0.0), enc.status("CTRL_STATUS", 1)):
+                assert send(other, msg) is None
+        assert send(other, can.Message(arbitration_id=0x123, data=b"\x00", is_extended_id=False)) is None
+        assert recv(sender, timeout=0.05) == (None, None)
+        assert send(sender, Encoder(CONTRACT, 0).sensor(1, 0.0)) is None
+        got, _ = recv(other, timeout=0.1)
+        assert got is not None and got.arbitration_id == CONTRACT.frame_id("SENSOR", 0)

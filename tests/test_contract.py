@@ -96,8 +96,7 @@ def test_lookup_errors_name_the_value(contract) -> None:
         contract.frame_id("SENSOR", 7)
     with pytest.raises(ValueError, match="'NOPE'"):
         contract.receive_filters(["SENSOR", "NOPE"])
-    with pytest.raises(ValueError, match="empty"):
-        contract.receive_filters([])
+    assert contract.receive_filters([]) == []
 
 
 def test_receive_filters(contract) -> None:
