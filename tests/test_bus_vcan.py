@@ -87,3 +87,18 @@ def test_unknown_interface_name_is_reported() -> None:
 
     with pytest.raises(BusInitializationError, match="mrhil_nonexistent0"):
         open_bus("socketcan:mrhil_nonexistent0")
+
+
+def test_send_only_bus_on_vcan_receives_nothing() -> None:
+    ch = _vcan()
+    with (
+        open_bus(f"socketcan:{ch}", contract=CONTRACT, kinds=()) as sender,
+        open_bus(f"socketcan:{ch}") as other,
+    ):
+        enc = Encoder(CONTRACT, 0)
+        for msg in (enc.sensor(0, 0.0), enc.damper_command(0, 0.0, 0.0), enc.status("CTRL_STATUS", 1)):
+            assert send(other, msg, timeout=0.1) is None
+        assert _drain(sender, timeout=0.1) == []
+        assert send(sender, enc.sensor(1, 0.0), timeout=0.1) is None
+        got = _drain(other, timeout=0.2)
+        assert [m.arbitration_id for m in got] == [CONTRACT.frame_id("SENSOR", 0)]
