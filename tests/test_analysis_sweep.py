@@ -93,3 +93,20 @@ def test_gain_suggestion_needs_a_margin():
     s1 = suggest(k1, k2, classes, amp, margin=1)
     assert (s1["K1"], s1["K2"]) == (2.0, 0.0)  # (1, 0) borders chaos
     assert suggest(k1, k2, [["chaotic"] * 4] * 3, amp, margin=0) is None
+
+
+def test_interrupted_pool_sweep_keeps_finished_points_and_resumes(tmp_path):
+    ckpt = tmp_path / "checkpoint.jsonl"
+    tasks = make_tasks(BASE, [{"q": v} for v in (0.80, 0.82, 0.84, 0.86, 0.88, 0.90)], SHORT)
+
+    def interrupt(_res):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(tasks, ckpt, workers=2, progress=False, on_result=interrupt)
+    kept = ckpt.read_text().splitlines()
+    assert 1 <= len(kept) < len(tasks)
+    done = run_sweep(tasks, ckpt, workers=2, progress=False)
+    assert [r["over"]["q"] for r in done] == [0.80, 0.82, 0.84, 0.86, 0.88, 0.90]
+    assert len(ckpt.read_text().splitlines()) == len(tasks)
+    assert comparable(done) == comparable(run_sweep(tasks, workers=1, progress=False))

@@ -178,10 +178,17 @@ def _executor_map(
     from concurrent.futures import as_completed as cf_completed
 
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    with ProcessPoolExecutor(max_workers=min(n, len(tasks)), mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(n, len(tasks)), mp_context=ctx)
+    try:
         futs = [pool.submit(run_point, t) for t in tasks]
         for f in cf_completed(futs):
             yield f.result()
+    except BaseException:
+        # an interrupt (or a failed point): drop the queued points at once; finished ones are already
+        # in the checkpoint, so a rerun resumes from there
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def run_sweep(
