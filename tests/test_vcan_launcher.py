@@ -124,3 +124,15 @@ def test_shim_compile_errors_are_reported(tmp_path: Path, monkeypatch: pytest.Mo
 def test_config_rejects_bad_values_naming_them(kwargs: dict[str, object]) -> None:
     with pytest.raises(ValueError, match=repr(next(iter(kwargs.values())))):
         UmlConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_small_dev_shm_moves_the_guest_ram_file(monkeypatch: pytest.MonkeyPatch) -> None:
+    from bridge.vcan import launcher
+
+    class Small:
+        f_bavail, f_frsize = 16384, 4096  # 64 MiB free, as in Docker's default /dev/shm
+
+    monkeypatch.setattr(launcher.os, "statvfs", lambda path: Small())
+    assert launcher._memory_file_dir({}, "2048M") == launcher.tempfile.gettempdir()
+    assert launcher._memory_file_dir({}, "32M") is None
+    assert launcher._memory_file_dir({"TMPDIR": "/somewhere"}, "2048M") is None  # the caller's choice wins

@@ -374,6 +374,27 @@ class _Console:
             self.feed(line)
 
 
+def _memory_bytes(memory: str) -> int:
+    return int(memory[:-1]) << {"K": 10, "M": 20, "G": 30}[memory[-1]]
+
+
+def _memory_file_dir(uml_env: dict[str, str], memory: str) -> str | None:
+    """Where UML should put its guest-RAM file, if not its default.
+
+    UML uses $TMPDIR, else /dev/shm (when it is tmpfs), else /tmp. A small /dev/shm (64 MiB in
+    Docker) would crash a bigger guest with SIGBUS, so then point TMPDIR at the temp directory.
+    """
+    if uml_env.get("TMPDIR") or uml_env.get("TMP") or uml_env.get("TEMP"):
+        return None
+    try:
+        st = os.statvfs("/dev/shm")
+    except OSError:
+        return None
+    if st.f_bavail * st.f_frsize >= _memory_bytes(memory):
+        return None
+    return tempfile.gettempdir()
+
+
 def _prepare_run_dir(argv: Sequence[str], env: dict[str, str], cwd: str, module_root: str) -> str:
     run_dir = tempfile.mkdtemp(prefix="mrhil-vcan-")
     if any(ch.isspace() for ch in run_dir):
@@ -406,6 +427,11 @@ def _run_uml(
     if config.use_shim:
         shim = str(ensure_shim())
         uml_env["LD_PRELOAD"] = " ".join(p for p in (shim, uml_env.get("LD_PRELOAD", "")) if p)
+    ram_dir = _memory_file_dir(uml_env, config.memory)
+    if ram_dir is not None:
+        uml_env["TMPDIR"] = ram_dir
+        print(f"mrhil vcan: /dev/shm has less than {config.memory} free; guest RAM file goes to {ram_dir}",
+              file=log, flush=True)
     module_root = str(Path(chosen.module_dir).parent)
     run_dir = _prepare_run_dir(argv, env, cwd, module_root)
     cmdline = [
