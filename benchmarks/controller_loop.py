@@ -9,6 +9,7 @@ wake-up. Printed: p50/p99/max of sensor-send -> command-send latency (the loop's
 controller's p50/p99 to the echo's.
 
     .venv/bin/python benchmarks/controller_loop.py [--rate 1000] [--duration 10] [--switch-interval 1e-4]
+    .venv/bin/mrhil vcan run -- .venv/bin/python benchmarks/controller_loop.py --bus socketcan:vcan0
 """
 
 from __future__ import annotations
@@ -43,9 +44,14 @@ def _sensor(bus: Any, enc: Encoder, rate: float, duration: float, drain: Any) ->
     return n
 
 
-def run_controller(rate: float, duration: float, switch: float | None) -> dict[str, Any]:
+def _channel(bus: str, tag: str) -> str:
+    return f"virtual:{tag}-{uuid.uuid4().hex[:8]}" if bus == "virtual" else bus
+
+
+def run_controller(rate: float, duration: float, switch: float | None,
+                   bus: str = "virtual") -> dict[str, Any]:
     contract = load_contract()
-    ch = f"virtual:bench-{uuid.uuid4().hex[:8]}"
+    ch = _channel(bus, "bench")
     ctl_bus = open_bus(ch, contract=contract, kinds=("SENSOR",))
     sen_bus = open_bus(ch, contract=contract)
     cfg = ControllerConfig(K1=1.0, K2=2.0, sensor_rate_hz=rate, velocity_source="fractional", q=0.98,
@@ -71,9 +77,9 @@ def run_controller(rate: float, duration: float, switch: float | None) -> dict[s
             "misses": m.deadline_misses, "timeouts": m.timeouts, "frames": m.sensor_frames}
 
 
-def run_echo(rate: float, duration: float, switch: float | None) -> dict[str, Any]:
+def run_echo(rate: float, duration: float, switch: float | None, bus: str = "virtual") -> dict[str, Any]:
     contract = load_contract()
-    ch = f"virtual:echo-{uuid.uuid4().hex[:8]}"
+    ch = _channel(bus, "echo")
     ctl_bus = open_bus(ch, contract=contract, kinds=("SENSOR",))
     sen_bus = open_bus(ch, contract=contract)
     reply = Encoder(contract, corner=0).damper_command(0, 0.0, 0.0)
@@ -119,9 +125,12 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--switch-interval", type=float, default=None,
                     help="sys.setswitchinterval during the runs (default: Python's 5 ms)")
+    ap.add_argument("--bus", default="virtual",
+                    help="virtual (a fresh channel) or a bus spec such as socketcan:vcan0")
     args = ap.parse_args()
-    echo = run_echo(args.rate, args.duration, args.switch_interval)
-    ctl = run_controller(args.rate, args.duration, args.switch_interval)
+    echo = run_echo(args.rate, args.duration, args.switch_interval, args.bus)
+    ctl = run_controller(args.rate, args.duration, args.switch_interval, args.bus)
+    print(f"bus {args.bus}; {ctl['n']} latency samples; latency = sensor frame timestamp -> after our send")
     for name, r in (("bare echo", echo), ("controller", ctl)):
         print(f"{name:10s} {r['frames']:6d} frames at {args.rate:g} Hz: latency p50 {r['p50']:8.1f} us  "
               f"p99 {r['p99']:8.1f} us  max {r['max']:9.1f} us  deadline misses {r['misses']}  "
