@@ -136,3 +136,19 @@ def test_small_dev_shm_moves_the_guest_ram_file(monkeypatch: pytest.MonkeyPatch)
     assert launcher._memory_file_dir({}, "2048M") == launcher.tempfile.gettempdir()
     assert launcher._memory_file_dir({}, "32M") is None
     assert launcher._memory_file_dir({"TMPDIR": "/somewhere"}, "2048M") is None  # the caller's choice wins
+
+
+def test_direct_path_passes_exit_codes_and_times_out(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    # Where vcan0 exists the command runs directly: same exit-code and timeout contract as the VM.
+    from bridge.vcan import VcanTimeoutError, launcher
+
+    monkeypatch.setattr(launcher, "vcan_exists", lambda channel="vcan0": (True, ""))
+    assert launcher.plan().path == "existing"
+    log = io.StringIO()
+    assert launcher.run(["sh", "-c", "exit 5"], log=log, cwd=str(tmp_path)) == 5
+    assert "running the command directly" in log.getvalue()
+    assert launcher.run(["sh", "-c", "kill -KILL $$"], log=log) == 128 + 9
+    with pytest.raises(VcanTimeoutError, match=r"timed out after 0\.5 s"):
+        launcher.run(["sleep", "30"], UmlConfig(timeout_s=0.5), log=log)
+    with pytest.raises(VcanInitializationError, match="nonexistent-program-xyz"):
+        launcher.run(["/nonexistent-program-xyz"], log=log)
