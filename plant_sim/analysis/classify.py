@@ -166,9 +166,11 @@ def classify_series(
     y = np.asarray(y, dtype=np.float64)
     z = np.asarray(z, dtype=np.float64)
     xx = y if x is None else np.asarray(x, dtype=np.float64)
-    settings = {"omega": float(omega), "transient_s": float(transient_s), "phase": float(phase),
-                "t_start": float(t[0]) if t.size else None, "t_stop": float(t[-1]) if t.size else None,
-                "config": asdict(cfg)}
+    settings: dict[str, Any] = {
+        "omega": float(omega), "transient_s": float(transient_s), "phase": float(phase),
+        "t_start": float(t[0]) if t.size else None, "t_stop": float(t[-1]) if t.size else None,
+        "config": asdict(cfg),
+    }
     finite = bool(np.all(np.isfinite(y)) and np.all(np.isfinite(z)))
     lyap_note = None
     if isinstance(lyapunov, str):

@@ -121,8 +121,8 @@ def _running(
         return np.empty(0), np.empty(0), None
     base = log_norms[k0 - 1] if k0 > 0 else 0.0
     t_base = t[k0 - 1] if k0 > 0 else 0.0
-    tt = t[k0:]
-    lam = (log_norms[k0:] - base) / (tt - t_base)
+    tt = np.asarray(t[k0:], dtype=np.float64)
+    lam = np.asarray((log_norms[k0:] - base) / (tt - t_base), dtype=np.float64)
     slope = float(np.polyfit(tt, log_norms[k0:], 1)[0]) if np.all(np.isfinite(log_norms[k0:])) else None
     return tt, lam, slope
 

@@ -103,7 +103,7 @@ def find_ranges(
     iv = class_intervals(values, classes)
     grouped = class_intervals(values, classes, group=True)
     resolution = (stop - start) / (num - 1) if num > 1 else 0.0
-    doc = {
+    doc: dict[str, Any] = {
         "param": param,
         "start": start,
         "stop": stop,
@@ -120,5 +120,7 @@ def find_ranges(
     tmp = out.with_name("ranges.json.tmp")
     tmp.write_text(json.dumps(doc, indent=1))
     tmp.replace(out)
-    doc["files"]["ranges"] = str(out)
+    files = dict(res.files)
+    files["ranges"] = str(out)
+    doc["files"] = files
     return doc
