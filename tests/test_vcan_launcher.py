@@ -150,5 +150,5 @@ def test_direct_path_passes_exit_codes_and_times_out(monkeypatch: pytest.MonkeyP
     assert launcher.run(["sh", "-c", "kill -KILL $$"], log=log) == 128 + 9
     with pytest.raises(VcanTimeoutError, match=r"timed out after 0\.5 s"):
         launcher.run(["sleep", "30"], UmlConfig(timeout_s=0.5), log=log)
-    with pytest.raises(VcanInitializationError, match="nonexistent-program-xyz"):
-        launcher.run(["/nonexistent-program-xyz"], log=log)
+    assert launcher.run(["/nonexistent-program-xyz"], log=log) == 127  # as in the VM
+    assert "cannot run '/nonexistent-program-xyz'" in log.getvalue()

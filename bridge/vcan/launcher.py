@@ -314,8 +314,9 @@ def _run_direct(
 ) -> int:
     try:
         proc = subprocess.Popen(list(argv), env=env, cwd=cwd, start_new_session=True)
-    except OSError as err:
-        raise VcanInitializationError(f"cannot run {argv[0]!r}: {err}") from err
+    except OSError as err:  # same statuses as a shell, and as the VM path (guest_exec.py)
+        print(f"mrhil vcan: cannot run {argv[0]!r}: {err}", file=log, flush=True)
+        return 127 if isinstance(err, FileNotFoundError) else 126
     try:
         rc = proc.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired as err:
