@@ -109,6 +109,7 @@ class _Runner:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.timings: dict[str, float] = {}
         self.n_points = 0
+        self.census: list[tuple[str, dict[str, float], str, float | None]] = []
 
     def settings(
         self, h: float | None = None, t_end: float | None = None, ic: tuple[float, float] | None = None
@@ -154,6 +155,7 @@ class _Runner:
             plot_bifurcation(param, values, res.results, self.fig_dir / fig, title)
         self.timings[name] = time.perf_counter() - t0
         self.n_points += len(values)
+        self.census += [(name, r["over"], r["class"], r["lyapunov"]) for r in res.results]
         return res
 
     def case(
@@ -560,6 +562,7 @@ def _control_claims(run: _Runner, rows: list[Row]) -> None:
     )
     run.timings["gains"] = time.perf_counter() - t0
     run.n_points += len(gm.results)
+    run.census += [("gains", r["over"], r["class"], r["lyapunov"]) for r in gm.results]
     flat = [x for row in gm.classes for x in row]
     n_p1 = sum(x == "period-1" for x in flat)
     det2 = [f"- grid K1 {c.gains_K1}, K2 {c.gains_K2} (start, stop, num); classes {rc.count_classes(flat)}"]
@@ -594,6 +597,18 @@ def _control_claims(run: _Runner, rows: list[Row]) -> None:
     )
 
 
+def _census(run: _Runner) -> dict[str, Any]:
+    """Classes over every sweep point of the report, and where the largest exponents were found."""
+    counts: dict[str, int] = {}
+    for _, _, cls, _ in run.census:
+        key = "period-N" if rc.is_periodic(cls) else cls
+        counts[key] = counts.get(key, 0) + 1
+    with_lam = sorted((x for x in run.census if x[3] is not None), key=lambda x: -float(x[3] or 0.0))
+    top = [{"sweep": n, "point": o, "class": c, "lyapunov": lam} for n, o, c, lam in with_lam[:8]]
+    chaotic = [{"sweep": n, "point": o, "lyapunov": lam} for n, o, c, lam in run.census if c == "chaotic"]
+    return {"counts": counts, "top_lyapunov": top, "chaotic_points": chaotic}
+
+
 def generate_report(
     out_dir: Path | str,
     quick: bool = False,
@@ -626,6 +641,7 @@ def generate_report(
         "wall_s": wall,
         "timings": run.timings,
         "points": run.n_points,
+        "census": _census(run),
         "machine": f"{platform.node()} {platform.machine()} Python {platform.python_version()}",
         "generated": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }

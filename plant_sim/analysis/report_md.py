@@ -97,8 +97,20 @@ def write_markdown(path: Path, rows: Sequence[Any], cfg: Any, meta: dict[str, An
     counts: dict[str, int] = {}
     for r in rows:
         counts[r.verdict] = counts.get(r.verdict, 0) + 1
-    lines += ["", "Verdicts: " + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())) + ".", "",
-              "## Details", ""]
+    lines += ["", "Verdicts: " + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())) + ".", ""]
+    census = meta.get("census")
+    if census:
+        lines += ["## Census of all sweep points", "",
+                  f"Classes over all {sum(census['counts'].values())} sweep points of this report: "
+                  + ", ".join(f"{k} {v}" for k, v in sorted(census["counts"].items())) + ".", "",
+                  "Largest exponents found (sweep, point, class, λ in 1/s):", ""]
+        for e in census["top_lyapunov"]:
+            lines.append(f"- {e['sweep']} {e['point']}: {e['class']}, λ = {e['lyapunov']:+.4f}")
+        n_ch = len(census["chaotic_points"])
+        lines += ["", f"Points classified chaotic (λ > {cc.lyapunov_tol_per_s:g}/s): {n_ch}"
+                  + (": " + "; ".join(f"{e['sweep']} {e['point']}" for e in census["chaotic_points"][:30])
+                     if n_ch else "") + ("…" if n_ch > 30 else "") + ".", ""]
+    lines += ["## Details", ""]
     for i, r in enumerate(rows, 1):
         lines += [f"### {i}. {r.claim}", "", f"Paper: {r.paper}", "", f"Computed: {r.computed} — "
                   f"**{r.verdict}**", "", *r.detail, ""]
