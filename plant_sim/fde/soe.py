@@ -116,7 +116,11 @@ class SoeStepper:
         if not np.all(np.isfinite(u0a)):
             raise FdeInitializationError(f"u0 must be finite, got {u0a}")
         d = u0a.shape[0]
-        if not (isinstance(h, int | float) and math.isfinite(h) and h > 0.0):
+        try:
+            h = float(h)
+        except (TypeError, ValueError) as err:
+            raise FdeInitializationError(f"h must be a finite number > 0, got {h!r}") from err
+        if not (math.isfinite(h) and h > 0.0):
             raise FdeInitializationError(f"h must be a finite number > 0, got {h!r}")
         if not math.isfinite(t0):
             raise FdeInitializationError(f"t0 must be finite, got {t0!r}")
