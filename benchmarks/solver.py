@@ -20,6 +20,7 @@ The machine is shared: absolute times are noisy, ratios measured in the same run
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -73,12 +74,12 @@ def bench_methods(sizes: list[int], direct_max: int) -> list[dict[str, Any]]:
         for method in ("direct", "fft", "soe"):
             if method == "direct" and n > direct_max:
                 continue
-            wall, sol = _timed(lambda method=method, n=n: _solve(method, n))
+            wall, sol = _timed(functools.partial(_solve, method, n))
             if sol.status != "ok":
                 raise SystemExit(f"{method} at N={n}: {sol.message}")
             runs = 1
             while wall < 2.0 and runs < 3:  # noisy shared machine: best of up to 3 for short runs
-                wall = min(wall, _timed(lambda method=method, n=n: _solve(method, n))[0])
+                wall = min(wall, _timed(functools.partial(_solve, method, n))[0])
                 runs += 1
             sols[method] = sol
             row[f"{method}_s"] = wall
@@ -193,13 +194,14 @@ def bench_pycaputo(sizes: list[int], direct_rows: dict[int, dict[str, Any]]) -> 
     rows = []
     for n in sizes:
         m = PECE(ds=(CaputoDerivative(Q), CaputoDerivative(Q)), control=make_fixed_controller(H, nsteps=n),
-                 source=source, y0=(U0.copy(),), corrector_iterations=1)  # fmt: skip
+                 source=source, y0=(U0.copy(),), corrector_iterations=1)  # type: ignore[type-var]
         t0 = time.perf_counter()
-        ys = [ev.y.copy() for ev in evolve(m, dtinit=H) if isinstance(ev, StepCompleted)]
+        events = evolve(m, dtinit=H)  # type: ignore[type-var]
+        ys = [ev.y.copy() for ev in events if isinstance(ev, StepCompleted)]
         wall = time.perf_counter() - t0
         u = np.array(ys)
         ref = _solve("direct", n)
-        soe_wall, soe = _timed(lambda n=n: _solve("soe", n))
+        soe_wall, soe = _timed(functools.partial(_solve, "soe", n))
         row = {"n": n, "version": version, "method": "pycaputo.fode.caputo.PECE", "pycaputo_s": wall,
                "steps_returned": int(u.shape[0] - 1), "pycaputo_dev_vs_direct": _rel_dev(u, ref.u),
                "soe_s": soe_wall, "soe_dev_vs_direct": _rel_dev(soe.u, ref.u),

@@ -248,7 +248,7 @@ class SoeStepper:
 
         For a linear homogeneous sub-system this equals scaling its solution from the start.
         """
-        idx = np.arange(self._u.shape[0])[index]
+        idx = np.arange(self._u.shape[0])[index]  # type: ignore[index]
         self._u0[idx] *= factor
         self._u[idx] *= factor
         self._ring_p[:, idx] *= factor
@@ -262,7 +262,7 @@ def _specialised_entry_point(args: tuple[Any, ...]) -> Callable[..., int] | None
     try:
         sig = tuple(numba.typeof(a) for a in args)
         soe_advance_specialised.compile(sig)
-        ep = soe_advance_specialised.overloads[sig].entry_point
+        ep = soe_advance_specialised.overloads[sig].entry_point  # type: ignore[attr-defined]
     except Exception:  # pragma: no cover
         return None
     return ep if callable(ep) else None  # type: ignore[no-any-return]
@@ -298,5 +298,5 @@ def solve_soe(rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: 
                          divergence_bound=divergence_bound)
     out, done = stepper.run(int(n_steps))
     u = out[: done + 1]
-    t = stepper.t0 + np.arange(done + 1) * stepper.h
-    return t, u, done, "ok" if done == n_steps else "diverged"
+    t = stepper.t0 + np.arange(done + 1, dtype=np.float64) * stepper.h
+    return t.astype(np.float64, copy=False), u, done, "ok" if done == n_steps else "diverged"
