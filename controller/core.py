@@ -19,8 +19,9 @@ Per good sensor frame of this corner (counter k, displacement y_k, velocity z_k 
    counter k is echoed.
 
 A rejected frame, an implausible frame or a timeout gives a *hold* command: the previous currents
-(ACTIVE/DEGRADED) or the fail-safe currents (FAIL_SAFE), echoing the last good counter. Nothing is
-returned in INIT (no counter to echo yet) or for frames of another corner / unknown ids.
+(ACTIVE/DEGRADED) or the fail-safe currents (INIT/FAIL_SAFE), echoing the last good counter. Nothing
+is returned before the first good sample (no counter to echo yet) or for frames of another corner /
+unknown ids.
 
 The returned :class:`ControlOutput` is one preallocated object overwritten by every call (no
 allocation per sample); call :meth:`ControlOutput.copy` to keep one.
@@ -272,7 +273,8 @@ class Controller:
         return out
 
     def on_timeout(self, t_ns: int) -> ControlOutput | None:
-        """No sensor frame within the deadline: count a timeout and return a hold command (None in INIT)."""
+        """No sensor frame within the deadline: count a timeout (not in INIT) and return a hold command
+        (None before the first good sample)."""
         self.safety.bad(Reason.TIMEOUT, t_ns)
         if self.safety.state is not State.INIT:
             self._lost_since_good = True
@@ -293,7 +295,7 @@ class Controller:
     # ---------------------------------------------------------------------------- helpers
     def _hold(self, t_ns: int, cause: str) -> ControlOutput | None:
         state = self.safety.state
-        if state is State.INIT or not self._have_sample:
+        if not self._have_sample:
             return None
         if state is State.ACTIVE or state is State.DEGRADED:
             i1, i2, mode = self._prev1, self._prev2, self._mode_active
@@ -323,6 +325,11 @@ class Controller:
         out.state = state
         out.faults = self.safety.faults
         return out
+
+    @property
+    def has_sample(self) -> bool:
+        """True once a good sensor frame was accepted (from then on every input yields a command)."""
+        return self._have_sample
 
     @property
     def state(self) -> State:

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import can
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from bridge.codec import DamperMode, Decoder, Encoder
 from bridge.contract import load_contract
@@ -167,3 +171,62 @@ def test_other_corner_ignored() -> None:
     other = Encoder(CONTRACT, corner=1)
     assert r.feed_msg(other.sensor(0, 0.0, 0.0)) is None
     assert r.ctl.ignored == 1
+
+
+_EVENTS = ["good", "novel", "crc", "timeout", "stale", "jump", "spike", "garbage"]
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(events=st.lists(st.tuples(st.sampled_from(_EVENTS), st.floats(-0.3, 0.3), st.floats(-2.0, 2.0)),
+                       min_size=1, max_size=80),
+       K1=st.floats(-50.0, 50.0), K2=st.floats(-50.0, 50.0), semi=st.booleans(),
+       rate=st.sampled_from([math.inf, 30.0]))
+def test_invariants_under_random_fault_sequences(events: list[tuple[str, float, float]], K1: float, K2: float,
+                                                 semi: bool, rate: float) -> None:
+    """Whatever arrives: currents stay in the DBC range, PASSIVE iff FAIL_SAFE, the rate limit holds
+    between controlled commands, and fault bits are DBC bits."""
+    cfg = CFG.replace(K1=K1, K2=K2, semi_active=semi, rate_limit_a_per_s=rate, stroke_m=0.25)
+    r = Rig(cfg)
+    lo1, hi1 = CONTRACT.current_range(1)
+    lo2, hi2 = CONTRACT.current_range(2)
+    step = rate * cfg.period_s
+    prev = None
+    all_bits = 0
+    for f in Fault:
+        all_bits |= int(f)
+    for kind, y, z in events:
+        if kind == "good":
+            out = r.good(y, z)
+        elif kind == "novel":
+            out = r.good(y, None)
+        elif kind == "crc":
+            msg = r.enc.sensor(r.k, y, z)
+            msg.data[0] ^= 0x01
+            out = r.feed_msg(msg)
+            r.k += 1
+        elif kind == "timeout":
+            out = r.ctl.on_timeout(r.k * T)
+            out = None if out is None else out.copy()
+        elif kind == "stale":
+            out = r.good(y, z, counter=max(r.k - 1, 0))
+        elif kind == "jump":
+            r.k += 3
+            out = r.good(y, z)
+        elif kind == "spike":
+            out = r.good(0.29 if y >= 0 else -0.29, z)
+        else:
+            sid = CONTRACT.frame_id("SENSOR", 0)
+            out = r.feed_msg(can.Message(arbitration_id=sid, data=bytes([int(abs(z) * 100) % 256] * 8),
+                                         is_extended_id=False))
+        if out is None:  # only before the first good sample (no counter to echo yet)
+            assert not r.ctl.has_sample
+            continue
+        assert lo1 <= out.current1_a <= hi1 and lo2 <= out.current2_a <= hi2
+        assert (out.mode is DamperMode.PASSIVE) == (out.state in (State.FAIL_SAFE, State.INIT))
+        assert out.faults & ~all_bits == 0
+        if semi and out.cause == "sensor" and out.state is State.ACTIVE:
+            assert out.u1 * out.z_mps >= 0 and out.u2 * out.z_mps >= 0
+        if (prev is not None and prev.mode is DamperMode.ACTIVE and out.mode is DamperMode.ACTIVE):
+            assert abs(out.current1_a - prev.current1_a) <= step + 1e-12
+            assert abs(out.current2_a - prev.current2_a) <= step + 1e-12
+        prev = out
