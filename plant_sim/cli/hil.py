@@ -44,9 +44,9 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
                    help=f"bus spec (default {DEFAULT_BUS}: embedded, threads; others: separate processes)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="plant pacing: lockstep (deterministic, as fast as the loop) or realtime")
-    p.add_argument("--duration", type=float, default=60.0, metavar="S",
+    p.add_argument("--duration", type=float, default=80.0, metavar="S",
                    help="controlled segment, simulated seconds (vehicle mode: wall seconds)")
-    p.add_argument("--before", type=float, default=60.0, metavar="S",
+    p.add_argument("--before", type=float, default=120.0, metavar="S",
                    help="uncontrolled segment run first (K1 = K2 = 0 through the bus); 0: none")
     p.add_argument("--transient", type=float, default=20.0, metavar="S",
                    help="seconds discarded at the start of each segment before classifying")
