@@ -109,6 +109,7 @@ class _Runner:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.timings: dict[str, float] = {}
         self.n_points = 0
+        self.resumed = 0
         self.census: list[tuple[str, dict[str, float], str, float | None]] = []
 
     def settings(
@@ -139,6 +140,7 @@ class _Runner:
     ) -> BifurcationResult:
         t0 = time.perf_counter()
         values = linspace_values(*rng)
+        self.resumed += _checkpoint_lines(self.data_dir / name / "checkpoint.jsonl")
         res = bifurcation(
             param,
             values,
@@ -200,6 +202,13 @@ class _Runner:
             lv,
         )
         return r, case
+
+
+def _checkpoint_lines(path: Path) -> int:
+    if not path.exists():
+        return 0
+    with path.open() as fh:
+        return sum(1 for _ in fh)
 
 
 def describe(r: ClassifyResult) -> str:
@@ -543,6 +552,7 @@ def _control_claims(run: _Runner, rows: list[Row]) -> None:
     )
 
     t0 = time.perf_counter()
+    run.resumed += _checkpoint_lines(run.data_dir / "gains" / "checkpoint.jsonl")
     gm = gain_map(
         base,
         linspace_values(*c.gains_K1),
@@ -597,6 +607,10 @@ def _control_claims(run: _Runner, rows: list[Row]) -> None:
     )
 
 
+def _point(over: dict[str, float]) -> str:
+    return ", ".join(f"{k}={v:g}" for k, v in over.items())
+
+
 def _census(run: _Runner) -> dict[str, Any]:
     """Classes over every sweep point of the report, and where the largest exponents were found."""
     counts: dict[str, int] = {}
@@ -604,8 +618,9 @@ def _census(run: _Runner) -> dict[str, Any]:
         key = "period-N" if rc.is_periodic(cls) else cls
         counts[key] = counts.get(key, 0) + 1
     with_lam = sorted((x for x in run.census if x[3] is not None), key=lambda x: -float(x[3] or 0.0))
-    top = [{"sweep": n, "point": o, "class": c, "lyapunov": lam} for n, o, c, lam in with_lam[:8]]
-    chaotic = [{"sweep": n, "point": o, "lyapunov": lam} for n, o, c, lam in run.census if c == "chaotic"]
+    top = [{"sweep": n, "point": _point(o), "class": c, "lyapunov": lam} for n, o, c, lam in with_lam[:8]]
+    chaotic = [{"sweep": n, "point": _point(o), "lyapunov": lam} for n, o, c, lam in run.census
+               if c == "chaotic"]
     return {"counts": counts, "top_lyapunov": top, "chaotic_points": chaotic}
 
 
@@ -641,6 +656,7 @@ def generate_report(
         "wall_s": wall,
         "timings": run.timings,
         "points": run.n_points,
+        "resumed_points": run.resumed,
         "census": _census(run),
         "machine": f"{platform.node()} {platform.machine()} Python {platform.python_version()}",
         "generated": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
