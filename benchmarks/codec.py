@@ -12,7 +12,8 @@ For each frame kind it times, per frame:
 * ``cantools+e2e decode``: ``Database.decode_message`` + ``check_profile2_crc`` (no counter or
   range checks, no frame object); ``cantools bare decode``: ``Message.decode`` alone.
 
-Best of ``--repeat`` runs of ``--n`` frames each; ratios are cantools / ours (> 1: ours faster).
+Best of ``--repeat`` runs of ``--n`` frames each, in thread CPU time (``time.thread_time_ns``, so
+other load on a shared machine counts less); ratios are cantools / ours (> 1: ours faster).
 
     .venv/bin/python benchmarks/codec.py [--n 20000] [--repeat 5]
 """
@@ -34,18 +35,22 @@ from bridge.contract import Contract, load_contract
 CORNER = 1
 
 
+CLOCK = time.thread_time_ns
+"""This thread's CPU time: on a shared machine it leaves out the time other processes take the core."""
+
+
 def per_call_ns(
     fn: Callable[[int], object], n: int, repeat: int, before: Callable[[], None] | None = None
 ) -> float:
-    """Best-of-``repeat`` mean time of ``fn(i)`` for ``i`` in ``range(n)``, in ns."""
+    """Best-of-``repeat`` mean CPU time of ``fn(i)`` for ``i`` in ``range(n)``, in ns."""
     best = float("inf")
     for _ in range(repeat):
         if before is not None:
             before()
-        t0 = time.perf_counter_ns()
+        t0 = CLOCK()
         for i in range(n):
             fn(i)
-        best = min(best, (time.perf_counter_ns() - t0) / n)
+        best = min(best, (CLOCK() - t0) / n)
     return best
 
 
@@ -141,7 +146,7 @@ def main() -> int:
 
     contract = load_contract()
     print(
-        f"bridge.codec vs cantools, per frame, best of {args.repeat} x {args.n}; "
+        f"bridge.codec vs cantools, CPU ns per frame, best of {args.repeat} x {args.n}; "
         f"python {platform.python_version()} on {platform.machine()}"
     )
     cols = ("kind", "op", "ours ns", "cantools+e2e ns", "ratio", "cantools bare ns", "ratio")
