@@ -156,3 +156,27 @@ def test_segmented_log_replays_each_segment_with_its_own_controller(tmp_path: Pa
     whole = _replay_segment([m for m in frames if m.arbitration_id == sid],
                             [m for m in frames if m.arbitration_id == cid], report.config, CONTRACT, 0, 0)
     assert whole.divergence is not None
+
+
+def test_replay_cli_modes_1_and_3(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from bridge.bus import open_bus
+    from bridge.cli import main
+
+    log = tmp_path / "m13.mcap"
+    write_offline_segments(log, [("all", 20, 1.0)])
+    channel = f"virtual:m1-{uuid.uuid4().hex[:8]}"
+    listener = open_bus(channel, contract=CONTRACT)
+    try:
+        assert main(["replay", str(log), "--bus", channel, "--speed", "0"]) == 0
+        got = []
+        while (msg := listener.recv(0.2)) is not None:
+            got.append(msg.arbitration_id)
+    finally:
+        listener.shutdown()
+    sid, cid = CONTRACT.frame_id("SENSOR", 0), CONTRACT.frame_id("DAMPER_CMD", 0)
+    assert got == [sid, cid] * 20  # every recorded frame, in order
+    rrd = tmp_path / "m13.rrd"
+    assert main(["replay", str(log), "--rerun", str(rrd)]) == 0
+    assert rrd.stat().st_size > 0
+    assert main(["replay", str(log), "--bus", channel, "--id-map", "garbage"]) == 2
+    capsys.readouterr()

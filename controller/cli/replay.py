@@ -83,8 +83,9 @@ def _mode_bus(args: argparse.Namespace, CommandError: Any, UsageError: Any) -> i
         ids = [_int(t) for t in filter(None, args.ids.split(","))] or None
     except ValueError:
         raise UsageError(f"--ids must be a comma-separated list of ids, got {args.ids!r}") from None
+    id_map = _id_map(args.id_map)
     try:
-        report = replay_onto_bus(args.log, args.bus, speed=args.speed, id_map=_id_map(args.id_map),
+        report = replay_onto_bus(args.log, args.bus, speed=args.speed, id_map=id_map,
                                  id_filter=ids, start_s=args.start, end_s=args.end,
                                  directions=tuple(filter(None, args.directions.split(","))))
     except ReplayError as err:
