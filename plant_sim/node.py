@@ -94,7 +94,8 @@ class PlantConfig:
     publish_velocity: send z in the SENSOR frame (else velocity invalid);
     noise_m / noise_mps: standard deviations of Gaussian sensor noise (seeded by ``seed``);
     delay_samples: sensor transport delay in periods; lockstep_wait_s: wall-clock wait for one
-    command in lockstep before counting it missing; status_every: periods per PLANT_STATUS.
+    command in lockstep before counting it missing; lockstep_max_missing: consecutive missing commands
+    after which a lockstep run gives up (the controller is gone); status_every: periods per PLANT_STATUS.
     """
 
     params: Any = None
@@ -112,6 +113,7 @@ class PlantConfig:
     delay_samples: int = 0
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     lockstep_wait_s: float = 1.0
+    lockstep_max_missing: int = 5
     status_every: int = 10
 
     def __post_init__(self) -> None:
@@ -129,6 +131,9 @@ class PlantConfig:
                 raise PlantNodeInitializationError(f"`{name}` must be >= 0, got {v!r}")
         if self.lockstep_wait_s <= 0.0:
             raise PlantNodeInitializationError(f"`lockstep_wait_s` must be > 0, got {self.lockstep_wait_s!r}")
+        if self.lockstep_max_missing < 1:
+            raise PlantNodeInitializationError(
+                f"`lockstep_max_missing` must be >= 1, got {self.lockstep_max_missing!r}")
         if self.status_every < 1:
             raise PlantNodeInitializationError(f"`status_every` must be >= 1, got {self.status_every!r}")
 
@@ -410,6 +415,7 @@ class PlantNode:
         wait = cfg.lockstep_wait_s
         t_wall0 = time.perf_counter()
         next_deadline = t_wall0 + period
+        missing_run = 0
         self._event("info", f"plant node start: mode={self.mode} periods={periods} T={period:g}s")
         try:
             for i in range(periods):
@@ -433,6 +439,15 @@ class PlantNode:
                         m.missing_commands += 1
                         m.deadline_misses += 1
                         self._faults_since_status |= FAULT_LATE_CMD
+                        missing_run += 1
+                        if missing_run >= cfg.lockstep_max_missing:
+                            self._status()
+                            raise PlantNodeOperationError(
+                                f"lockstep: no command for {missing_run} consecutive periods "
+                                f"({cfg.lockstep_wait_s:g} s wait each) at t = {core.t_s:.6g} s: "
+                                "is the controller running and transmitting?")
+                    else:
+                        missing_run = 0
                 else:
                     got = self._receive(next_deadline, wanted, stop)
                     if not got:

@@ -113,3 +113,52 @@ def test_replay_mode_2_reproduces_the_hil_commands_and_finds_a_changed_gain(tmp_
     assert div.expected_fields["counter_echo"] == div.got_fields["counter_echo"] == div.sensor_index
     assert div.expected_fields["current2_a"] != div.got_fields["current2_a"]
     assert other.matched == div.index  # everything before the first divergence matched
+
+
+def test_vehicle_mode_controller_and_recorder_only(tmp_path: Path) -> None:
+    """--no-plant: the controller answers a vehicle's sensor frames; the recorder logs both ways."""
+    import threading
+    import time
+
+    from bridge.bus import open_bus
+    from bridge.codec import Encoder
+    from bridge.contract import load_contract
+    from bridge.mcap_log import LogReader
+    from controller.config import ControllerConfig
+    from plant_sim.hil.rig import HilConfig, run_hil
+    from plant_sim.node import PlantConfig
+
+    contract = load_contract()
+    spec = f"virtual:{uuid.uuid4().hex}"
+    vehicle = open_bus(spec, contract=contract, kinds=("DAMPER_CMD",))
+    enc = Encoder(contract, corner=0)
+    stop = threading.Event()
+
+    def sensor() -> None:  # a displacement-only vehicle sensor at 100 Hz
+        k = 0
+        while not stop.is_set():
+            vehicle.send(enc.sensor(k, 0.02 * np.sin(0.1 * k)))
+            k += 1
+            time.sleep(0.01)
+
+    th = threading.Thread(target=sensor, daemon=True)
+    mcap = tmp_path / "vehicle.mcap"
+    cfg = HilConfig(plant=PlantConfig(sensor_divisor=10), controller=ControllerConfig(K1=1.0, K2=0.0),
+                    bus=spec, mode="realtime", before_s=0.0, duration_s=2.0, record=str(mcap), rerun="none",
+                    no_plant=True)
+    th.start()
+    try:
+        s = run_hil(cfg)
+    finally:
+        stop.set()
+        th.join(2.0)
+        vehicle.shutdown()
+    assert s["topology"] == "vehicle"
+    seg = s["segments"][0]
+    assert seg["name"] == "vehicle" and seg["stats"]["n"] > 100
+    assert 0.0 < seg["stats"]["y_peak_m"] <= 0.0201
+    assert seg["controller"]["commands_sent"] > 100
+    with LogReader(mcap) as reader:
+        topics = reader.topics()
+    assert topics.get("/decoded/command", 0) > 100 and topics.get("/controller/state", 0) > 100
+    assert topics.get("/plant/state", 0) == 0

@@ -13,8 +13,8 @@ import uuid
 from typing import Any
 
 import pytest
-from bridge.bus import open_bus
 
+from bridge.bus import open_bus
 from bridge.codec import DamperCommandFrame, DamperMode, Decoder, Encoder, Reject, SensorFrame, StatusFrame
 from bridge.contract import load_contract
 from plant_sim.actuator import Actuator, ActuatorConfig, ActuatorError
@@ -292,3 +292,30 @@ def test_bad_frames_are_rejected_and_counted() -> None:
         sender.shutdown()
     assert m.rejected.get("BAD_CRC") == 1 and m.rejected.get("WRONG_DLC") == 1
     assert m.missing_commands == 3 and m.commands_ok == 0
+
+
+def test_lockstep_gives_up_when_the_controller_is_gone() -> None:
+    spec = f"virtual:{uuid.uuid4().hex}"
+    cfg = PlantConfig(sensor_divisor=10, lockstep_wait_s=0.02, lockstep_max_missing=3)
+    node, bus = _node(spec, "lockstep", cfg)
+    try:
+        with pytest.raises(PlantNodeError, match="3 consecutive periods"):
+            node.run(periods=100)
+    finally:
+        bus.shutdown()
+    assert node.metrics.missing_commands == 3 and node.metrics.periods == 2
+
+
+def test_divergent_plant_stops_with_an_error() -> None:
+    """A softening spring with a huge road excitation escapes: the node stops and says so."""
+    spec = f"virtual:{uuid.uuid4().hex}"
+    ctl = EchoController(spec, 0.0, 0.0, DamperMode.ACTIVE)
+    params = SuspensionParams().replace(A0=3.0)
+    node, bus = _node(spec, "lockstep", PlantConfig(params=params, sensor_divisor=10))
+    try:
+        with pytest.raises(PlantNodeError, match="diverged"):
+            node.run(periods=20_000, first_wait_s=5.0)
+    finally:
+        bus.shutdown()
+        ctl.close()
+    assert node.metrics.diverged and node.metrics.periods < 20_000

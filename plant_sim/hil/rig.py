@@ -76,6 +76,8 @@ class HilConfig:
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if getattr(self.controller, "listen_only", False) and not self.no_plant:
+            raise HilError("a listen-only controller sends no commands: use it with --no-plant only")
         if self.mode not in ("lockstep", "realtime"):
             raise HilError(f"mode must be 'lockstep' or 'realtime', got {self.mode!r}")
         for name in ("before_s", "duration_s", "transient_s"):
@@ -225,6 +227,7 @@ class ControllerThread:
         self.bus = open_bus(spec, contract=contract, kinds=("SENSOR",))
         self.loop = make_control_loop(config, contract, self.bus, recorder)
         self.stop_event = threading.Event()
+        self.on_failure: threading.Event | None = None  # set when the loop dies
         self.metrics: Any = None
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="hil-controller", daemon=True)
@@ -234,6 +237,8 @@ class ControllerThread:
             self.metrics = run_control_loop(self.loop, self.stop_event)
         except BaseException as err:  # reported by stop()
             self.error = err
+            if self.on_failure is not None:
+                self.on_failure.set()
 
     def start(self) -> None:
         self._thread.start()
@@ -341,15 +346,18 @@ def _run_embedded(cfg: HilConfig, contract: Any, segments: list[Segment], rec: A
             say(f"segment {seg.name}: {seg.periods} periods, K1 = {seg.controller.K1:g}, "
                 f"K2 = {seg.controller.K2:g}")
             ctl = ControllerThread(seg.controller, contract, cfg.bus, rec)
+            ctl.on_failure = dead = threading.Event()
             core.resync()
             monitor.resync()
             ctl.start()
             t0 = core.t_s
             try:
-                node.run(periods=seg.periods, first_wait_s=cfg.first_wait_s)
+                node.run(periods=seg.periods, first_wait_s=cfg.first_wait_s, stop_event=dead)
             except PlantNodeError as err:
                 ctl.stop()
                 raise HilError(f"plant: {err}") from err
+            if dead.is_set():
+                ctl.stop()  # raises HilError with the controller's exception
             # stop the controller first: once the plant is silent it would send timeout holds
             out["controllers"].append(ctl.stop())
             monitor.drain()

@@ -62,6 +62,20 @@ def read_plant_series(mcap_path: str | Path, h: float) -> PlantSeries:
                        arr[:, 4].copy(), arr[:, 5].copy(), arr[:, 6] > 0.5)
 
 
+def read_sensor_y(mcap_path: str | Path) -> tuple[FloatArray, FloatArray]:
+    """``(t_s, y_m)`` of the decoded SENSOR frames of a log (vehicle mode: no plant state recorded)."""
+    from bridge.mcap_log import LogReader
+
+    t: list[int] = []
+    y: list[float] = []
+    with LogReader(mcap_path) as reader:
+        for item in reader.messages(topics=["/decoded/sensor"]):
+            t.append(item.log_time_ns)
+            y.append(item.message.displacement_m)
+    ta = (np.asarray(t, dtype=np.int64) - (t[0] if t else 0)) / 1e9
+    return ta.astype(np.float64), np.asarray(y, dtype=np.float64)
+
+
 def _plant_messages(reader: Any) -> Any:
     """Decoded ``PlantState`` protobuf messages from a LogReader (topic ``/plant/state``)."""
     for item in reader.messages(topics=["/plant/state"]):
@@ -258,11 +272,24 @@ def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: P
     s["plant"] = plant
     s["round_trip_ns"] = plant.get("round_trip_ns", {})
     s["plant_deadline_misses"] = plant.get("deadline_misses")
+    if cfg.no_plant:  # vehicle mode: the controller alone, y from the vehicle's sensor frames
+        t_y, y = read_sensor_y(mcap)
+        veh: dict[str, Any] = {"name": "vehicle", "K1": float(cfg.controller.K1),
+                               "K2": float(cfg.controller.K2), "t_start_s": 0.0,
+                               "t_stop_s": float(t_y[-1]) if t_y.size else 0.0,
+                               "stats": ({"n": int(y.size), "y_rms_m": float(np.sqrt(np.mean(y**2))),
+                                          "y_peak_m": float(np.max(np.abs(y)))} if y.size else {"n": 0}),
+                               "classification": {"class": None,
+                                                  "error": "vehicle mode: no plant state (road unknown)"}}
+        if ctrls:
+            veh["controller"] = ctrls[0]
+        s["segments"].append(veh)
+    names = [seg.name for seg in segments] or ["vehicle"]
     faults: dict[str, Any] = {}
-    for seg, c in zip(segments, ctrls, strict=False):
+    for name, c in zip(names, ctrls, strict=False):
         for k in ("faults", "rejected", "bad_events", "bus_events", "timeouts", "tx_failures"):
             if c.get(k):
-                faults[f"controller_{seg.name}_{k}"] = c[k]
+                faults[f"controller_{name}_{k}"] = c[k]
     s["controller_final_state"] = [c.get("final_state") for c in ctrls]
     if plant.get("rejected"):
         faults["plant_rejected_commands"] = plant["rejected"]
