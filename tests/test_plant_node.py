@@ -319,3 +319,20 @@ def test_divergent_plant_stops_with_an_error() -> None:
         bus.shutdown()
         ctl.close()
     assert node.metrics.diverged and node.metrics.periods < 20_000
+
+
+def test_mrhil_plant_cli_runs_and_records(tmp_path: Any, capsys: Any) -> None:
+    import json
+
+    from bridge.cli import main
+    from bridge.mcap_log import LogReader
+
+    mcap = tmp_path / "plant.mcap"
+    rc = main(["plant", "--bus", f"virtual:{uuid.uuid4().hex}", "--mode", "realtime", "--sensor-rate", "100",
+               "--duration", "0.2", "--record", str(mcap), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["periods"] == 20 and out["deadline_misses"] == 20 and out["fail_safe_periods"] == 20
+    with LogReader(mcap) as reader:
+        assert reader.topics().get("/plant/state") == 20
+    assert main(["plant", "--sensor-rate", "300", "--duration", "1"]) == 2
