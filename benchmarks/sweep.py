@@ -2,8 +2,9 @@
 
 Measures, in one run on this machine:
 
-1. the sweep as ``mrhil analyze bifurcation`` runs it: local process pool (all CPUs), solver ``fft``
-   (and ``soe`` with ``--also-soe``), section + classification per point, no Lyapunov exponent;
+1. the sweep as ``mrhil analyze bifurcation`` runs it: local process pool (all CPUs), section +
+   classification per point, no Lyapunov exponent, with the solver ``soe`` (the sweep default) and
+   with ``fft`` (the exact-sum scheme); their classes and section points are compared;
 2. the baseline: the same points run serially with the O(N²) ``direct`` solver. A full serial direct
    sweep takes many minutes, so by default it is **extrapolated** from ``--direct-samples`` points
    spread over the q range (mean time per point × number of points); ``--full-direct`` runs all.
@@ -45,7 +46,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--direct-samples", type=int, default=3)
     ap.add_argument("--full-direct", action="store_true")
-    ap.add_argument("--also-soe", action="store_true")
+    ap.add_argument("--methods", default="soe,fft", help="comma-separated parallel sweep solvers [soe,fft]")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
@@ -57,7 +58,7 @@ def main() -> int:
                  "cpu_count": os.cpu_count(), "machine": platform.platform(),
                  "load_before": os.getloadavg()[0]}
 
-    methods = ["fft", "soe"] if args.also_soe else ["fft"]
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     results = {}
     for m in methods:
         _warm(m, args.h)
@@ -88,15 +89,26 @@ def main() -> int:
     print(f"  serial direct: {per_point:.2f} s/point -> {serial_total:.1f} s for {args.points} points "
           f"({kind})")
 
-    fft_by_q = {r["over"]["q"]: r for r in results["fft"]}
-    same = [comparable([fft_by_q[r["over"]["q"]]])[0]["class"] == r["class"] for r in direct]
-    out["classes_agree_direct_vs_fft"] = f"{sum(same)}/{len(same)}"
+    if "soe" in results and "fft" in results:
+        pairs = list(zip(results["fft"], results["soe"], strict=True))
+        same_cls = sum(a["class"] == b["class"] for a, b in pairs)
+        dx = max((abs(u - v) for a, b in pairs for u, v in zip(a["section_x"], b["section_x"], strict=False)),
+                 default=0.0)
+        out["classes_agree_fft_vs_soe"] = f"{same_cls}/{len(pairs)}"
+        out["max_section_x_diff_fft_vs_soe_m"] = dx
+        print(f"  fft vs soe: classes agree {same_cls}/{len(pairs)}, max |Δx| on the section {dx:.2e} m")
+    ref = results[methods[0]]
+    by_q = {r["over"]["q"]: r for r in ref}
+    same = [comparable([by_q[r["over"]["q"]]])[0]["class"] == r["class"] for r in direct]
+    out[f"classes_agree_direct_vs_{methods[0]}"] = f"{sum(same)}/{len(same)}"
     for m in methods:
         out[f"speedup_{m}_vs_serial_direct"] = serial_total / out[f"sweep_{m}_wall_s"]
         print(f"  speed-up {m} sweep vs serial direct: {out[f'speedup_{m}_vs_serial_direct']:.1f}x")
-    print(f"  classes direct vs fft on the sampled points: {out['classes_agree_direct_vs_fft']} agree")
-    target = out["sweep_fft_wall_s"] < 60.0
-    print(f"  target (< 60 s): {'met' if target else 'NOT met'}; load after {os.getloadavg()[0]:.1f}")
+    print(f"  classes direct vs {methods[0]} on the sampled points: {sum(same)}/{len(same)} agree")
+    for m in methods:
+        ok = out[f"sweep_{m}_wall_s"] < 60.0
+        print(f"  target (< 60 s) with {m}: {'met' if ok else 'NOT met'}")
+    print(f"  load average after: {os.getloadavg()[0]:.1f} (the machine is shared)")
     out["load_after"] = os.getloadavg()[0]
     if args.json:
         with open(args.json, "w") as fh:

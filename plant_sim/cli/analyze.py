@@ -41,7 +41,8 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: float = 200.0) -> None:
+def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: float = 200.0,
+                   method: str = "fft") -> None:
     """Model and run options as in ``mrhil simulate`` (defaults: the paper's values)."""
     g = p.add_argument_group("model (SI units; defaults are the paper's)")
     g.add_argument("--q", type=_finite_float, help="both orders q1 = q2")
@@ -54,7 +55,7 @@ def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: 
     r.add_argument("--t-end", type=_finite_float, default=t_end, help=f"run length (s) [{t_end:g}]")
     r.add_argument("--transient", type=_finite_float, default=transient,
                    help=f"transient discarded (s) [{transient:g}]")
-    r.add_argument("--method", choices=("direct", "fft", "soe"), default="fft", help="solver [fft]")
+    r.add_argument("--method", choices=("direct", "fft", "soe"), default=method, help=f"solver [{method}]")
 
 
 def params_from_args(args: argparse.Namespace) -> Any:
@@ -121,14 +122,14 @@ def add_subparser(subparsers: Any) -> None:
 
     p = sub.add_parser("bifurcation", help="bifurcation diagram in one parameter (PNG, CSV, JSON, .rrd)")
     _add_param_range(p)
-    add_model_args(p)
+    add_model_args(p, method="soe")
     _add_sweep_args(p)
     p.add_argument("--rerun", action="store_true", help="also write bifurcation.rrd (Rerun)")
     p.set_defaults(func=run_bifurcation)
 
     p = sub.add_parser("ranges", help="intervals of each motion class along one parameter")
     _add_param_range(p)
-    add_model_args(p)
+    add_model_args(p, method="soe")
     _add_sweep_args(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_ranges)
@@ -137,7 +138,7 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--K1-range", nargs=3, metavar=("START", "STOP", "NUM"), required=True)
     p.add_argument("--K2-range", nargs=3, metavar=("START", "STOP", "NUM"), required=True)
     p.add_argument("--margin", type=int, default=1, help="grid cells of period-1 required around [1]")
-    add_model_args(p)
+    add_model_args(p, method="soe")
     _add_sweep_args(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_gains)
