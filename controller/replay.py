@@ -6,16 +6,23 @@ The log (an MCAP written by ``bridge.mcap_log.Recorder``) holds the raw frames t
 1. take this corner's SENSOR frames in log order, with their recorded (kernel) timestamps, and
    this corner's recorded DAMPER_CMD frames;
 2. run a fresh ``Controller`` (the recorded configuration, from the log's metadata key
-   ``controller``, optionally with changed settings: "what if") in simulated time - a frame at its
-   recorded timestamp; ``on_timeout`` wherever the live loop's deadline would have expired
-   (``t_rx + timeout_periods*T``, then every period), up to the last recorded command;
+   ``controller``, optionally with changed settings: "what if") in simulated time - each frame at
+   its recorded timestamp - with ``on_timeout`` calls where the live loop made them. Those are taken
+   from the log itself: the live loop sends from one thread, so the recorded commands are in its
+   processing order, and every command in the window after accepted frame k echoes k; the window's
+   commands beyond those its frames produce are timeouts (the order of bad events inside a window
+   does not change a command's bytes). Where the log cannot tell (a window it does not explain),
+   the live loop's deadline rule on the recorded timestamps is used (``t_rx + timeout_periods*T``,
+   then every period);
 3. encode each output with a fresh ``bridge.codec.Encoder`` and compare the payload bytes with
    the recorded command of the same index, bit for bit. The first divergence is reported (index,
    time, expected vs got bytes and decoded fields).
 
-Limits: timeouts are reconstructed from timestamps, so a frame that arrived within scheduling
-jitter of a live deadline can replay on the other side of it; a command whose transmission failed
-live (TX queue full) was not recorded but did advance the E2E alive counter.
+Logs of ``mrhil hil`` hold segments (metadata ``segments``), each run by a fresh controller with its
+own gains; each is replayed the same way with its own fresh controller.
+
+Limit: a command whose transmission failed live (TX queue full) was not recorded but did advance
+the E2E alive counter; the replay then reports a divergence there.
 """
 
 from __future__ import annotations
@@ -147,18 +154,67 @@ class _SegmentResult:
     final_state: str = ""
 
 
+def _echo_groups(recorded: list[Any], contract: Any) -> list[list[int]] | None:
+    """Runs of recorded commands by echoed counter: ``[[echo, count], ...]`` in recorded order.
+
+    The live loop sends from one thread, so the recorded order is its processing order; within the
+    window after accepted sensor frame k every command echoes k. None if a command does not decode.
+    """
+    from bridge.codec import Decoder
+
+    dec = Decoder(contract, max_delta_counter=14)  # tolerate commands missing from the log
+    groups: list[list[int]] = []
+    for msg in recorded:
+        _, frame = dec.decode(msg)
+        if frame is None:
+            dec.reset()
+            _, frame = dec.decode(msg)
+            if frame is None:
+                return None
+        echo = frame.counter_echo
+        if groups and groups[-1][0] == echo:
+            groups[-1][1] += 1
+        else:
+            groups.append([echo, 1])
+    return groups
+
+
+def _window_starts(sensors: list[Any], config: ControllerConfig, contract: Any) -> list[bool]:
+    """Which sensor frames the controller accepts (cause "sensor"). Acceptance depends on the frames
+    alone (decode, counter, plausibility), not on timeouts or the safety state, so a first pass
+    without timeouts gives the windows of the real one."""
+    from bridge.codec import Decoder
+
+    ctl = Controller(config, contract)
+    dec = Decoder(contract)
+    starts = []
+    for msg in sensors:
+        reject, frame = dec.decode(msg)
+        out = ctl.on_sensor(reject, frame, int(msg.timestamp * 1e9))
+        starts.append(out is not None and out.cause == "sensor")
+    return starts
+
+
 def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerConfig, contract: Any,
-                    cmd_offset: int, sensor_offset: int) -> _SegmentResult:
-    """One fresh Controller/Encoder/Decoder over one segment's frames (what the live rig restarted)."""
+                    cmd_offset: int, sensor_offset: int, timeouts_from: str = "recorded") -> _SegmentResult:
+    """One fresh Controller/Encoder/Decoder over one segment's frames (what the live rig restarted).
+
+    Timeouts: ``"recorded"`` - in the window after each accepted frame k, as many as the log holds
+    commands echoing k beyond those the frames of the window produce (the order of bad events inside
+    a window does not change a command's bytes); windows the log does not explain, and
+    ``"deadline"``, fall back to the live loop's deadline rule on the recorded timestamps.
+    """
     from bridge.codec import Decoder, Encoder
 
+    timeout_s = config.timeout_periods * config.period_s
+    t_last = recorded[-1].timestamp if recorded else sensors[-1].timestamp
+    groups = _echo_groups(recorded, contract) if timeouts_from == "recorded" else None
+    starts = _window_starts(sensors, config, contract) if groups is not None else None
     ctl = Controller(config, contract)
     dec = Decoder(contract)
     enc = Encoder(contract, corner=config.corner)
     check = Decoder(contract)
     check_rec = Decoder(contract)
-    timeout_s = config.timeout_periods * config.period_s
-    t_last = recorded[-1].timestamp if recorded else sensors[-1].timestamp
     res = _SegmentResult()
 
     def compare(out: Any, sensor_index: int) -> None:
@@ -178,26 +234,56 @@ def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerC
             got=bytes(got.data).hex(), expected_fields=None if exp is None else _fields(check_rec, exp),
             got_fields=_fields(check, got), sensor_index=sensor_offset + sensor_index, cause=out.cause)
 
+    def timeout(t_s: float, sensor_index: int) -> None:
+        res.timeouts += 1
+        out = ctl.on_timeout(int(t_s * 1e9))
+        if out is not None:
+            compare(out, sensor_index)
+
     deadline = math.inf
+    g = -1  # index into groups of the current window, or None when the log does not explain it
+    window: int | None = None
+    window_outputs = 0
+
+    def close_window(t_until: float, sensor_index: int) -> None:
+        """Inject the timeouts of the current window (recorded count, else the deadline rule)."""
+        nonlocal deadline
+        if window is not None and groups is not None:
+            t = deadline
+            for _ in range(groups[window][1] - window_outputs):
+                timeout(t, sensor_index)
+                t += config.period_s
+            return
+        while deadline < t_until:
+            timeout(deadline, sensor_index)
+            deadline += config.period_s
+
     for k, msg in enumerate(sensors):
         ts = msg.timestamp
-        while deadline < ts:
-            res.timeouts += 1
-            out = ctl.on_timeout(int(deadline * 1e9))
-            deadline += config.period_s
-            if out is not None:
-                compare(out, k - 1)
+        new_window = starts is not None and starts[k]
+        if starts is None or new_window:
+            close_window(ts, k - 1)
+        elif window is None:
+            close_window(ts, k - 1)  # unexplained window: deadline rule between frames
         reject, frame = dec.decode(msg)
         out = ctl.on_sensor(reject, frame, int(ts * 1e9))
         if out is not None:
             deadline = ts + timeout_s
+            if new_window and groups is not None:
+                window = None
+                for j in range(g + 1, min(g + 6, len(groups))):
+                    if groups[j][0] == out.counter_echo:
+                        window = g = j
+                        break
+                window_outputs = 0
+            window_outputs += 1
             compare(out, k)
-    while deadline <= t_last:
-        res.timeouts += 1
-        out = ctl.on_timeout(int(deadline * 1e9))
-        deadline += config.period_s
-        if out is not None:
-            compare(out, len(sensors) - 1)
+    if window is not None and groups is not None:
+        close_window(math.inf, len(sensors) - 1)
+    else:
+        while deadline <= t_last:
+            timeout(deadline, len(sensors) - 1)
+            deadline += config.period_s
     if res.divergence is None and res.n_out < len(recorded):
         exp = recorded[res.n_out]
         res.divergence = Divergence(

@@ -180,3 +180,49 @@ def test_replay_cli_modes_1_and_3(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert rrd.stat().st_size > 0
     assert main(["replay", str(log), "--bus", channel, "--id-map", "garbage"]) == 2
     capsys.readouterr()
+
+
+def test_timeouts_come_from_the_recorded_commands_not_the_clock(tmp_path: Path) -> None:
+    """A live loop that was late (a timeout processed although the next frame's timestamp says it had
+    arrived in time) and a window mixing a bad-CRC frame with timeouts replay bit for bit; the
+    timestamp-deadline rule alone gets the first case wrong."""
+    from controller.core import Controller
+    from controller.replay import _replay_segment
+
+    cfg = CFG.replace(sensor_rate_hz=100.0)  # timeout 4 periods = 40 ms
+    log = tmp_path / "late.mcap"
+    sensor_enc = Encoder(CONTRACT, corner=0)
+    ctl = Controller(cfg, CONTRACT)
+    enc, dec = Encoder(CONTRACT, corner=0), Decoder(CONTRACT)
+    t = 1_700_000_000.0
+    with Recorder(str(log), CONTRACT, metadata=config_metadata(cfg), blocking=True) as rec:
+        def emit(out: object, t_tx: float) -> None:
+            cmsg = ctl.encode(out, enc)
+            cmsg.timestamp = t_tx
+            rec.frame(cmsg, "tx")
+
+        for k in range(30):
+            if k == 10:  # late loop: two timeouts although frame 10 comes only 10 ms after frame 9
+                for i in range(2):  # sent after frame 10's rx timestamp, before the loop read it
+                    emit(ctl.on_timeout(int((t + (i + 1) * 2e-5) * 1e9)), t + (i + 1) * 2e-5)
+            smsg = sensor_enc.sensor(k, 0.01 * k, 0.1)
+            if k == 20:
+                smsg.data[0] ^= 0xFF  # bad CRC, then a timeout in the same window
+            smsg.timestamp = t
+            rec.frame(smsg, "rx")
+            reject, frame = dec.decode(smsg)
+            emit(ctl.on_sensor(reject, frame, int(t * 1e9)), t + 1e-4)
+            if k == 20:
+                emit(ctl.on_timeout(int((t + 0.05) * 1e9)), t + 0.05)
+                t += 0.05
+            t += 0.01
+    report = replay_through_controller(log)
+    assert report.identical, report.summary()
+    assert report.timeouts == 3
+    with LogReader(log) as reader:
+        frames = [m for _, m in reader.frames()]
+    sid, cid = CONTRACT.frame_id("SENSOR", 0), CONTRACT.frame_id("DAMPER_CMD", 0)
+    by_clock = _replay_segment([m for m in frames if m.arbitration_id == sid],
+                               [m for m in frames if m.arbitration_id == cid], cfg, CONTRACT, 0, 0,
+                               timeouts_from="deadline")
+    assert by_clock.divergence is not None and by_clock.divergence.index == 10
