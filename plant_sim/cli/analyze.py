@@ -43,9 +43,10 @@ def _positive_int(text: str) -> int:
 
 def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: float = 200.0,
                    method: str = "fft") -> None:
-    """Model and run options as in ``mrhil simulate`` (defaults: the paper's values)."""
+    """Model and run options as in ``mrhil simulate`` (defaults: the paper's values). No ``--road``:
+    the analyses need the periodic sine road (section once per period, Lyapunov of Eq. 12)."""
     g = p.add_argument_group("model (SI units; defaults are the paper's)")
-    g.add_argument("--q", type=_finite_float, help="both orders q1 = q2")
+    g.add_argument("--q", type=_finite_float, help="both orders q1 = q2 (--q1/--q2 override it)")
     for name in MODEL_FIELDS:
         g.add_argument(f"--{name}", type=_finite_float, default=None)
     r = p.add_argument_group("run")
@@ -63,11 +64,10 @@ def params_from_args(args: argparse.Namespace) -> Any:
     from bridge.cli import UsageError
     from plant_sim.model import SuspensionParams
 
-    changes = {n: getattr(args, n) for n in MODEL_FIELDS if getattr(args, n, None) is not None}
+    changes: dict[str, float] = {}
     if getattr(args, "q", None) is not None:
-        if "q1" in changes or "q2" in changes:
-            raise UsageError("give either --q or --q1/--q2, not both")
         changes["q1"] = changes["q2"] = args.q
+    changes.update({n: getattr(args, n) for n in MODEL_FIELDS if getattr(args, n, None) is not None})
     try:
         return SuspensionParams(**changes)
     except ValueError as err:
