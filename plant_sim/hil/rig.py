@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -59,6 +60,9 @@ class HilConfig:
     "connect" / "connect:ADDR", a ``.rrd`` path, or "none"; processes: None picks embedded threads for
     ``virtual:`` buses and separate processes otherwise; first_wait_s: how long the plant waits for the
     first command of a segment (controller start-up, JIT) before it counts it missing.
+    switch_interval_s: the interpreter's thread switch interval during the run (``sys.setswitchinterval``;
+    CPython's default 5 ms lets a busy thread - the recorder's writer - hold the GIL for 5 ms while the
+    plant or controller thread waits; None leaves it). Restored afterwards.
     """
 
     plant: PlantConfig
@@ -73,6 +77,7 @@ class HilConfig:
     no_plant: bool = False
     processes: bool | None = None
     first_wait_s: float = 30.0
+    switch_interval_s: float | None = 0.0002
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -277,6 +282,9 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
         rec = Recorder(mcap, contract, metadata=meta)
     except Exception as err:
         raise HilError(f"recorder: cannot write {str(mcap)!r}: {err}") from err
+    old_switch = sys.getswitchinterval()
+    if cfg.switch_interval_s is not None:
+        sys.setswitchinterval(cfg.switch_interval_s)
     try:
         if cfg.no_plant:
             result = _run_vehicle(cfg, contract, rec, say)
@@ -287,6 +295,7 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
         else:
             result = _run_embedded(cfg, contract, segments, rec, say)
     finally:
+        sys.setswitchinterval(old_switch)
         rec.close()
     result["recorder"] = {"dropped": rec.dropped, "written": rec.written, "rejected": rec.rejected,
                           "error": None if rec.error is None else str(rec.error)}
