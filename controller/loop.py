@@ -16,8 +16,9 @@ missed since the last heartbeat) and the deadline-miss count.
 
 What the latency measures: ``t_rx`` is ``msg.timestamp`` of the received frame - on socketcan the
 kernel's receive timestamp; on python-can's ``virtual`` bus the *sender's* ``time.time()`` when it
-called ``send`` (the virtual bus stamps frames on send) - and ``t_send`` is ``time.time()`` just after
-``bus.send`` returned. So on the virtual bus it is sensor-send to command-send: the queue hand-off,
+called ``send`` (the virtual bus stamps frames on send); a driver timestamp more than 1 s from the
+wall clock (a hardware clock) is replaced by the receive time - and ``t_send`` is ``time.time()``
+just after ``bus.send`` returned. So on the virtual bus it is sensor-send to command-send: the queue hand-off,
 the wake-up of this thread, decode, law and encode. A deadline miss is a latency above one sensor
 period.
 """
@@ -39,6 +40,7 @@ from controller.rt import RtGuard
 from controller.safety import Fault, State
 
 _STOP_POLL_S = 0.05  # longest a blocked recv waits before checking the stop event
+_TS_SANE_S = 1.0  # a frame timestamp further than this from time.time() is not on the wall clock
 
 
 @dataclass
@@ -175,6 +177,7 @@ class ControlLoop:
         tx_fail = 0
         timeouts = 0
         status_sent = 0
+        foreign_ts = 0
         bus_events: dict[str, int] = {}
         last_state = ctl.state
         guard = RtGuard(cfg.rt).apply()
@@ -211,16 +214,14 @@ class ControlLoop:
                     if name in _FAILED_RECV:
                         time.sleep(min(max(wait, 0.0), 0.01))
                 elif msg is None:
-                    now = clock()
-                    if now >= deadline:
-                        timeouts += 1
-                        deadline += period_s
-                        out = ctl.on_timeout(int(now * 1e9))
+                    pass
                 elif msg.arbitration_id == sensor_id:
                     frames += 1
                     ts = msg.timestamp
-                    if ts <= 0.0:
-                        ts = clock()
+                    t_wall = clock()
+                    if not t_wall - _TS_SANE_S < ts <= t_wall + _TS_SANE_S:
+                        ts = t_wall  # a driver clock that is not the wall clock: use the receive time
+                        foreign_ts += 1
                     t_rx_ns = int(ts * 1e9)
                     reject, frame = decode(msg)
                     out = ctl.on_sensor(reject, frame, t_rx_ns)
@@ -228,7 +229,11 @@ class ControlLoop:
                         sensors += 1
                         deadline = ts + timeout_s
                 else:
-                    frames += 1
+                    frames += 1  # another corner's or kind's frame: it must not hold off the timeout
+                if out is None and deadline <= clock():
+                    timeouts += 1
+                    deadline += period_s
+                    out = ctl.on_timeout(int(clock() * 1e9))
                 cmd = None
                 event = None
                 latency_ns = -1
@@ -312,6 +317,8 @@ class ControlLoop:
                 m.latency_max_us = lat_max / 1e3
                 m.latency_mean_us = lat_sum / n_lat / 1e3
             m.latency_source = _latency_source(bus)
+            if foreign_ts:
+                m.latency_source += f" ({foreign_ts} frames off the wall clock: receive time used)"
             m.rejected = {k.name: int(v) for k, v in self.decoder.counts.items()
                           if getattr(k, "name", "") != "OK" and v}
             m.bad_events = ctl.safety.counts_by_reason()

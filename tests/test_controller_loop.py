@@ -273,3 +273,19 @@ def test_mrhil_control_cli_records_a_replayable_run(tmp_path: Any,
     assert set(metrics["bad_events"]) == {"TIMEOUT"} and metrics["final_state"] == "FAIL_SAFE"
     report = replay_through_controller(log)
     assert report.config.K1 == 0.5 and report.identical, report.summary()
+
+
+def test_other_corners_traffic_does_not_hold_off_the_timeout(harness: Any) -> None:
+    h = harness(CFG.replace(timeout_periods=3.0))
+    h.sensor_bus.send(h.enc.sensor(0, 0.0, 0.0))
+    assert h.recv_command(echo=0) is not None
+    other = Encoder(CONTRACT, corner=1)  # corner 1's sensor keeps talking (passes the SENSOR filter)
+    t_end = time.monotonic() + 0.5
+    k = 0
+    while time.monotonic() < t_end:
+        h.sensor_bus.send(other.sensor(k, 0.0, 0.0))
+        k += 1
+        time.sleep(0.002)
+    assert h.loop.controller.state is State.FAIL_SAFE
+    m = h.close()
+    assert m.timeouts >= 3 and m.frames_received > 100
