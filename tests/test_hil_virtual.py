@@ -162,3 +162,30 @@ def test_vehicle_mode_controller_and_recorder_only(tmp_path: Path) -> None:
         topics = reader.topics()
     assert topics.get("/decoded/command", 0) > 100 and topics.get("/controller/state", 0) > 100
     assert topics.get("/plant/state", 0) == 0
+
+
+def test_live_rerun_view_streams_during_the_run(tmp_path: Path, monkeypatch: object) -> None:
+    """--rerun spawn streams through bridge.views.LiveView (the viewer replaced by an .rrd sink here)."""
+    import pytest
+
+    from bridge import views
+
+    opened: list[str] = []
+    real_open = views.open_recording
+    live_rrd = tmp_path / "live.rrd"
+
+    def fake_open(target: str, *a: object, **kw: object) -> object:
+        opened.append(target)
+        return real_open(str(live_rrd))
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(views, "open_recording", fake_open)
+    try:
+        s = _run_json(["hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "1", "--duration", "2",
+                       "--record", str(tmp_path / "live.mcap"), "--rerun", "spawn", "--json"])
+    finally:
+        mp.undo()
+    assert opened == ["spawn"]
+    assert s["rerun"].startswith("spawn")
+    assert live_rrd.is_file() and live_rrd.stat().st_size > 10_000
+    assert main(["hil", "--rerun", "bogus", "--record", str(tmp_path / "x.mcap")]) == 2

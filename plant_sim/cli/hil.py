@@ -97,6 +97,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0, got {args.duration!r}")
     if args.no_plant and args.bus.startswith("virtual"):
         raise UsageError(f"--no-plant needs a real bus (the vehicle's), got --bus {args.bus!r}")
+    target = args.rerun
+    if target is not None and not (
+        target in ("spawn", "connect", "none") or target.startswith(("connect=", "connect:", "rerun://",
+                                                                     "rerun+http://", "rerun+https://"))
+        or target.endswith(".rrd")
+    ):
+        raise UsageError(f"--rerun must be spawn, connect[=URL], a rerun+http:// URL, FILE.rrd or none; "
+                         f"got {target!r}")
     if args.processes is False and not args.bus.startswith("virtual"):
         raise UsageError(f"--threads needs a virtual bus, got --bus {args.bus!r}")
     if not args.no_velocity:

@@ -282,29 +282,81 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
         rec = Recorder(mcap, contract, metadata=meta)
     except Exception as err:
         raise HilError(f"recorder: cannot write {str(mcap)!r}: {err}") from err
+    live, live_note = _open_live_view(cfg, say)
+    sink: Any = rec if live is None else TeeRecorder(rec, live)
     old_switch = sys.getswitchinterval()
     if cfg.switch_interval_s is not None:
         sys.setswitchinterval(cfg.switch_interval_s)
     try:
         if cfg.no_plant:
-            result = _run_vehicle(cfg, contract, rec, say)
+            result = _run_vehicle(cfg, contract, sink, say)
         elif cfg.use_processes:
             from plant_sim.hil.procs import run_processes
 
-            result = run_processes(cfg, contract, segments, rec, say)
+            result = run_processes(cfg, contract, segments, sink, say)
         else:
-            result = _run_embedded(cfg, contract, segments, rec, say)
+            result = _run_embedded(cfg, contract, segments, sink, say)
     finally:
         sys.setswitchinterval(old_switch)
         rec.close()
+        if live is not None:
+            live.close()
+            try:
+                live.rec.flush()
+            except Exception as err:  # the viewer went away: the MCAP is what matters
+                say(f"rerun: flush failed: {type(err).__name__}: {err}")
     result["recorder"] = {"dropped": rec.dropped, "written": rec.written, "rejected": rec.rejected,
                           "error": None if rec.error is None else str(rec.error)}
     wall = time.perf_counter() - t_wall0
     from plant_sim.hil.summary import build_summary
 
     summary = build_summary(cfg, segments, result, mcap, wall)
-    summary["rerun"] = _rerun_output(cfg, mcap, say)
+    summary["rerun"] = live_note if live_note is not None else _rerun_output(cfg, mcap, say)
     return summary
+
+
+class TeeRecorder:
+    """The Recorder, plus a live Rerun view (``bridge.views.LiveView``) of the plant/controller state."""
+
+    def __init__(self, recorder: Any, live: Any) -> None:
+        self.recorder = recorder
+        self.live = live
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.recorder, name)
+
+    def plant_state(self, t_ns: int, **fields: Any) -> None:
+        self.recorder.plant_state(t_ns, **fields)
+        self.live.plant(t_ns, **fields)
+
+    def controller_state(self, t_ns: int, **fields: Any) -> None:
+        self.recorder.controller_state(t_ns, **fields)
+        self.live.controller(t_ns, **fields)
+
+    def event(self, t_ns: int, level: Any, source: str, text: str) -> None:
+        self.recorder.event(t_ns, level, source, text)
+        self.live.event(t_ns, level, source, text)
+
+
+def _open_live_view(cfg: HilConfig, say: Callable[[str], None]) -> tuple[Any, str | None]:
+    """``--rerun spawn|connect[...]``: a LiveView streaming during the run; else (None, None).
+
+    A viewer that cannot be reached is reported in the summary, never fatal to the run.
+    """
+    target = cfg.rerun
+    if target is None or target.lower() == "none" or target.endswith(".rrd"):
+        return None, None
+    try:
+        from bridge import views
+
+        stream = views.open_recording(target)
+        params = cfg.plant.params
+        omega = float(getattr(params, "omega", 0.0) or 0.0) if params is not None else 0.0
+        live = views.LiveView(stream, poincare_period_s=(2 * math.pi / omega) if omega > 0 else None)
+    except Exception as err:
+        say(f"rerun: cannot open {target!r}: {type(err).__name__}: {err}")
+        return None, f"not streamed: {target!r}: {type(err).__name__}: {err}"
+    return live, f"{target} (live, batched)"
 
 
 def _metadata(cfg: HilConfig, segments: list[Segment]) -> dict[str, Any]:
@@ -419,10 +471,6 @@ def _rerun_output(cfg: HilConfig, mcap: Path, say: Callable[[str], None]) -> str
             rrd.parent.mkdir(parents=True, exist_ok=True)
             views.mcap_to_rrd(mcap, rrd)
             return os.fspath(rrd)
-        if target == "spawn" or target.startswith("connect"):
-            rec = views.open_recording(target)
-            views.log_mcap(rec, mcap) if hasattr(views, "log_mcap") else None
-            return target
         return f"not written: unknown --rerun target {target!r}"
     except Exception as err:
         say(f"rerun: {type(err).__name__}: {err}")
