@@ -288,6 +288,10 @@ class Controller:
         """The last command went out: clears bus fault bits."""
         self.safety.tx_ok()
 
+    def start(self, t_ns: int) -> None:
+        """Start the time-in-state accounting at the start of a run (optional)."""
+        self.safety.start(t_ns)
+
     def finish(self, t_ns: int) -> None:
         """Close the time-in-state accounting at the end of a run."""
         self.safety.finish(t_ns)

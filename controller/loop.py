@@ -185,6 +185,7 @@ class ControlLoop:
         m.rt_warnings = list(guard.warnings)
         clock = time.time
         t_start = clock()
+        ctl.start(int(t_start * 1e9))
         t_end = math.inf if duration_s is None else t_start + duration_s
         deadline = math.inf
         next_status = t_start + status_period_s

@@ -128,6 +128,11 @@ class Safety:
             self.state = state
             self.transitions += 1
 
+    def start(self, t_ns: int) -> None:
+        """Start the time accounting at ``t_ns`` (else it starts at the first event)."""
+        if self._t_last_ns is None:
+            self._t_last_ns = t_ns
+
     def finish(self, t_ns: int) -> None:
         """Close the time accounting at ``t_ns`` (end of a run)."""
         self._tick(t_ns)
