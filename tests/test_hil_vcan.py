@@ -116,7 +116,7 @@ def rig() -> Any:
     listener = StatusListener(spec)
     sink = StateSink(q)
     parts: dict[str, Any] = {"ctx": ctx, "q": q, "spec": spec, "listener": listener, "sink": sink,
-                             "procs": []}
+                             "procs": [], "sinks": []}
     yield parts
     for p in parts["procs"]:
         try:
@@ -125,6 +125,8 @@ def rig() -> Any:
             pass
     listener.close()
     sink.close()
+    for s in parts["sinks"]:
+        s.close()
 
 
 def _plant_cfg(**actuator: float) -> PlantConfig:
@@ -135,7 +137,9 @@ def _plant_cfg(**actuator: float) -> PlantConfig:
 
 def _start(rig: Any, plant_cfg: PlantConfig,
            ccfg: ControllerConfig) -> tuple[PlantProcess, ControllerProcess]:
-    ctl = ControllerProcess(rig["ctx"], ccfg, rig["spec"], rig["q"])
+    ctl_q = rig["ctx"].Queue()  # its own queue: a SIGKILL mid-write must not wedge the plant's
+    rig["sinks"].append(StateSink(ctl_q))
+    ctl = ControllerProcess(rig["ctx"], ccfg, rig["spec"], ctl_q)
     rig["procs"].append(ctl)
     ctl.wait_ready()
     plant = PlantProcess(rig["ctx"], plant_cfg, rig["spec"], "realtime", rig["q"])

@@ -53,7 +53,7 @@ def test_hil_cli_json_summary_mcap_and_rrd(tmp_path: Path) -> None:
             assert np.isfinite(st[key]) and st[key] > 0.0
         assert st["x_peak_m"] >= st["x_rms_m"]
         assert seg["classification"]["class"] is not None
-    lat = s["latency_ns"]
+    lat = s["latency"]
     assert lat["samples"] > 0 and lat["p50_us"] > 0 and lat["max_us"] >= lat["p99_us"] >= lat["p50_us"]
     assert s["plant_deadline_misses"] == 0
     assert s["recorder"]["dropped"] == 0

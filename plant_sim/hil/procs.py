@@ -3,7 +3,8 @@
 Used for real interfaces (``socketcan:vcan0``; any bus python-can can share between processes). The
 plant process runs ``PlantNode`` and obeys ``("run", periods, first_wait_s)`` / ``("stop",)`` on a pipe;
 each controller process runs one controller loop until its stop event. Their plant/controller state
-and events come back through one bounded queue (``QueueRecorder``) into the rig's single Recorder.
+and events come back through bounded queues (``QueueRecorder``, one per process, so that a process
+killed while writing cannot wedge the others' queue) into the rig's single Recorder.
 """
 
 from __future__ import annotations
@@ -243,6 +244,7 @@ def run_processes(cfg: Any, contract: Any, segments: list[Segment], rec: Any,
     ctx = mp.get_context("spawn")
     rec_q = ctx.Queue(maxsize=1 << 16)
     drain = RecorderDrain(rec_q, rec)
+    drains = [drain]
     monitor_bus = open_bus(cfg.bus, contract=contract, kinds=None)
     monitor = BusMonitor(monitor_bus, contract, rec)
     monitor.start()
@@ -254,7 +256,9 @@ def run_processes(cfg: Any, contract: Any, segments: list[Segment], rec: Any,
         for seg in segments:
             say(f"segment {seg.name}: {seg.periods} periods, K1 = {seg.controller.K1:g}, "
                 f"K2 = {seg.controller.K2:g} (controller process)")
-            ctl = ControllerProcess(ctx, seg.controller, cfg.bus, rec_q)
+            ctl_q = ctx.Queue(maxsize=1 << 16)
+            drains.append(RecorderDrain(ctl_q, rec))
+            ctl = ControllerProcess(ctx, seg.controller, cfg.bus, ctl_q)
             try:
                 ctl.wait_ready()
                 monitor.resync()
@@ -275,7 +279,8 @@ def run_processes(cfg: Any, contract: Any, segments: list[Segment], rec: Any,
         monitor.stop()
         monitor_bus.shutdown()
         time.sleep(0.1)
-        drain.stop()
+        for d in drains:
+            d.stop()
     out["monitor"] = {"frames": monitor.frames, "rejected": monitor.rejected}
-    out["drained"] = drain.items
+    out["drained"] = sum(d.items for d in drains)
     return out

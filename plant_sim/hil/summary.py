@@ -197,7 +197,7 @@ def format_summary(s: dict[str, Any]) -> str:
             f"          x rms {_fmt_m(st.get('x_rms_m'))}  peak {_fmt_m(st.get('x_peak_m'))}   "
             f"y rms {_fmt_m(st.get('y_rms_m'))}  peak {_fmt_m(st.get('y_peak_m'))}"
         )
-    lat = s.get("latency_ns") or {}
+    lat = s.get("latency") or {}
     lines.append(
         f"  latency (sensor rx -> command tx, controller, last segment): p50 {_fmt_ns(lat, 'p50_us')}  "
         f"p99 {_fmt_ns(lat, 'p99_us')}  max {_fmt_ns(lat, 'max_us')}"
@@ -266,7 +266,7 @@ def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: P
     s["before"] = (by_name.get("before", {}).get("classification") or {}).get("class")
     s["after"] = (by_name.get("after", {}).get("classification") or {}).get("class")
     last = ctrls[-1] if ctrls else {}
-    s["latency_ns"] = _find_latency(last) if last else {}
+    s["latency"] = _find_latency(last) if last else {}  # p50_us, p99_us, max_us, mean_us, samples
     s["controller_deadline_misses"] = sum(int(c.get("deadline_misses", 0) or 0) for c in ctrls)
     plant = result.get("plant") or {}
     s["plant"] = plant
