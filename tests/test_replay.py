@@ -74,9 +74,17 @@ def test_real_time_replay_reproduces_frames_order_and_timing(log_path: Path, cha
     assert report.wall_s >= 0.95 * span  # it really waited for the recorded timing
     assert report.timing_error_median_us is not None and report.timing_error_p99_us is not None
     assert 0 <= report.timing_error_median_us <= report.timing_error_p99_us <= report.timing_error_max_us
-    # the gap half-way is reproduced on the receiving side (less any lag the player had built up)
+    # Load can make the player late, never early: every frame arrives no sooner than its recorded
+    # offset from the first one, so the half-way gap was waited out (a fast replay would fail this).
+    t0_got, t0_log = got[0].timestamp, expected[0].timestamp
+    early = [
+        i
+        for i, (g, e) in enumerate(zip(got, expected, strict=True))
+        if (g.timestamp - t0_got) < (e.timestamp - t0_log) - 1e-3
+    ]
+    assert not early, f"frames sent ahead of the recorded timing: {early[:5]}"
     gap = got[N // 2].timestamp - got[N // 2 - 1].timestamp
-    assert 0.6 * GAP_S <= gap <= GAP_S + 0.05
+    assert gap <= GAP_S + 0.05
     assert "median" in report.summary() and "p99" in report.summary()
 
 
