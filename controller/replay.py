@@ -160,7 +160,7 @@ def _echo_groups(recorded: list[Any], contract: Any) -> list[list[int]] | None:
     The live loop sends from one thread, so the recorded order is its processing order; within the
     window after accepted sensor frame k every command echoes k. None if a command does not decode.
     """
-    from bridge.codec import Decoder
+    from bridge.codec import DamperCommandFrame, Decoder
 
     dec = Decoder(contract, max_delta_counter=14)  # tolerate commands missing from the log
     groups: list[list[int]] = []
@@ -169,8 +169,8 @@ def _echo_groups(recorded: list[Any], contract: Any) -> list[list[int]] | None:
         if frame is None:
             dec.reset()
             _, frame = dec.decode(msg)
-            if frame is None:
-                return None
+        if not isinstance(frame, DamperCommandFrame):
+            return None
         echo = frame.counter_echo
         if groups and groups[-1][0] == echo:
             groups[-1][1] += 1
