@@ -68,3 +68,16 @@ def test_classify_from_saved_trajectory(tmp_path, capsys):
     assert d["settings"]["lyapunov_source"].startswith("data")
     assert d["settings"]["source"] == str(path)
     assert main(["analyze", "classify", "--from", str(tmp_path / "missing.npz")]) == 1
+
+
+def test_gains_cli_json(tmp_path, capsys):
+    argv = ["analyze", "gains", "--K1-range", "0", "1", "2", "--K2-range", "0", "1", "2", "--q", "0.9",
+            *SHORT, "--workers", "1", "--no-progress", "--out", str(tmp_path), "--margin", "0", "--json"]
+    assert main(argv) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["K1"] == [0.0, 1.0] and d["K2"] == [0.0, 1.0]
+    assert len(d["classes"]) == 2 and len(d["classes"][0]) == 2
+    assert d["suggestion"] is not None and d["suggestion"]["class"] == "period-1"
+    assert (tmp_path / "gains.png").stat().st_size > 0
+    assert main(["analyze", "gains", "--K1-range", "0", "1", "x", "--K2-range", "0", "1", "2",
+                 "--out", str(tmp_path)]) == 2

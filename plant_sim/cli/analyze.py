@@ -316,6 +316,10 @@ def run_gains(args: argparse.Namespace) -> int:
         else:
             print(f"smallest period-1 gains with a {args.margin}-cell margin: K1={s['K1']:.6g}, "
                   f"K2={s['K2']:.6g} (amplitude {_fmt(s['amplitude_m'])} m)")
+        print("class map (rows K2, columns K1):")
+        print("  K2 \\ K1 " + " ".join(f"{k:>10.4g}" for k in gm.k1_values))
+        for k2, row in zip(gm.k2_values, gm.classes, strict=True):
+            print(f"  {k2:>8.4g} " + " ".join(f"{c:>10.10s}" for c in row))
         print(f"wrote {', '.join(gm.files.values())}")
     return 0
 
