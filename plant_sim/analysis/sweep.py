@@ -33,6 +33,10 @@ class SweepError(ValueError):
     """A bad sweep setting (unknown parameter, empty grid, bad scheduler address); names the value."""
 
 
+class SchedulerError(RuntimeError):
+    """The Dask scheduler could not be reached (names the address)."""
+
+
 @dataclass(frozen=True)
 class SweepSettings:
     """Run settings of every point: initial condition, step h (s), run length and transient (s)."""
@@ -163,7 +167,11 @@ def _executor_map(
             raise SweepError(f"scheduler {scheduler!r} must look like tcp://HOST:PORT")
         from distributed import Client, as_completed
 
-        with Client(scheduler, timeout=30) as client:
+        try:
+            client = Client(scheduler, timeout=30)
+        except (OSError, TimeoutError) as err:
+            raise SchedulerError(f"cannot reach the Dask scheduler {scheduler!r}: {err}") from err
+        with client:
             futures = client.map(run_point, tasks, pure=False)
             for fut in as_completed(futures):
                 yield fut.result()
@@ -203,8 +211,8 @@ def run_sweep(
     """Run all tasks (skipping those in ``checkpoint``); returns results sorted by task index.
 
     ``workers``: local processes (default: all CPUs; 1 = serial, in this process). ``scheduler``:
-    a Dask distributed scheduler address instead. Raises SweepError for a bad scheduler address and
-    re-raises a worker's exception.
+    a Dask distributed scheduler address instead. Raises SweepError for a malformed scheduler address,
+    SchedulerError if it cannot be reached, and re-raises a worker's exception.
     """
     done = read_checkpoint(checkpoint) if checkpoint else {}
     by_key = {task_key(t): t for t in tasks}

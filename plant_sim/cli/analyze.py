@@ -248,6 +248,7 @@ def _sweep_common(args: argparse.Namespace) -> tuple[Any, Any]:
 def run_bifurcation(args: argparse.Namespace) -> int:
     from bridge.cli import CommandError, UsageError
     from plant_sim.analysis.bifurcation import bifurcation, linspace_values
+    from plant_sim.analysis.sweep import SchedulerError
 
     params, settings = _sweep_common(args)
     try:
@@ -256,6 +257,8 @@ def run_bifurcation(args: argparse.Namespace) -> int:
                           rerun=args.rerun, title=f"x-{args.param} bifurcation diagram")
     except ValueError as err:
         raise UsageError(str(err)) from err
+    except SchedulerError as err:
+        raise CommandError(str(err)) from err
     except OSError as err:
         raise CommandError(f"cannot write to {args.out}: {err}") from err
     counts: dict[str, int] = {}
@@ -266,8 +269,9 @@ def run_bifurcation(args: argparse.Namespace) -> int:
 
 
 def run_ranges(args: argparse.Namespace) -> int:
-    from bridge.cli import UsageError
+    from bridge.cli import CommandError, UsageError
     from plant_sim.analysis.ranges import Interval, find_ranges, format_intervals
+    from plant_sim.analysis.sweep import SchedulerError
 
     params, settings = _sweep_common(args)
     try:
@@ -275,6 +279,8 @@ def run_ranges(args: argparse.Namespace) -> int:
                           args.workers, args.scheduler, not args.no_progress, not args.no_resume)
     except ValueError as err:
         raise UsageError(str(err)) from err
+    except SchedulerError as err:
+        raise CommandError(str(err)) from err
     if args.json:
         print(json.dumps(doc, default=_json_default))
     else:
@@ -304,9 +310,17 @@ def run_gains(args: argparse.Namespace) -> int:
     params, settings = _sweep_common(args)
     if args.margin < 0:
         raise UsageError(f"--margin {args.margin} must be >= 0")
-    gm = gain_map(params, _range3("--K1-range", args.K1_range), _range3("--K2-range", args.K2_range),
-                  settings, args.out, args.margin, args.workers, args.scheduler, not args.no_progress,
-                  not args.no_resume)
+    from bridge.cli import CommandError
+    from plant_sim.analysis.sweep import SchedulerError, SweepError
+
+    try:
+        gm = gain_map(params, _range3("--K1-range", args.K1_range), _range3("--K2-range", args.K2_range),
+                      settings, args.out, args.margin, args.workers, args.scheduler, not args.no_progress,
+                      not args.no_resume)
+    except SweepError as err:
+        raise UsageError(str(err)) from err
+    except SchedulerError as err:
+        raise CommandError(str(err)) from err
     if args.json:
         print(json.dumps(gm.to_dict(), default=_json_default))
     else:
@@ -325,12 +339,17 @@ def run_gains(args: argparse.Namespace) -> int:
 
 
 def run_paper(args: argparse.Namespace) -> int:
-    from bridge.cli import CommandError
+    from bridge.cli import CommandError, UsageError
     from plant_sim.analysis.report import generate_report
+    from plant_sim.analysis.sweep import SchedulerError, SweepError
 
     try:
         path = generate_report(args.out, quick=args.quick, workers=args.workers, scheduler=args.scheduler,
                                progress=not args.no_progress)
+    except SweepError as err:
+        raise UsageError(str(err)) from err
+    except SchedulerError as err:
+        raise CommandError(str(err)) from err
     except OSError as err:
         raise CommandError(f"cannot write the report to {args.out}: {err}") from err
     print(f"wrote {path}", file=sys.stdout)
