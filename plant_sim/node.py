@@ -328,7 +328,9 @@ class PlantNode:
         self.metrics = PlantMetrics(mode=mode)
         self._faults_since_status = 0
         self._status_overruns = 0
-        self._rt: list[int] = []  # sensor send -> matching command receive, ns
+        # sensor send -> matching command receive, ns: the last 2^20 kept for percentiles, max exact
+        self._rt: deque[int] = deque(maxlen=1 << 20)
+        self._rt_max = 0
         self._sent_ns = 0
 
     # -- helpers ------------------------------------------------------------------------------
@@ -383,7 +385,10 @@ class PlantNode:
                 continue
             if frame.counter_echo == wanted_echo:
                 m.commands_ok += 1
-                self._rt.append(time.perf_counter_ns() - self._sent_ns)
+                rt = time.perf_counter_ns() - self._sent_ns
+                self._rt.append(rt)
+                if rt > self._rt_max:
+                    self._rt_max = rt
                 got = True
                 if lockstep:
                     return True
@@ -483,7 +488,9 @@ class PlantNode:
             m.wall_time_s = time.perf_counter() - t_wall0
             m.actuator_timeouts = core.actuator.timeouts
             m.rejected = core.reject_counts()
-            m.round_trip_ns = _percentiles(self._rt)
+            m.round_trip_ns = _percentiles(list(self._rt))
+            if m.round_trip_ns:
+                m.round_trip_ns["max_ns"] = float(self._rt_max)
             self._event("info", f"plant node stop: {m.periods} periods, {m.deadline_misses} deadline misses")
         return m
 
