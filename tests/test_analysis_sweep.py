@@ -34,7 +34,7 @@ def test_dask_local_cluster_equals_local_pool():
     distributed = pytest.importorskip("distributed")
     local = run_sweep(_tasks(), workers=2, progress=False)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, host="127.0.0.1") as cluster:
+                                  dashboard_address=":0", host="127.0.0.1") as cluster:
         remote = run_sweep(_tasks(), scheduler=cluster.scheduler_address, progress=False)
     assert comparable(remote) == comparable(local)
 
