@@ -50,8 +50,10 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
                    help="uncontrolled segment run first (K1 = K2 = 0 through the bus); 0: none")
     p.add_argument("--transient", type=float, default=20.0, metavar="S",
                    help="seconds discarded at the start of each segment before classifying")
-    p.add_argument("--K1", type=float, default=DEFAULT_K1, help=f"feedback gain K1 (default {DEFAULT_K1:g})")
-    p.add_argument("--K2", type=float, default=DEFAULT_K2, help=f"feedback gain K2 (default {DEFAULT_K2:g})")
+    p.add_argument("--K1", type=float, default=None,
+                   help=f"feedback gain K1 (default: --config's, else {DEFAULT_K1:g})")
+    p.add_argument("--K2", type=float, default=None,
+                   help=f"feedback gain K2 (default: --config's, else {DEFAULT_K2:g})")
     p.add_argument("--config", default=None, metavar="FILE.toml", help="controller configuration (TOML)")
     p.add_argument("--record", default="out/hil.mcap", metavar="FILE.mcap", help="MCAP output")
     p.add_argument("--rerun", default=None, metavar="spawn|connect|FILE.rrd",
@@ -78,8 +80,12 @@ def _controller_config(args: argparse.Namespace) -> Any:
     from controller.errors import ConfigError
 
     try:
-        base = load_config(args.config) if args.config else ControllerConfig()
-        return base.replace(K1=float(args.K1), K2=float(args.K2))
+        if args.config:
+            base = load_config(args.config)
+        else:
+            base = ControllerConfig(K1=DEFAULT_K1, K2=DEFAULT_K2)
+        gains = {k: float(v) for k, v in (("K1", args.K1), ("K2", args.K2)) if v is not None}
+        return base.replace(**gains) if gains else base
     except ConfigError as err:
         raise UsageError(str(err)) from err
 

@@ -32,7 +32,14 @@ def add_model_args(p: argparse.ArgumentParser, *, q_default: float | None = None
 
     ``q_default``/``omega_default`` override the paper defaults of SuspensionParams for this command.
     """
-    g = p.add_argument_group("model (Eq. 12; defaults: the paper's SuspensionParams)")
+    extra = []
+    if q_default is not None:
+        extra.append(f"q = {q_default:g}")
+    if omega_default is not None:
+        extra.append(f"omega = {omega_default:g}")
+    title = "model (Eq. 12; defaults: the paper's SuspensionParams" + (
+        f", except {', '.join(extra)})" if extra else ")")
+    g = p.add_argument_group(title)
     g.add_argument("--q", type=float, default=q_default, help="both fractional orders q1 = q2")
     g.add_argument("--q1", type=float, default=None, help="order of D^q1 y")
     g.add_argument("--q2", type=float, default=None, help="order of D^q2 z")
