@@ -31,6 +31,16 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
 
+def _nonperiodic_sentence(counts: dict[str, int]) -> str:
+    qp = counts.get("quasi-periodic", 0)
+    ch = counts.get("chaotic", 0)
+    if qp + ch == 0:
+        return "No sweep point is non-periodic."
+    return (f"Of the {qp + ch} non-periodic points (the paper's 'uncountable' ones), {qp} "
+            f"({100 * qp / (qp + ch):.0f} %) are quasi-periodic (no period ≤ the detection limit, largest "
+            f"exponent ≤ the chaos tolerance) and {ch} are chaotic.")
+
+
 def write_markdown(path: Path, rows: Sequence[Any], cfg: Any, meta: dict[str, Any]) -> Path:
     """Write the report; returns ``path``. The file appears complete or not at all (temp + rename)."""
     cc = ClassifyConfig()
@@ -64,7 +74,7 @@ def write_markdown(path: Path, rows: Sequence[Any], cfg: Any, meta: dict[str, An
         f"{list(cfg.ics)}.",
         f"- Run length t_end = {cfg.t_end:g} s, transient discarded {cfg.transient_s:g} s (the paper gives "
         f"neither). Sensitivity: each threshold is recomputed at h/2 and at 2·t_end ({cfg.sens_num}-point "
-        "sweeps over the claim's range; ω: 7.0–8.6).",
+        "sweeps over the claim's range; q: the fine range; ω: 7.0–8.6).",
         "- Poincaré section: once per forcing period at t_k = k·2π/ω (ω t ≡ 0 mod 2π, where f = 0 "
         "and x = y). "
         "h does not divide 2π/ω here, so each point is interpolated by the generic cubic Lagrange polynomial "
@@ -105,7 +115,8 @@ def write_markdown(path: Path, rows: Sequence[Any], cfg: Any, meta: dict[str, An
     if census:
         lines += ["## Census of all sweep points", "",
                   f"Classes over all {sum(census['counts'].values())} sweep points of this report: "
-                  + ", ".join(f"{k} {v}" for k, v in sorted(census["counts"].items())) + ".", "",
+                  + ", ".join(f"{k} {v}" for k, v in sorted(census["counts"].items())) + ". "
+                  + _nonperiodic_sentence(census["counts"]), "",
                   "Largest exponents found (sweep, point, class, λ in 1/s):", ""]
         for e in census["top_lyapunov"]:
             lines.append(f"- {e['sweep']} {e['point']}: {e['class']}, λ = {e['lyapunov']:+.4f}")
