@@ -243,7 +243,9 @@ def classify(
     """Simulate the model (``plant_sim.model.simulate``) and classify with all five indicators.
 
     The Lyapunov exponent (sine road only) comes from :func:`lyapunov.largest_lyapunov` with the same
-    h, t_end and transient; the separation from a second run started at ``y0 + separation_eps``.
+    h, t_end and transient (RK4 Benettin for q = 1; for q < 1 the variational Caputo system on
+    ``SoeStepper`` with ``rescale``, whatever ``method`` the trajectory uses); the separation from a
+    second run (same ``method``) started at ``y0 + separation_eps``.
     Raises whatever ``simulate`` raises for bad parameters.
     """
     from plant_sim.model import simulate
