@@ -94,13 +94,14 @@ class StateSink:
 
         while True:
             try:
-                name, _args, kwargs = self.q.get(timeout=0.05)
+                batch = self.q.get(timeout=0.05)
             except queue.Empty:
                 if self._stop.is_set():
                     return
                 continue
-            if name == "plant_state":
-                self.plant.append(kwargs)
+            for name, _args, kwargs in batch:  # QueueRecorder sends batches of calls
+                if name == "plant_state":
+                    self.plant.append(kwargs)
 
     def close(self) -> None:
         time.sleep(0.2)
@@ -248,8 +249,9 @@ def test_vcan_replay_mode_2_reproduces_commands(tmp_path: Path) -> None:
                     rerun="none")
     s = run_hil(cfg)
     assert s["topology"] == "processes"
+    assert s["monitor"]["frames"] >= 800 and not s["monitor"]["rejected"], s["monitor"]
     same = replay_through_controller(mcap)
-    assert same.identical and same.matched == 400
+    assert same.identical and same.matched == 400, (same.summary(), same.first_divergence)
     other = replay_through_controller(mcap, changes={"K2": 3.0})
     assert not other.identical and other.first_divergence is not None
     assert other.matched == other.first_divergence.index

@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from plant_sim.hil.rig import BusMonitor, HilError, Segment
+from plant_sim.hil.rig import BusMonitor, HilError, Segment, enlarge_rx_buffer
 
 __all__ = ["ControllerProcess", "PlantProcess", "QueueRecorder", "RecorderDrain", "run_processes"]
 
@@ -26,17 +26,40 @@ _START_TIMEOUT_S = 180.0  # spawn + imports + JIT load on a loaded 2-core CI mac
 
 
 class QueueRecorder:
-    """Stands in for a Recorder in a child process: each call becomes one item on ``q`` (non-blocking)."""
+    """Stands in for a Recorder in a child process: calls are batched onto ``q`` (non-blocking).
 
-    def __init__(self, q: Any) -> None:
+    A batch (a list of ``(method, args, kwargs)``) goes out every ``batch`` calls or ``max_age_s``
+    seconds, whichever first (one pickling and pipe write per batch, not per sample); ``flush()``
+    sends the rest. A full queue drops the batch and counts its items in ``dropped``.
+    """
+
+    def __init__(self, q: Any, batch: int = 64, max_age_s: float = 0.05) -> None:
         self.q = q
         self.dropped = 0
+        self._batch = int(batch)
+        self._max_age_s = float(max_age_s)
+        self._buf: list[tuple[Any, ...]] = []
+        self._t_first = 0.0
 
     def _put(self, item: tuple[Any, ...]) -> None:
+        buf = self._buf
+        now = time.monotonic()
+        if not buf:
+            self._t_first = now
+        buf.append(item)
+        if len(buf) >= self._batch or now - self._t_first >= self._max_age_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the buffered calls now."""
+        buf = self._buf
+        if not buf:
+            return
+        self._buf = []
         try:
-            self.q.put_nowait(item)
+            self.q.put_nowait(buf)
         except (queue.Full, ValueError, OSError):
-            self.dropped += 1
+            self.dropped += len(buf)
 
     def plant_state(self, t_ns: int, **fields: Any) -> None:
         self._put(("plant_state", (t_ns,), fields))
@@ -83,10 +106,10 @@ class RecorderDrain:
                 continue
             except (EOFError, OSError):
                 return
-            name, args, kwargs = item
-            if name in self._ALLOWED:
-                getattr(self.recorder, name)(*args, **kwargs)
-                self.items += 1
+            for name, args, kwargs in item:
+                if name in self._ALLOWED:
+                    getattr(self.recorder, name)(*args, **kwargs)
+                    self.items += 1
 
     def stop(self) -> None:
         self._stop.set()
@@ -104,8 +127,9 @@ def _plant_main(plant_cfg: Any, spec: str, mode: str, conn: Any, rec_q: Any) -> 
         contract = load_contract()
         core = PlantCore(plant_cfg, contract)
         bus = open_bus(spec, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
-        node = PlantNode(plant_cfg, contract, bus, mode=mode, recorder=QueueRecorder(rec_q),  # type: ignore[arg-type]
-                         core=core)
+        enlarge_rx_buffer(bus)
+        rec = QueueRecorder(rec_q)
+        node = PlantNode(plant_cfg, contract, bus, mode=mode, recorder=rec, core=core)  # type: ignore[arg-type]
     except Exception as err:
         conn.send(("error", f"{type(err).__name__}: {err}"))
         return
@@ -119,12 +143,15 @@ def _plant_main(plant_cfg: Any, spec: str, mode: str, conn: Any, rec_q: Any) -> 
                 try:
                     node.run(periods=int(cmd[1]), first_wait_s=cmd[2])
                 except Exception as err:
+                    rec.flush()
                     conn.send(("error", f"{type(err).__name__}: {err}"))
                     continue
+                rec.flush()
                 conn.send(("done", t0, core.t_s, node.metrics.as_dict()))
             else:
                 break
     finally:
+        rec.flush()
         bus.shutdown()
 
 
@@ -139,7 +166,9 @@ def _controller_main(ccfg: Any, spec: str, ready: Any, stop: Any, rec_q: Any, co
         contract = load_contract()
         warm_up(contract, ccfg)
         bus = open_bus(spec, contract=contract, kinds=("SENSOR",))
-        loop = make_control_loop(ccfg, contract, bus, QueueRecorder(rec_q))
+        enlarge_rx_buffer(bus)
+        rec = QueueRecorder(rec_q)
+        loop = make_control_loop(ccfg, contract, bus, rec)
     except Exception as err:
         conn.send(("error", f"{type(err).__name__}: {err}"))
         ready.set()
@@ -147,8 +176,10 @@ def _controller_main(ccfg: Any, spec: str, ready: Any, stop: Any, rec_q: Any, co
     ready.set()
     try:
         metrics = run_control_loop(loop, stop)
+        rec.flush()
         conn.send(("done", metrics_dict(metrics)))
     except Exception as err:
+        rec.flush()
         conn.send(("error", f"{type(err).__name__}: {err}"))
     finally:
         bus.shutdown()

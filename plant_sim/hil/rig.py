@@ -126,6 +126,33 @@ def plan_segments(cfg: HilConfig) -> list[Segment]:
     return segs
 
 
+RX_BUFFER_BYTES = 8 << 20
+
+
+def enlarge_rx_buffer(bus: Any, size: int = RX_BUFFER_BYTES) -> int | None:
+    """Raise a SocketCAN socket's receive buffer (SO_RCVBUFFORCE, else SO_RCVBUF up to rmem_max).
+
+    A reader starved of CPU (a loaded host, a 1-CPU VM) would otherwise lose frames silently when
+    the kernel's default ~200 KiB buffer fills. Returns the resulting size, None for other buses.
+    """
+    import socket
+
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    force = getattr(socket, "SO_RCVBUFFORCE", 33)
+    for opt in (force, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            break
+        except OSError:
+            continue
+    try:
+        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+    except OSError:
+        return None
+
+
 # ----------------------------------------------------------------------------- bus monitor
 class BusMonitor:
     """Records every frame on the bus (raw + decoded) into the recorder, from its own thread."""
@@ -134,6 +161,7 @@ class BusMonitor:
         from bridge.codec import Decoder
 
         self.bus = bus
+        self.rx_buffer_bytes = enlarge_rx_buffer(bus)
         self.contract = contract
         self.recorder = recorder
         self._decoder = Decoder(contract)
@@ -230,6 +258,7 @@ class ControllerThread:
         from bridge.bus import open_bus
 
         self.bus = open_bus(spec, contract=contract, kinds=("SENSOR",))
+        enlarge_rx_buffer(self.bus)
         self.loop = make_control_loop(config, contract, self.bus, recorder)
         self.stop_event = threading.Event()
         self.on_failure: threading.Event | None = None  # set when the loop dies
