@@ -325,6 +325,8 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
             result = run_processes(cfg, contract, segments, sink, say)
         else:
             result = _run_embedded(cfg, contract, segments, sink, say)
+    except HilError as err:
+        raise HilError(f"{err} (the MCAP up to the failure is {str(mcap)!r})") from err
     finally:
         sys.setswitchinterval(old_switch)
         rec.close()
