@@ -63,6 +63,16 @@ def test_period_2_signal():
     assert r.spectrum["subharmonic_fraction"] > 0.03
 
 
+def test_period_1_with_quantisation_is_not_fed_to_the_0_1_test():
+    # a period-1 response sampled by a 10 um sensor: the section is a fixed point plus quantisation
+    t, y, z = _series(lambda t: 0.2 * np.sin(OMEGA * t + 0.3))
+    yq = np.round(y / 1e-5) * 1e-5
+    r = classify_series(t, yq, z, OMEGA, transient_s=50.0)
+    assert r.cls == "period-1"
+    assert r.zero_one_K is None
+    assert any("0-1 test not applied" in n for n in r.notes)
+
+
 def test_quasi_periodic_is_not_chaotic():
     w2 = OMEGA * (math.sqrt(5) - 1) / 2  # incommensurate
     t, y, z = _series(lambda t: 0.2 * np.sin(OMEGA * t) + 0.1 * np.sin(w2 * t), t_end=800.0)

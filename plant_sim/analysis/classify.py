@@ -5,7 +5,8 @@ Evidence (each value is reported; see :class:`ClassifyResult`):
 1. period detection on the Poincaré section (:func:`indicators.detect_period`, relative tolerance);
 2. the largest Lyapunov exponent (:mod:`lyapunov`; from the model, or passed in for recorded data);
 3. the separation of two trajectories started ``eps`` apart (model only);
-4. the 0–1 test for chaos on the section's y coordinate (:func:`indicators.zero_one_test`);
+4. the 0–1 test for chaos on the section's y coordinate (:func:`indicators.zero_one_test`), when the
+   section does not repeat (on a repeating section only round-off is left for it to test);
 5. the power spectrum of y: fractions at forcing harmonics, subharmonics, elsewhere.
 
 Verdict rule (:func:`verdict`), in order:
@@ -203,9 +204,13 @@ def classify_series(
     sec = poincare_section(t, y, z, omega, transient_s, phase, x=xx)
     settings["section_method"] = sec.method
     period = detect_period(sec.y, sec.z, y_amp, z_amp, cfg.period_tol, cfg.max_period)
-    k = zero_one_test(sec.y, seed=cfg.zero_one_seed)[0] if len(sec) >= 20 else None
+    k = zero_one_test(sec.y, seed=cfg.zero_one_seed)[0] if len(sec) >= 20 and period is None else None
     spec: SpectrumStats = spectrum_fractions(t[keep], y[keep], omega)
     cls, notes = verdict(False, period, lyapunov, k, cfg)
+    if period is not None:
+        # A section that repeats within tolerance leaves only round-off and sensor quantisation for the
+        # 0-1 test, which then reads that residue as noise (K near 1): it is no evidence either way.
+        notes.append(f"0-1 test not applied: the section repeats with period {period} within tolerance")
     if lyap_note:
         notes.append(lyap_note)
     if lyapunov is None and len(sec) < 300:
