@@ -19,6 +19,7 @@ from contextlib import redirect_stdout
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from bridge.cli import main
 from plant_sim.analysis.classify import classify_series
@@ -48,7 +49,8 @@ def test_hil_cli_json_summary_mcap_and_rrd(tmp_path: Path) -> None:
     assert [seg["name"] for seg in s["segments"]] == ["before", "after"]
     for seg in s["segments"]:
         st = seg["stats"]
-        assert st["n"] == 400
+        assert st["n"] == 300  # steady-state figures: 4 s segment less the 1 s transient, at 100 Hz
+        assert seg["stats_window_s"][1] - seg["stats_window_s"][0] == pytest.approx(3.0, abs=0.011)
         for key in ("x_rms_m", "x_peak_m", "y_rms_m", "y_peak_m"):
             assert np.isfinite(st[key]) and st[key] > 0.0
         assert st["x_peak_m"] >= st["x_rms_m"]

@@ -100,11 +100,34 @@ def segment_stats(series: PlantSeries) -> dict[str, float]:
     }
 
 
-def classify_segment(series: PlantSeries, omega: float, transient_s: float) -> dict[str, Any]:
+def model_lyapunov(params: Any, y0: float = 0.0, z0: float = 0.0) -> tuple[float | None, str]:
+    """Largest Lyapunov exponent (1/s) of Eq. 12 with ``params`` (its K1, K2 as continuous feedback).
+
+    Offline evidence for a segment's class: a recorded series is too short and too quantised for a
+    trustworthy exponent of its own, and the 0-1 test alone misreads quasi-periodic motion on a few
+    hundred section points. Uses the analysis defaults (h = 0.01 s, 600 s, 200 s transient).
+    Returns (exponent or None, source description).
+    """
+    try:
+        from plant_sim.analysis.lyapunov import largest_lyapunov
+
+        res = largest_lyapunov(params, y0, z0, 0.01, 600.0, 200.0)
+    except Exception as err:  # evidence is optional; the summary says why it is missing
+        return None, f"model exponent unavailable: {type(err).__name__}: {err}"
+    return float(res.exponent), (
+        f"model (Eq. 12, K1={float(params.K1):g}, K2={float(params.K2):g} as continuous feedback, "
+        f"h=0.01 s, 600 s, transient 200 s, {res.to_dict().get('method')})"
+    )
+
+
+def classify_segment(series: PlantSeries, omega: float, transient_s: float,
+                     params: Any = None) -> dict[str, Any]:
     """Motion class of a segment by ``plant_sim.analysis.classify.classify_series`` with its evidence.
 
-    The segment's own start is its time origin for the transient. Returns ``{"class": ..., "evidence": ...}``;
-    ``class`` is None with an ``error`` when the analysis is unavailable or the segment is too short.
+    The segment's own start is its time origin for the transient. With ``params`` (sine road, the
+    segment's gains) the model's largest Lyapunov exponent (:func:`model_lyapunov`) is supplied as the
+    exponent evidence. Returns ``{"class": ..., "evidence": ...}``; ``class`` is None with an ``error``
+    when the analysis is unavailable or the segment is too short.
     """
     try:
         from plant_sim.analysis.classify import classify_series
@@ -113,10 +136,12 @@ def classify_segment(series: PlantSeries, omega: float, transient_s: float) -> d
     if series.t_s.size < 4:
         return {"class": None, "error": f"segment too short ({series.t_s.size} samples)"}
     t = series.t_s - series.t_s[0]
+    lam, source = (None, "none (non-sine road or no model)") if params is None else model_lyapunov(params)
     try:
-        result = classify_series(t, series.y_m, series.z_mps, omega, transient_s)
+        result = classify_series(t, series.y_m, series.z_mps, omega, transient_s, lyapunov=lam)
     except Exception as err:  # the summary must say why, not crash the rig
         return {"class": None, "error": f"{type(err).__name__}: {err}"}
+    result.settings["lyapunov_source"] = source
     return _jsonable_classification(result)
 
 
@@ -196,6 +221,7 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(
             f"          x rms {_fmt_m(st.get('x_rms_m'))}  peak {_fmt_m(st.get('x_peak_m'))}   "
             f"y rms {_fmt_m(st.get('y_rms_m'))}  peak {_fmt_m(st.get('y_peak_m'))}"
+            f"   (after the {s.get('transient_s', 0.0):g} s transient)"
         )
     lat = s.get("latency") or {}
     lines.append(
@@ -257,8 +283,15 @@ def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: P
                                  "t_start_s": float(times["t_start_s"]), "t_stop_s": float(times["t_stop_s"])}
         if series is not None:
             part = series.window(entry["t_start_s"], entry["t_stop_s"])
-            entry["stats"] = segment_stats(part)
-            entry["classification"] = classify_segment(part, omega, cfg.transient_s)
+            # steady-state figures: the segment's transient (the switch-on response) is left out
+            steady = part.window(entry["t_start_s"] + cfg.transient_s, entry["t_stop_s"])
+            entry["stats"] = segment_stats(steady if steady.t_s.size >= 4 else part)
+            entry["stats_window_s"] = [float(steady.t_s[0]) if steady.t_s.size >= 4 else entry["t_start_s"],
+                                       entry["t_stop_s"]]
+            seg_params = None
+            if params is not None and getattr(p, "road", None) is None:  # exponent needs the sine road
+                seg_params = params.replace(K1=entry["K1"], K2=entry["K2"])
+            entry["classification"] = classify_segment(part, omega, cfg.transient_s, seg_params)
         if i < len(ctrls):
             entry["controller"] = ctrls[i]
         s["segments"].append(entry)
