@@ -336,3 +336,20 @@ def test_divergence_is_a_status_offline_and_an_error_online() -> None:
         for _ in range(10_000):
             st.step()
     assert st.n == done
+
+
+def test_progress_callback_is_called_and_changes_nothing() -> None:
+    from plant_sim.model import SineRoad, SuspensionParams
+    from plant_sim.model.suspension import pack_params, suspension_rhs
+
+    p = SuspensionParams(q1=0.9, q2=0.95)
+    n = 2_500
+    packed = pack_params(p, SineRoad(p.A0, p.omega), 0.01, n)
+    _, u_plain, done_plain, _ = solve_soe(suspension_rhs, [p.q1, p.q2], [0.0, 0.0], 0.01, n, packed)
+    calls: list[tuple[int, int]] = []
+    _, u_prog, done_prog, _ = solve_soe(suspension_rhs, [p.q1, p.q2], [0.0, 0.0], 0.01, n, packed,
+                                        progress=lambda k, total: calls.append((k, total)),
+                                        progress_chunk=1000)
+    assert done_plain == done_prog == n
+    assert calls == [(1000, n), (2000, n), (n, n)]
+    np.testing.assert_array_equal(u_prog, u_plain)

@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     n_steps = round(args.t_end / args.h)
     bar = None
     progress = None
-    if not args.no_progress and n_steps >= PROGRESS_MIN_STEPS and args.method != "soe":
+    if not args.no_progress and n_steps >= PROGRESS_MIN_STEPS:
         from tqdm import tqdm
 
         bar = tqdm(total=n_steps, unit="step", unit_scale=True, disable=None, desc="simulate", leave=False)

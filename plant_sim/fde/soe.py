@@ -283,11 +283,15 @@ def _entry_point(dispatcher: Any) -> Callable[..., int]:
 
 def solve_soe(rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: float, n_steps: int,
               params: ArrayLike, corrector_iterations: int = 1, tol: float = 1e-10, t0: float = 0.0,
-              *, divergence_bound: float = DEFAULT_BOUND) -> tuple[FloatArray, FloatArray, int, str]:
+              *, divergence_bound: float = DEFAULT_BOUND,
+              progress: Callable[[int, int], None] | None = None,
+              progress_chunk: int = 100_000) -> tuple[FloatArray, FloatArray, int, str]:
     """Solve ``D^q u = F(t, u)`` for ``n_steps`` steps with the SOE scheme (params constant).
 
     Returns ``(t, u, n_done, status)``: t (n_done+1,), u (n_done+1, d), steps completed, and
     ``"ok"`` or ``"diverged"`` (then the arrays hold the partial, finite solution).
+    With ``progress``, the steps run in kernel calls of ``progress_chunk`` steps into one preallocated
+    array, and ``progress(steps_done, n_steps)`` is called after each (the result is bitwise the same).
 
     Raises:
         FdeInitializationError: a bad argument.
@@ -296,7 +300,19 @@ def solve_soe(rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: 
         raise FdeInitializationError(f"n_steps must be an int >= 0, got {n_steps!r}")
     stepper = SoeStepper(rhs, q, u0, h, params, tol, corrector_iterations=corrector_iterations, t0=t0,
                          divergence_bound=divergence_bound)
-    out, done = stepper.run(int(n_steps))
+    n = int(n_steps)
+    if progress is None:
+        out, done = stepper.run(n)
+    else:
+        out = np.empty((n + 1, stepper.state.shape[0]))
+        done = 0
+        while done < n:
+            k = min(int(progress_chunk), n - done)
+            _, got = stepper.run(k, out[done : done + k + 1])  # row slices stay C-contiguous
+            done += got
+            progress(done, n)
+            if got < k:
+                break
     u = out[: done + 1]
     t = stepper.t0 + np.arange(done + 1, dtype=np.float64) * stepper.h
     return t.astype(np.float64, copy=False), u, done, "ok" if done == n_steps else "diverged"

@@ -97,7 +97,7 @@ def solve(
         t0: initial time.
         divergence_bound: stop with status ``"diverged"`` when some ``|u_i|`` exceeds it or a value is
             not finite (direct and fft; ``soe`` applies its own check).
-        progress: optional callback ``progress(steps_done, n_steps)`` (direct and fft).
+        progress: optional callback ``progress(steps_done, n_steps)``.
 
     Returns:
         FdeSolution; on divergence ``status == "diverged"``, ``message`` names the step and time, and
@@ -125,7 +125,8 @@ def solve(
             soe = importlib.import_module("plant_sim.fde.soe")
         except ImportError as err:
             raise FdeOperationError(f"method 'soe' is unavailable: {err}") from err
-        t_arr, u_arr, n_done, status = soe.solve_soe(rhs, qa, u0a, hf, n, pa, n_corr, tol, t0f)
+        t_arr, u_arr, n_done, status = soe.solve_soe(rhs, qa, u0a, hf, n, pa, n_corr, tol, t0f,
+                                                      progress=progress)
         wall = time.perf_counter() - start
         t_arr = np.asarray(t_arr)[: n_done + 1]
         u_arr = np.asarray(u_arr)[: n_done + 1]
