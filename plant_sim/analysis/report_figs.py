@@ -67,6 +67,16 @@ def _section_panel(ax: Any, c: Case) -> None:
     ax.scatter(c.sec_x, c.sec_z, s=3, c="k", marker=".", linewidths=0)
     ax.set_xlabel("x on section (m)")
     ax.set_ylabel("z on section")
+    # Autoscale would blow a period-N fixed point's sub-micrometre convergence drift up into a
+    # curve: keep each axis at least 10 % of the steady response's range wide.
+    keep = c.t >= c.transient_s
+    for values, whole, set_lim in ((c.sec_x, c.x[keep], ax.set_xlim), (c.sec_z, c.z[keep], ax.set_ylim)):
+        if values.size == 0 or whole.size == 0:
+            continue
+        lo, hi = float(np.min(values)), float(np.max(values))
+        half = max(0.5 * (hi - lo), 0.05 * float(np.ptp(whole)), 1e-12) * 1.1
+        mid = 0.5 * (lo + hi)
+        set_lim(mid - half, mid + half)
 
 
 def plot_case(c: Case, path: Path, title: str) -> str:
