@@ -45,3 +45,23 @@ def test_agreement_scores_both_halves_of_a_claim():
     assert upper_threshold([0.9, 0.95, 0.99, 1.0], ["period-1", "chaotic", "quasi-periodic", "chaotic"],
                            strict=False) == 0.95
     assert upper_threshold([0.9, 1.0], ["chaotic", "period-1"], strict=True) is None
+
+
+def test_quick_paper_report_from_the_cli(tmp_path):
+    """The CI run of the reduced reproduction: `mrhil analyze paper --quick` as a user runs it."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "paper"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bridge", "analyze", "paper", "--quick", "--no-progress", "--out", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads((out / "report.json").read_text())
+    assert len(doc["rows"]) >= 11
+    assert all(r["verdict"] in {"reproduces", "partly", "does not"} for r in doc["rows"])
+    text = (out / "report.md").read_text()
+    assert "QUICK" in text
+    for row in doc["rows"]:
+        assert row["claim"] in text
