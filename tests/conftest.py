@@ -8,9 +8,10 @@ absence into a failure so the lane can never pass vacuously.
 from __future__ import annotations
 
 import os
-import socket
 
 import pytest
+
+from bridge.vcan.launcher import vcan_exists
 
 REQUIRE_VCAN_ENV = "MRHIL_REQUIRE_VCAN"
 VCAN_CHANNEL_ENV = "MRHIL_VCAN_CHANNEL"
@@ -22,21 +23,7 @@ def vcan_channel() -> str:
 
 def vcan_available(channel: str | None = None) -> tuple[bool, str]:
     """Return (available, reason) for a SocketCAN raw socket bound to ``channel``."""
-    channel = channel or vcan_channel()
-    af_can = getattr(socket, "AF_CAN", None)
-    if af_can is None:
-        return False, "this Python has no socket.AF_CAN"
-    try:
-        sock = socket.socket(af_can, socket.SOCK_RAW, socket.CAN_RAW)
-    except OSError as err:
-        return False, f"socket(AF_CAN) failed: {err}"
-    try:
-        sock.bind((channel,))
-    except OSError as err:
-        return False, f"cannot bind {channel}: {err}"
-    finally:
-        sock.close()
-    return True, ""
+    return vcan_exists(channel or vcan_channel())
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
