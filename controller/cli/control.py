@@ -138,7 +138,6 @@ def run(args: argparse.Namespace) -> int:
         cfg = cfg.replace(listen_only=True)
 
     from bridge.bus import open_bus
-
     from bridge.contract import load_contract
     from controller.errors import ControllerError
     from controller.loop import ControlLoop

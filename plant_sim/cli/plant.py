@@ -89,7 +89,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _open(spec: str, contract: Any) -> Any:
     from bridge.bus import open_bus
-
     from bridge.cli import CommandError
 
     try:
