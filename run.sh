@@ -74,11 +74,28 @@ cmd_test() {
     rc=$?
     lane_result vcan "$rc" "$filtered" || failed+=("vcan(exit $rc)")
 
+    totals
     if [ "${#failed[@]}" -gt 0 ]; then
         echo "run.sh: FAILED: ${failed[*]}  (JUnit XML in results/)"
         return 1
     fi
     echo "run.sh: all lanes passed (JUnit XML in results/)"
+}
+
+# totals: one closing line over both lanes' JUnit XML ("N passed, N failed, N skipped").
+totals() {
+    "$PY" - <<'PY'
+import glob
+import xml.etree.ElementTree as ET
+
+run = failed = skipped = 0
+for path in sorted(glob.glob("results/junit-*.xml")):
+    for suite in ET.parse(path).getroot().iter("testsuite"):
+        run += int(suite.get("tests", 0))
+        failed += int(suite.get("failures", 0)) + int(suite.get("errors", 0))
+        skipped += int(suite.get("skipped", 0))
+print(f"total: {run - failed - skipped} passed, {failed} failed, {skipped} skipped")
+PY
 }
 
 cmd_hil() {
