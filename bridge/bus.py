@@ -31,7 +31,7 @@ from typing import Any
 import can
 
 from bridge.contract import Contract
-from bridge.errors import BusInitializationError
+from bridge.errors import BusInitializationError, BusSpecError
 
 __all__ = [
     "BusEvent",
@@ -299,27 +299,27 @@ class BusSpec:
 
 
 def parse_bus_spec(spec: str) -> BusSpec:
-    """Parse ``INTERFACE:CHANNEL[,key=value...]``; raises :class:`BusInitializationError` naming it."""
+    """Parse ``INTERFACE:CHANNEL[,key=value...]``; raises :class:`BusSpecError` naming it."""
     if not isinstance(spec, str) or ":" not in spec:
-        raise BusInitializationError(
+        raise BusSpecError(
             f"bus spec {spec!r} must look like INTERFACE:CHANNEL[,key=value...], e.g. 'virtual:hil'"
         )
     interface, rest = spec.split(":", 1)
     interface = interface.strip()
     if interface not in can.interfaces.VALID_INTERFACES:
         known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
-        raise BusInitializationError(f"bus spec {spec!r}: unknown interface {interface!r}; known: {known}")
+        raise BusSpecError(f"bus spec {spec!r}: unknown interface {interface!r}; known: {known}")
     channel, *items = rest.split(",")
     options: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or not _KEY_RE.match(key):
-            raise BusInitializationError(f"bus spec {spec!r}: option {item!r} is not key=value")
+            raise BusSpecError(f"bus spec {spec!r}: option {item!r} is not key=value")
         if key in options:
-            raise BusInitializationError(f"bus spec {spec!r}: option {key!r} given twice")
+            raise BusSpecError(f"bus spec {spec!r}: option {key!r} given twice")
         if key in ("interface", "channel", "bustype"):
-            raise BusInitializationError(f"bus spec {spec!r}: option {key!r} belongs before the ':'")
+            raise BusSpecError(f"bus spec {spec!r}: option {key!r} belongs before the ':'")
         options[key] = _parse_value(value)
     channel = channel.strip()
     return BusSpec(interface, channel or None, options)

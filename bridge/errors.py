@@ -27,6 +27,7 @@ __all__ = [
     "BridgeTimeoutError",
     "BusInitializationError",
     "BusOperationError",
+    "BusSpecError",
     "BusTimeoutError",
     "ConfigError",
     "ContractError",
@@ -60,6 +61,12 @@ class ConfigError(ContractError):
 
 class BusInitializationError(BridgeInitializationError):
     """A bus spec is malformed, or python-can could not open the bus it names."""
+
+
+class BusSpecError(BusInitializationError, ValueError):
+    """A bus spec string is malformed (a usage error: the CLI exits 2)."""
+
+    exit_code = 2
 
 
 class BusOperationError(BridgeOperationError):

@@ -80,12 +80,19 @@ def test_every_subcommand_imports() -> None:
         (("vcan", "run", "--timeout", "-3", "--", "true"), "-3"),
         (("vcan", "run", "--memory", "lots", "--", "true"), "lots"),
         (("bench", "no_such_benchmark_xyz"), "no_such_benchmark_xyz"),
+        (("hil", "--bus", "nosuch:thing"), "nosuch"),
+        (("control", "--bus", "virtual"), "'virtual'"),
+        (("plant", "--bus", "virtual:x,bitrate"), "bitrate"),
+        (("record", "--bus", "nosuch:x", "--out", "never.mcap"), "nosuch"),
+        (("simulate", "--q", "1.5"), "1.5"),
+        (("hil", "--sensor-rate", "333"), "333"),
     ],
 )
 def test_bad_values_exit_2_and_name_the_value(args: tuple[str, ...], offending: str) -> None:
     proc = mrhil(*args, cwd=ROOT)
     assert proc.returncode == 2, proc.stderr
     assert offending in proc.stderr
+    assert "Traceback" not in proc.stderr
 
 
 def test_vcan_run_without_command_is_a_usage_error() -> None:

@@ -5,7 +5,9 @@ Subcommands are discovered from the ``mrhil.commands`` entry-point group (see
 which registers an ``argparse`` sub-parser whose ``func(args) -> int`` runs it.
 A command whose module fails to import is listed as unavailable; the others work.
 
-Exit codes: 0 success, 1 runtime failure, 2 usage error (argparse's convention).
+Exit codes: 0 success, 1 runtime failure, 2 usage error (argparse's convention). Errors of the
+project's own exception trees are printed as one line (``--debug`` shows the traceback); an error
+with an ``exit_code`` attribute (e.g. ``bridge.errors.BusSpecError``) exits with that code.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from importlib.metadata import entry_points
 from bridge._version import __version__
 
 GROUP = "mrhil.commands"
+OWN_PACKAGES = ("bridge", "controller", "plant_sim")
 
 
 class CommandError(Exception):
@@ -80,6 +83,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"mrhil {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:
+        if args.debug:
+            raise
+        if type(err).__module__.split(".")[0] in OWN_PACKAGES:
+            # the packages' own error trees name the offending value; exit_code 2 marks usage errors
+            print(f"mrhil {args.command}: error: {err}", file=sys.stderr)
+            return int(getattr(err, "exit_code", 1))
+        print(f"mrhil {args.command}: internal error: {type(err).__name__}: {err} "
+              "(rerun with --debug for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

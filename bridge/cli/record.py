@@ -140,6 +140,10 @@ def _record(args: argparse.Namespace) -> int:
         else:
             bus = open_bus(args.bus, contract=contract)  # kernel filters: every kind of the contract
     except BridgeInitializationError as err:
+        from bridge.errors import BusSpecError
+
+        if isinstance(err, BusSpecError):
+            raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
     decoder = None if args.no_decode else Decoder(contract)
     meta = {"mode": "record", "bus": args.bus, "dbc": contract.source, "all_ids": args.all_ids}

@@ -150,6 +150,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         bus = open_bus(args.bus, contract=contract, kinds=("SENSOR",))
     except Exception as err:
+        from bridge.errors import BusSpecError
+
+        if isinstance(err, BusSpecError):
+            raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
     recorder = None
     stop = threading.Event()

@@ -89,11 +89,15 @@ def run(args: argparse.Namespace) -> int:
 
 def _open(spec: str, contract: Any) -> Any:
     from bridge.bus import open_bus
-    from bridge.cli import CommandError
+    from bridge.cli import CommandError, UsageError
 
     try:
         return open_bus(spec, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
     except Exception as err:
+        from bridge.errors import BusSpecError
+
+        if isinstance(err, BusSpecError):
+            raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {spec!r}: {err}") from err
 
 
