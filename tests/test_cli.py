@@ -88,8 +88,10 @@ def test_every_subcommand_imports() -> None:
         (("hil", "--sensor-rate", "333"), "333"),
     ],
 )
-def test_bad_values_exit_2_and_name_the_value(args: tuple[str, ...], offending: str) -> None:
-    proc = mrhil(*args, cwd=ROOT)
+def test_bad_values_exit_2_and_name_the_value(
+    args: tuple[str, ...], offending: str, tmp_path: Path
+) -> None:
+    proc = mrhil(*args, cwd=ROOT if args[0] == "bench" else tmp_path)  # keep runs out of the checkout
     assert proc.returncode == 2, proc.stderr
     assert offending in proc.stderr
     assert "Traceback" not in proc.stderr
