@@ -10,9 +10,10 @@ Per iteration::
     no frame by the deadline -> controller.on_timeout(now); the next deadline is one period later
 
 Nothing on that path logs or does I/O other than the bus; recording (``bridge.mcap_log.Recorder``,
-non-blocking, bounded queue) happens after the command has gone out. A CTRL_STATUS heartbeat goes
-out every ``status_period_s`` with the state, fault bits (plus LOOP_OVERRUN when a deadline was
-missed since the last heartbeat) and the deadline-miss count.
+non-blocking, bounded queue) happens after the command has gone out, followed by the recorder's
+``wake()`` hint (where it has one) so that its writer thread does its work while this loop is idle.
+A CTRL_STATUS heartbeat goes out every ``status_period_s`` with the state, fault bits (plus
+LOOP_OVERRUN when a deadline was missed since the last heartbeat) and the deadline-miss count.
 
 What the latency measures: ``t_rx`` is ``msg.timestamp`` of the received frame - on socketcan the
 kernel's receive timestamp; on python-can's ``virtual`` bus the *sender's* ``time.time()`` when it
@@ -156,6 +157,8 @@ class ControlLoop:
         encode_cmd = self.encoder.damper_command
         rec = self.recorder
         rec_frames = rec is not None and self.record_frames
+        # the recorder's "caller is idle" hint (bridge.mcap_log.Recorder.wake), given after each command
+        rec_wake = getattr(rec, "wake", None) if rec is not None else None
         transmit = not cfg.listen_only
         sensor_id = ctl.sensor_id
         period_s = cfg.period_s
@@ -276,6 +279,8 @@ class ControlLoop:
                                       f"faults {Fault(out.faults & 0x1FF)!r}")
                 if out is not None:
                     last_state = out.state
+                    if rec_wake is not None:
+                        rec_wake()  # the command is out: the recorder works now, not when a frame is due
                 now = clock()
                 if transmit and now >= next_status:
                     next_status += status_period_s

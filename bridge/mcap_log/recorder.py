@@ -5,6 +5,11 @@ tuple to a bounded in-memory queue and returns; a writer thread turns the tuples
 messages and writes them. A call never blocks and never raises into the caller: when the queue is
 full (the writer fell behind) the message is dropped and counted in :attr:`Recorder.dropped`.
 
+Scheduling: the writer thread polls its queue every 2 ms, and a caller that knows when it is idle
+(the real-time controller, right after it sent its command) calls :meth:`Recorder.wake` so the writer
+does its protobuf work then, not while that caller waits for its next frame; once hinted, the
+writer's own poll slows to ``_HINTED_POLL_S``.
+
 Crash safety: the file is written as ``PATH.part`` and renamed to ``PATH`` by :meth:`close`.
 Chunks are small (``chunk_size``, default 32 KiB) and the writer also closes the chunk in progress
 every ``flush_interval_s`` (default 0.1 s), so a recorder killed with SIGKILL loses at most about
@@ -46,6 +51,9 @@ DBC_MEDIA_TYPE = "text/x-dbc"
 
 # queue item kinds
 _RAW, _SENSOR, _COMMAND, _STATUS, _PLANT, _CTRL, _EVENT = range(7)
+
+_POLL_S = 0.002  # writer poll period with no wake() hints
+_HINTED_POLL_S = 0.02  # fallback poll once a caller has called wake()
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
@@ -177,6 +185,8 @@ class Recorder(can.Listener):
         self._closing = False
         self._stopped = False
         self._closed = False
+        self._wake = threading.Event()
+        self._hinted = False
         self.error: BaseException | None = None
         self.writer_cpu_s = 0.0  # CPU time of the writer thread, set when it ends
         self.first_rejection: str | None = None
@@ -256,6 +266,14 @@ class Recorder(can.Listener):
             )
         except Exception:
             self._dropped += 1
+
+    def wake(self) -> None:
+        """Hint that the caller is idle now: the writer thread writes what is queued straight away.
+
+        Non-blocking and never raises; without hints the writer polls every 2 ms.
+        """
+        self._hinted = True
+        self._wake.set()
 
     def sensor(self, t_ns: int, frame: Any) -> None:
         """Queue a decoded :class:`bridge.codec.SensorFrame` stamped ``t_ns``."""
@@ -399,6 +417,7 @@ class Recorder(can.Listener):
     def _run(self) -> None:
         q = self._queue
         popleft = q.popleft
+        wake = self._wake
         last_flush = time.monotonic()
         dirty = False
         try:
@@ -416,7 +435,8 @@ class Recorder(can.Listener):
                     dirty = False
                 if self._closing and not q:
                     break
-                time.sleep(0.002)
+                wake.wait(_HINTED_POLL_S if self._hinted else _POLL_S)
+                wake.clear()
         except Exception as err:
             self._fail(err)
         finally:
@@ -453,6 +473,7 @@ class Recorder(can.Listener):
             return
         self._closed = True
         self._closing = True
+        self._wake.set()
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             self._stopped = True

@@ -155,11 +155,26 @@ def enlarge_rx_buffer(bus: Any, size: int = RX_BUFFER_BYTES) -> int | None:
 
 # ----------------------------------------------------------------------------- bus monitor
 class BusMonitor:
-    """Records every frame on the bus (raw + decoded) into the recorder, from its own thread."""
+    """Records every frame on the bus (raw + decoded) into the recorder, from its own thread.
 
-    def __init__(self, bus: Any, contract: Any, recorder: Any) -> None:
-        from bridge.codec import Decoder
+    ``lazy=False``: the thread blocks on the bus and records each frame as it arrives. ``lazy=True``
+    (the embedded rig): the thread sleeps until :meth:`wake` (the controller's idle hint, given
+    right after it sent a command) or at most ``poll_s``, then drains every frame queued on its
+    bus and wakes the recorder's writer. Same frames, same timestamps (``msg.timestamp``), but the
+    monitor is not woken by - and does not compete with the controller for the GIL on - every
+    sensor frame.
+    """
 
+    def __init__(self, bus: Any, contract: Any, recorder: Any, *, lazy: bool = False,
+                 poll_s: float = 0.02) -> None:
+        from bridge.codec import DamperCommandFrame, Decoder, Reject, SensorFrame, StatusFrame
+
+        self._ok = Reject.OK
+        self._sensor_cls, self._command_cls, self._status_cls = SensorFrame, DamperCommandFrame, StatusFrame
+
+        self.lazy = lazy
+        self.poll_s = poll_s
+        self._wake = threading.Event()
         self.bus = bus
         self.rx_buffer_bytes = enlarge_rx_buffer(bus)
         self.contract = contract
@@ -178,31 +193,54 @@ class BusMonitor:
         """Forget alive-counter history (a new controller instance starts its counters afresh)."""
         self._resync = True
 
-    def _run(self) -> None:
-        from bridge.codec import DamperCommandFrame, Reject, SensorFrame, StatusFrame
+    def wake(self) -> None:
+        """The controller is idle (it just sent its command): record what is queued now (lazy mode)."""
+        self._wake.set()
 
+    def _run(self) -> None:
+        if not self.lazy:
+            while not self._stop.is_set():
+                msg = self.bus.recv(timeout=0.05)
+                if msg is not None:
+                    self._record(msg)
+            return
+        wake = self._wake
+        rec_wake = getattr(self.recorder, "wake", None)
+        recv = self.bus.recv
+        while True:
+            stopping = self._stop.is_set()  # one last drain after stop()
+            wake.wait(0.0 if stopping else self.poll_s)
+            wake.clear()
+            n = 0
+            while True:
+                msg = recv(timeout=0.0)
+                if msg is None:
+                    break
+                self._record(msg)
+                n += 1
+            if n and rec_wake is not None:
+                rec_wake()
+            if stopping:
+                return
+
+    def _record(self, msg: Any) -> None:
         rec = self.recorder
-        ok = Reject.OK
-        while not self._stop.is_set():
-            msg = self.bus.recv(timeout=0.05)
-            if msg is None:
-                continue
-            if self._resync:
-                self._decoder.reset()
-                self._resync = False
-            self.frames += 1
-            rec.frame(msg, direction="rx")
-            reject, frame = self._decoder.decode(msg)
-            t_ns = round(msg.timestamp * 1e9)
-            if reject is not ok:
-                self.rejected[reject.name] = self.rejected.get(reject.name, 0) + 1
-                continue
-            if isinstance(frame, SensorFrame):
-                rec.sensor(t_ns, frame)
-            elif isinstance(frame, DamperCommandFrame):
-                rec.command(t_ns, frame)
-            elif isinstance(frame, StatusFrame):
-                rec.status(t_ns, frame)
+        if self._resync:
+            self._decoder.reset()
+            self._resync = False
+        self.frames += 1
+        rec.frame(msg, direction="rx")
+        reject, frame = self._decoder.decode(msg)
+        t_ns = round(msg.timestamp * 1e9)
+        if reject is not self._ok:
+            self.rejected[reject.name] = self.rejected.get(reject.name, 0) + 1
+            return
+        if isinstance(frame, self._sensor_cls):
+            rec.sensor(t_ns, frame)
+        elif isinstance(frame, self._command_cls):
+            rec.command(t_ns, frame)
+        elif isinstance(frame, self._status_cls):
+            rec.status(t_ns, frame)
 
     def drain(self, quiet_s: float = 0.05, max_s: float = 2.0) -> None:
         """Wait until no frame has arrived for ``quiet_s`` (at most ``max_s``)."""
@@ -216,6 +254,7 @@ class BusMonitor:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         self._thread.join(timeout=5.0)
 
 
@@ -346,6 +385,19 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
     return summary
 
 
+class _IdleHint:
+    """The recorder as the embedded controller sees it: its ``wake()`` hint (given right after each
+    command) goes to the lazy bus monitor, which records the frames queued so far and then wakes the
+    recorder's writer; every other call goes to the recorder."""
+
+    def __init__(self, recorder: Any, monitor: BusMonitor) -> None:
+        self.recorder = recorder
+        self.wake = monitor.wake
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.recorder, name)
+
+
 class TeeRecorder:
     """The Recorder, plus a live Rerun view (``bridge.views.LiveView``) of the plant/controller state."""
 
@@ -429,15 +481,16 @@ def _run_embedded(cfg: HilConfig, contract: Any, segments: list[Segment], rec: A
     warm_up(contract, segments[0].controller)
     monitor_bus = open_bus(cfg.bus, contract=contract, kinds=None)
     plant_bus = open_bus(cfg.bus, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
-    monitor = BusMonitor(monitor_bus, contract, rec)
+    monitor = BusMonitor(monitor_bus, contract, rec, lazy=True)
     monitor.start()
+    ctl_sink = _IdleHint(rec, monitor)  # the controller's wake() drains the monitor, then the writer
     node = PlantNode(cfg.plant, contract, plant_bus, mode=cfg.mode, recorder=rec, core=core)  # type: ignore[arg-type]
     out: dict[str, Any] = {"controllers": [], "segments": []}
     try:
         for seg in segments:
             say(f"segment {seg.name}: {seg.periods} periods, K1 = {seg.controller.K1:g}, "
                 f"K2 = {seg.controller.K2:g}")
-            ctl = ControllerThread(seg.controller, contract, cfg.bus, rec)
+            ctl = ControllerThread(seg.controller, contract, cfg.bus, ctl_sink)
             ctl.on_failure = dead = threading.Event()
             core.resync()
             monitor.resync()
