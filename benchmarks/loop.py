@@ -80,7 +80,8 @@ def bare_echo_round_trip_ns(spec: str, n: int, period_s: float) -> dict[str, flo
             "p99_ns": float(np.percentile(r, 99)), "max_ns": float(r.max())}
 
 
-def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path) -> dict[str, Any]:
+def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
+             switch_interval_s: float | None = None) -> dict[str, Any]:
     from controller.config import ControllerConfig
     from plant_sim.hil.rig import HilConfig, run_hil
     from plant_sim.model import SuspensionParams
@@ -93,7 +94,8 @@ def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path) -> dict
     spec = bus if not bus.startswith("virtual") else f"virtual:bench-{uuid.uuid4().hex[:8]}"
     cfg = HilConfig(plant=plant, controller=ControllerConfig(K1=0.0, K2=2.0), bus=spec, mode="realtime",
                     before_s=0.0, duration_s=duration_s, transient_s=min(20.0, duration_s / 2),
-                    record=str(out_dir / f"loop_{int(rate_hz)}.mcap"), rerun="none")
+                    record=str(out_dir / f"loop_{int(rate_hz)}.mcap"), rerun="none",
+                    **({} if switch_interval_s is None else {"switch_interval_s": switch_interval_s}))
     s = run_hil(cfg)
     ctl = s["segments"][-1].get("controller", {})
     return {
@@ -118,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0,
                     help="wall seconds per rate (>= 60 for the report)")
     ap.add_argument("--baseline-samples", type=int, default=5000)
+    ap.add_argument("--switch-interval", type=float, default=None,
+                    help="sys.setswitchinterval during the run, s (default: the rig's HilConfig default)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",") if r]
@@ -126,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         spec = args.bus if not args.bus.startswith("virtual") else f"virtual:base-{uuid.uuid4().hex[:8]}"
         base = bare_echo_round_trip_ns(spec, args.baseline_samples, 0.001)
         for rate in rates:
-            r = run_rate(args.bus, rate, args.duration, Path(tmp))
+            r = run_rate(args.bus, rate, args.duration, Path(tmp), args.switch_interval)
             rt = r["plant_round_trip_ns"] or {}
             r["baseline_round_trip_ns"] = base
             if rt.get("p50_ns") and base.get("p50_ns"):
