@@ -95,6 +95,8 @@ def test_bad_values_exit_2_and_name_the_value(
     assert proc.returncode == 2, proc.stderr
     assert offending in proc.stderr
     assert "Traceback" not in proc.stderr
+    if args[0] != "bench":
+        assert not any(tmp_path.iterdir()), "a rejected command must not write anything"
 
 
 def test_vcan_run_without_command_is_a_usage_error() -> None:

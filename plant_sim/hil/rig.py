@@ -335,10 +335,12 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
 
     Raises HilError naming the failing part; the MCAP written so far is closed (and renamed) first.
     """
+    from bridge.bus import parse_bus_spec
     from bridge.contract import load_contract
     from bridge.mcap_log import Recorder
 
     say = log or (lambda _s: None)
+    parse_bus_spec(cfg.bus)  # a malformed spec fails here (BusSpecError), before any log is replaced
     contract = load_contract()
     mcap = Path(cfg.record)
     mcap.parent.mkdir(parents=True, exist_ok=True)
