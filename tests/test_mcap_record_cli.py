@@ -56,9 +56,9 @@ def test_record_usage_errors(tmp_path: Path) -> None:
     assert main(["record", "--bus", "virtual:x"]) == 2  # --out missing
     assert main(["record", "--bus", "virtual:x", "--out", str(tmp_path / "a.mcap"), "--duration", "-1"]) == 2
     assert main(["record", "--recover", str(tmp_path / "none.mcap")]) == 2
-    assert (
+    assert (  # an unknown interface is a malformed bus spec: a usage error
         main(["record", "--bus", "nosuchinterface:0", "--out", str(tmp_path / "b.mcap"), "--duration", "1"])
-        == 1
+        == 2
     )
     assert not (tmp_path / "b.mcap.part").exists()
     assert (
