@@ -128,8 +128,10 @@ def test_killing_the_sensor_ends_in_fail_safe(harness: Any, bus: str) -> None:
             break
     assert cmd is not None and cmd.mode is DamperMode.PASSIVE
     assert cmd.current1_a == pytest.approx(0.05, abs=3e-4) and cmd.counter_echo == 4
-    time.sleep(0.15)
-    h.recv_command(timeout=0.2)  # collect heartbeats
+    # collect heartbeats until one reports the new state (a slow VM may still deliver older ones first)
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and not (h.statuses and h.statuses[-1].state == int(State.FAIL_SAFE)):
+        h.recv_command(timeout=0.2)
     last = h.statuses[-1]
     assert last.state == int(State.FAIL_SAFE) and last.faults & int(Fault.SENSOR_TIMEOUT)
     m = h.close()
