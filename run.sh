@@ -2,7 +2,8 @@
 # mrhil bootstrap. Creates .venv on first use (and reinstalls when pyproject.toml changes).
 #
 #   ./run.sh hil [ARGS...]     the main job: `mrhil hil ARGS` (closed-loop HIL run, MCAP + Rerun output)
-#   ./run.sh test [PYTEST...]  the whole CI sequence: ruff, host tests, vcan tests inside `mrhil vcan run`;
+#   ./run.sh test [PYTEST...]  the whole CI sequence: apt packages if missing (user-mode-linux, gcc, kmod,
+#                              iproute2, python3-venv), ruff, host tests, vcan tests inside `mrhil vcan run`;
 #                              JUnit XML in results/; extra arguments go to both pytest lanes
 #   ./run.sh mrhil ARGS...     any mrhil command from the bootstrapped venv
 #   ./run.sh setup             only create/update .venv
@@ -38,6 +39,26 @@ bootstrap() {
     fi
 }
 
+# system_deps: the Debian packages the test lanes need, installed with apt where missing (root or sudo).
+system_deps() {
+    local need=() SUDO=""
+    [ -x /usr/bin/linux.uml ] || command -v linux >/dev/null || need+=(user-mode-linux)
+    command -v gcc >/dev/null || need+=(gcc)                 # builds the UML ptrace xstate shim once
+    command -v modprobe >/dev/null || need+=(kmod)           # the guest loads vcan with modprobe -d
+    command -v ip >/dev/null || need+=(iproute2)             # the guest creates vcan0 with ip link
+    python3 -c 'import ensurepip, venv' 2>/dev/null || need+=(python3-venv)
+
+    if [ "${#need[@]}" -gt 0 ]; then
+        if [ "$(id -u)" -ne 0 ]; then
+            command -v sudo >/dev/null || { echo "run.sh: need root or sudo to install: ${need[*]}" >&2; exit 1; }
+            SUDO="sudo"
+        fi
+        echo "run.sh: installing ${need[*]}"
+        $SUDO apt-get update || return 1
+        DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y --no-install-recommends "${need[@]}" || return 1
+    fi
+}
+
 # lane_result NAME RC FILTERED: 0 = pass. pytest's exit 5 means "no tests collected": a failure,
 # because each lane has tests; only when the caller passed a filter may it legitimately match none.
 lane_result() {
@@ -54,6 +75,7 @@ lane_result() {
 }
 
 cmd_test() {
+    system_deps || die "could not install the system packages the test lanes need"
     bootstrap
     local filtered=0 failed=() rc
     [ "$#" -gt 0 ] && filtered=1
