@@ -177,7 +177,9 @@ def test_sensor_stops_controller_goes_fail_safe_with_timeout_bit(rig: Any) -> No
 
 
 def test_garbage_and_bad_crc_frames_fault_then_recover(rig: Any) -> None:
-    ccfg = ControllerConfig(K2=2.0, sensor_rate_hz=100.0, fail_safe_after=5, recover_after=10)
+    # recover_after=50 good frames keeps FAIL_SAFE for ~0.5 s: several 0.1 s heartbeats report it
+    # (with 10 the state lasted one heartbeat period, and a slow VM could miss it)
+    ccfg = ControllerConfig(K2=2.0, sensor_rate_hz=100.0, fail_safe_after=5, recover_after=50)
     plant, ctl = _start(rig, _plant_cfg(), ccfg)
     plant.start_segment(300, first_wait_s=60.0)  # 3 s
     injector = open_bus(rig["spec"], contract=CONTRACT, kinds=("PLANT_STATUS",))
