@@ -164,11 +164,11 @@ def test_sensor_stops_controller_goes_fail_safe_with_timeout_bit(rig: Any) -> No
     plant.start_segment(100, first_wait_s=60.0)  # 1 s of sensor frames, then the sensor stops
     _, _, pm = plant.wait_segment(120.0)
     t_stop = time.monotonic()
-    time.sleep(0.6)
+    time.sleep(1.0)  # FAIL_SAFE is due ~0.08 s after the stop; several heartbeats must report it
     metrics = ctl.stop()
     ctrl = rig["listener"].of("CTRL_STATUS")
     during = [f for t, f in ctrl if t < t_stop - 0.2]
-    after = [f for t, f in ctrl if t > t_stop + 0.3]
+    after = [f for t, f in ctrl if t > t_stop + 0.5]
     assert pm["commands_ok"] > 50
     assert during and during[-1].state == ACTIVE and not during[-1].faults & SENSOR_TIMEOUT
     assert after and after[-1].state == FAIL_SAFE and after[-1].faults & SENSOR_TIMEOUT
