@@ -28,6 +28,10 @@ Decisions
   ``counter_echo``) wrap modulo 2^16; ``overruns`` saturates at 2^24 - 1.
 * Frames are ``slots`` dataclasses, not frozen (a frozen one cost ~0.8 us more per decode here); treat
   them as immutable values. Each call allocates only the returned ``can.Message`` / frame.
+* Encoded frames are :class:`CodecMessage`, a ``can.Message`` subclass with the same fields and
+  behaviour whose ``__deepcopy__`` copies the slots directly: python-can's ``virtual`` bus deep-copies
+  every frame once per receiver, and the generic copy (``copy.deepcopy`` of the data bytearray and
+  a checked ``Message.__init__``) was ~4.7 us of the ~10 us a send cost with two receivers.
 """
 
 from __future__ import annotations
@@ -44,7 +48,33 @@ from bridge.contract import KINDS, Contract, MessageSpec, SignalSpec
 from bridge.e2e import COUNTER_MODULO, profile2_crc8
 from bridge.errors import ContractError, EncodeError
 
+
+class CodecMessage(can.Message):
+    """A ``can.Message`` built by the :class:`Encoder`; a deep copy is a plain slot copy."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> CodecMessage:
+        new = _new_message(CodecMessage)
+        new.timestamp = self.timestamp
+        new.arbitration_id = self.arbitration_id
+        new.is_extended_id = self.is_extended_id
+        new.is_remote_frame = self.is_remote_frame
+        new.is_error_frame = self.is_error_frame
+        new.channel = self.channel  # None, an int or a str: immutable
+        new.dlc = self.dlc
+        new.data = bytearray(self.data)
+        new.is_fd = self.is_fd
+        new.is_rx = self.is_rx
+        new.bitrate_switch = self.bitrate_switch
+        new.error_state_indicator = self.error_state_indicator
+        return new
+
+
+_new_message = object.__new__
+
 __all__ = [
+    "CodecMessage",
     "DamperCommandFrame",
     "DamperMode",
     "Decoder",
@@ -316,14 +346,20 @@ class Encoder:
         buf[0] = profile2_crc8(buf, plan.data_ids[alive])
         plan.alive = (alive + 1) % COUNTER_MODULO
         self.counts[Reject.OK] += 1
-        return can.Message(
-            arbitration_id=plan.frame_id,
-            is_extended_id=plan.is_extended_id,
-            data=buf,
-            is_fd=self._fd,
-            bitrate_switch=self._fd,
-            check=False,
-        )
+        msg = _new_message(CodecMessage)  # the fields can.Message(..., check=False) would set
+        msg.timestamp = 0.0
+        msg.arbitration_id = plan.frame_id
+        msg.is_extended_id = plan.is_extended_id
+        msg.is_remote_frame = False
+        msg.is_error_frame = False
+        msg.channel = None
+        msg.dlc = len(buf)
+        msg.data = buf
+        msg.is_fd = self._fd
+        msg.is_rx = True
+        msg.bitrate_switch = self._fd
+        msg.error_state_indicator = False
+        return msg
 
     def sensor(self, counter: int, displacement_m: float, velocity_mps: float | None = None) -> can.Message:
         """SENSOR frame: ``counter`` (wraps mod 2^16), displacement y [m], velocity z [m/s] or ``None``."""
