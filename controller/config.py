@@ -49,6 +49,11 @@ class RtOptions:
     switch_interval_s: ``sys.setswitchinterval`` for the run (process-wide), or None. With other
         busy Python threads in the process (the plant on the virtual bus) the default 5 ms GIL
         switch interval is what a woken loop may wait; 1e-4 s cuts that wait.
+    cpu_dma_latency_us: a PM QoS CPU latency request written to ``/dev/cpu_dma_latency`` and held
+        for the run (system-wide while held; released when the loop ends), or None. 0 keeps idle
+        CPUs out of deep idle states: they poll instead of halting, so a thread woken by a frame
+        starts at once (on a KVM/Firecracker guest with ``cpuidle-haltpoll`` an idle vCPU halts
+        and its wake-up costs a VM exit and an IPI otherwise). Costs a busy CPU while held.
     """
 
     sched_fifo_priority: int | None = None
@@ -56,8 +61,13 @@ class RtOptions:
     mlockall: bool = False
     gc_freeze: bool = False
     switch_interval_s: float | None = None
+    cpu_dma_latency_us: int | None = None
 
     def __post_init__(self) -> None:
+        lat = self.cpu_dma_latency_us
+        if lat is not None and (not isinstance(lat, int) or isinstance(lat, bool)
+                                or not 0 <= lat <= 2_000_000_000):
+            raise ConfigError(f"rt.cpu_dma_latency_us must be an int in 0..2e9 us, got {lat!r}")
         p = self.sched_fifo_priority
         if p is not None and (not isinstance(p, int) or isinstance(p, bool) or not 1 <= p <= 99):
             raise ConfigError(f"rt.sched_fifo_priority must be an int in 1..99, got {p!r}")

@@ -21,7 +21,8 @@ called ``send`` (the virtual bus stamps frames on send); a driver timestamp more
 wall clock (a hardware clock) is replaced by the receive time - and ``t_send`` is ``time.time()``
 just after ``bus.send`` returned. So on the virtual bus it is sensor-send to command-send: the queue hand-off,
 the wake-up of this thread, decode, law and encode. A deadline miss is a latency above one sensor
-period.
+period. Frames stamped before the loop went live (queued during warm-up and the real-time setup)
+are answered but not counted as latency samples (``latency_excluded``).
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ class LoopMetrics:
     latency_max_us: float = math.nan
     latency_mean_us: float = math.nan
     latency_source: str = ""
+    latency_excluded: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     bad_events: dict[str, int] = field(default_factory=dict)
     bus_events: dict[str, int] = field(default_factory=dict)
@@ -188,7 +190,9 @@ class ControlLoop:
         m.rt_warnings = list(guard.warnings)
         clock = time.time
         t_start = clock()
-        ctl.start(int(t_start * 1e9))
+        live_ns = int(t_start * 1e9)
+        early = 0
+        ctl.start(live_ns)
         t_end = math.inf if duration_s is None else t_start + duration_s
         deadline = math.inf
         next_status = t_start + status_period_s
@@ -231,7 +235,8 @@ class ControlLoop:
                     out = ctl.on_sensor(reject, frame, t_rx_ns)
                     if out is not None:
                         sensors += 1
-                        deadline = ts + timeout_s
+                        # a frame queued before the loop went live must not start a burst of timeouts
+                        deadline = (ts if ts > t_start else t_start) + timeout_s
                 else:
                     frames += 1  # another corner's or kind's frame: it must not hold off the timeout
                 if out is None and deadline <= clock():
@@ -256,7 +261,9 @@ class ControlLoop:
                             bits, name = _event_bits(event)
                             ctl.on_bus_event(bits, int(t_tx * 1e9))
                             bus_events[name] = bus_events.get(name, 0) + 1
-                        if out.cause is CAUSE_SENSOR:
+                        if out.cause is CAUSE_SENSOR and t_rx_ns < live_ns:
+                            early += 1  # queued while the loop was starting: not a latency of the loop
+                        elif out.cause is CAUSE_SENSOR:
                             latency_ns = int(t_tx * 1e9) - t_rx_ns
                             lat[n_lat % cap] = latency_ns
                             n_lat += 1
@@ -315,6 +322,7 @@ class ControlLoop:
             m.timeouts = timeouts
             m.deadline_misses = misses
             m.latency_samples = n_lat
+            m.latency_excluded = early
             if n_lat:
                 kept = lat[: min(n_lat, cap)]
                 p50, p99 = np.percentile(kept, [50.0, 99.0])

@@ -5,7 +5,10 @@
 * CPU affinity (``os.sched_setaffinity(0, cpus)``, also per thread on Linux);
 * ``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes (process-wide);
 * ``gc.freeze()`` + ``gc.disable()`` for the run (process-wide), undone by :meth:`RtGuard.restore`;
-* ``sys.setswitchinterval`` (the GIL hand-off interval, process-wide), restored afterwards.
+* ``sys.setswitchinterval`` (the GIL hand-off interval, process-wide), restored afterwards;
+* a PM QoS CPU latency request (``/dev/cpu_dma_latency``, the interface cyclictest uses): the
+  int32 written stays in force while the file is open, and closing it (:meth:`RtGuard.restore`,
+  or the process ending) withdraws it.
 
 Where a setting is not permitted (no CAP_SYS_NICE, RLIMIT_MEMLOCK, no such CPU, not Linux) it is
 skipped and a warning string is collected and emitted with ``warnings.warn`` - never raised.
@@ -17,6 +20,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import struct
 import sys
 import warnings
 
@@ -24,6 +28,7 @@ from controller.config import RtOptions
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
+CPU_DMA_LATENCY_PATH = "/dev/cpu_dma_latency"
 
 
 class RtWarning(RuntimeWarning):
@@ -42,6 +47,7 @@ class RtGuard:
         self._old_affinity: set[int] | None = None
         self._gc_frozen = False
         self._old_switch: float | None = None
+        self._qos_fd: int | None = None
 
     def _warn(self, text: str) -> None:
         self.warnings.append(text)
@@ -86,6 +92,8 @@ class RtGuard:
             self._old_switch = sys.getswitchinterval()
             sys.setswitchinterval(opt.switch_interval_s)
             self.applied.append(f"switchinterval={opt.switch_interval_s:g}s")
+        if opt.cpu_dma_latency_us is not None:
+            self._request_cpu_latency(opt.cpu_dma_latency_us)
         if opt.gc_freeze:
             gc.collect()
             gc.freeze()
@@ -94,7 +102,30 @@ class RtGuard:
             self.applied.append("gc frozen+disabled")
         return self
 
+    def _request_cpu_latency(self, latency_us: int) -> None:
+        try:
+            fd = os.open(CPU_DMA_LATENCY_PATH, os.O_WRONLY | getattr(os, "O_CLOEXEC", 0))
+        except OSError as err:
+            self._warn(f"cannot request a CPU latency of {latency_us} us: {CPU_DMA_LATENCY_PATH}: "
+                       f"{err.strerror or err}; idle CPUs may sleep deeply")
+            return
+        try:
+            os.write(fd, struct.pack("=i", latency_us))
+        except OSError as err:
+            os.close(fd)
+            self._warn(f"cannot request a CPU latency of {latency_us} us: write to "
+                       f"{CPU_DMA_LATENCY_PATH}: {err.strerror or err}")
+            return
+        self._qos_fd = fd
+        self.applied.append(f"cpu_dma_latency={latency_us}us")
+
     def restore(self) -> None:
+        if self._qos_fd is not None:
+            try:
+                os.close(self._qos_fd)
+            except OSError:
+                pass
+            self._qos_fd = None
         if self._old_switch is not None:
             sys.setswitchinterval(self._old_switch)
             self._old_switch = None

@@ -65,6 +65,11 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
                       help="run plant and controller as separate processes (default off the virtual bus)")
     topo.add_argument("--threads", dest="processes", action="store_const", const=False,
                       help="run everything in this process on threads (needs a virtual bus)")
+    p.add_argument("--rt", action="store_true",
+                   help="real-time profile: the controller thread SCHED_FIFO 80 on the last CPU with "
+                        "mlockall, gc frozen and a 0 us PM QoS CPU latency request; the plant, recorder "
+                        "and monitor on the other CPUs (the controller config's [rt] settings win; "
+                        "refused settings warn)")
     p.add_argument("--no-velocity", action="store_true",
                    help="displacement-only sensor: the controller estimates z (fractional estimator)")
     add_model_args(p, q_default=DEFAULT_Q, omega_default=DEFAULT_OMEGA)
@@ -116,9 +121,16 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_velocity:
         args.publish_velocity = True
     plant = plant_config_from_args(args)
+    controller = _controller_config(args)
+    rig_rt = None
+    if args.rt:
+        from plant_sim.hil.rt_profile import merge_rt, realtime_profile
+
+        ctl_rt, rig_rt = realtime_profile()
+        controller = controller.replace(rt=merge_rt(controller.rt, ctl_rt))
     try:
         cfg = HilConfig(
-            plant=plant, controller=_controller_config(args), bus=args.bus, mode=args.mode,
+            plant=plant, controller=controller, bus=args.bus, mode=args.mode, rig_rt=rig_rt,
             before_s=0.0 if args.no_plant else args.before, duration_s=args.duration,
             transient_s=args.transient, record=args.record, rerun=args.rerun, no_plant=args.no_plant,
             processes=args.processes,
