@@ -291,3 +291,47 @@ def test_other_corners_traffic_does_not_hold_off_the_timeout(harness: Any) -> No
     assert h.loop.controller.state is State.FAIL_SAFE
     m = h.close()
     assert m.timeouts >= 3 and m.frames_received > 100
+
+
+def test_frames_queued_before_the_loop_is_live_are_answered_but_not_timed() -> None:
+    """Frames waiting while the loop warms up are answered, are not latency samples, and their old
+    timestamps start no burst of timeouts (the first deadline counts from when the loop went live)."""
+    from bridge.bus import open_bus
+
+    channel = f"virtual:early-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
+    sensor_bus = open_bus(channel, contract=CONTRACT)
+    enc, dec = Encoder(CONTRACT), Decoder(CONTRACT)
+    loop = ControlLoop(CFG, CONTRACT, ctl_bus)
+    loop.warm_up()
+    try:
+        for k in range(3):
+            sensor_bus.send(enc.sensor(k, 0.001 * k, 0.0))
+        time.sleep(1.5 * CFG.timeout_periods * CFG.period_s)  # older than a whole timeout when read
+        stop = threading.Event()
+        out: dict[str, LoopMetrics] = {}
+        th = threading.Thread(target=lambda: out.update(m=loop.run(stop_event=stop)), daemon=True)
+        th.start()
+        echoes: list[int] = []
+        t_end = time.monotonic() + 5.0
+        k = 3
+        while time.monotonic() < t_end and k < 8:
+            msg = sensor_bus.recv(0.05)
+            if msg is None:
+                continue
+            _, frame = dec.decode(msg)
+            if isinstance(frame, DamperCommandFrame):
+                echoes.append(frame.counter_echo)
+                if frame.counter_echo >= 2:  # the queued ones are answered: now the live frames
+                    sensor_bus.send(enc.sensor(k, 0.001 * k, 0.0))
+                    k += 1
+        stop.set()
+        th.join(10.0)
+    finally:
+        ctl_bus.shutdown()
+        sensor_bus.shutdown()
+    m = out["m"]
+    assert echoes[:3] == [0, 1, 2]
+    assert m.latency_excluded == 3 and m.latency_samples == k - 3 == 5
+    assert m.timeouts == 0
+    assert m.latency_max_us < 1e6 * CFG.timeout_periods * CFG.period_s

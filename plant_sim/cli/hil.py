@@ -66,9 +66,8 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     topo.add_argument("--threads", dest="processes", action="store_const", const=False,
                       help="run everything in this process on threads (needs a virtual bus)")
     p.add_argument("--rt", action="store_true",
-                   help="real-time profile: the controller thread SCHED_FIFO 80 on the last CPU with "
-                        "mlockall, gc frozen and a 0 us PM QoS CPU latency request; the plant, recorder "
-                        "and monitor on the other CPUs (the controller config's [rt] settings win; "
+                   help="real-time profile for the controller loop: SCHED_FIFO 80, mlockall, gc frozen "
+                        "and a 0 us PM QoS CPU latency request (the controller config's [rt] settings win; "
                         "refused settings warn)")
     p.add_argument("--no-velocity", action="store_true",
                    help="displacement-only sensor: the controller estimates z (fractional estimator)")
@@ -122,15 +121,13 @@ def run(args: argparse.Namespace) -> int:
         args.publish_velocity = True
     plant = plant_config_from_args(args)
     controller = _controller_config(args)
-    rig_rt = None
     if args.rt:
         from plant_sim.hil.rt_profile import merge_rt, realtime_profile
 
-        ctl_rt, rig_rt = realtime_profile()
-        controller = controller.replace(rt=merge_rt(controller.rt, ctl_rt))
+        controller = controller.replace(rt=merge_rt(controller.rt, realtime_profile()))
     try:
         cfg = HilConfig(
-            plant=plant, controller=controller, bus=args.bus, mode=args.mode, rig_rt=rig_rt,
+            plant=plant, controller=controller, bus=args.bus, mode=args.mode,
             before_s=0.0 if args.no_plant else args.before, duration_s=args.duration,
             transient_s=args.transient, record=args.record, rerun=args.rerun, no_plant=args.no_plant,
             processes=args.processes,

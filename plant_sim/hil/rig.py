@@ -63,10 +63,6 @@ class HilConfig:
     switch_interval_s: the interpreter's thread switch interval during the run (``sys.setswitchinterval``;
     CPython's default 5 ms lets a busy thread - the recorder's writer - hold the GIL for 5 ms while the
     plant or controller thread waits; None leaves it). Restored afterwards.
-    rig_rt: ``controller.config.RtOptions`` for this process's main thread (the plant, in the embedded
-    topology), applied before the recorder's threads and the child processes start so that they
-    inherit its CPU affinity; None leaves it. The controller's own settings are ``controller.rt``
-    (``plant_sim.hil.rt_profile`` gives both for ``--rt``).
     """
 
     plant: PlantConfig
@@ -82,7 +78,6 @@ class HilConfig:
     processes: bool | None = None
     first_wait_s: float = 30.0
     switch_interval_s: float | None = 0.0002
-    rig_rt: Any = None
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -353,12 +348,9 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
     meta = _metadata(cfg, segments)
     t_wall0 = time.perf_counter()
     result: dict[str, Any] = {}
-    guard = _apply_rig_rt(cfg, say)
     try:
         rec = Recorder(mcap, contract, metadata=meta)
     except Exception as err:
-        if guard is not None:
-            guard.restore()
         raise HilError(f"recorder: cannot write {str(mcap)!r}: {err}") from err
     live, live_note = _open_live_view(cfg, say)
     sink: Any = rec if live is None else TeeRecorder(rec, live)
@@ -378,8 +370,6 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
         raise HilError(f"{err} (the MCAP up to the failure is {str(mcap)!r})") from err
     finally:
         sys.setswitchinterval(old_switch)
-        if guard is not None:
-            guard.restore()
         rec.close()
         if live is not None:
             live.close()
@@ -387,8 +377,6 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
                 live.rec.flush()
             except Exception as err:  # the viewer went away: the MCAP is what matters
                 say(f"rerun: flush failed: {type(err).__name__}: {err}")
-    if guard is not None:
-        result["rig_rt"] = {"applied": list(guard.applied), "warnings": list(guard.warnings)}
     result["recorder"] = {"dropped": rec.dropped, "written": rec.written, "rejected": rec.rejected,
                           "error": None if rec.error is None else str(rec.error)}
     wall = time.perf_counter() - t_wall0
@@ -397,22 +385,6 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
     summary = build_summary(cfg, segments, result, mcap, wall)
     summary["rerun"] = live_note if live_note is not None else _rerun_output(cfg, mcap, say)
     return summary
-
-
-def _apply_rig_rt(cfg: HilConfig, say: Callable[[str], None]) -> Any:
-    """Apply ``cfg.rig_rt`` to the calling (main) thread; the RtGuard to restore, or None."""
-    if cfg.rig_rt is None:
-        return None
-    import warnings
-
-    from controller.rt import RtGuard
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # reported through `say` and the summary instead
-        guard = RtGuard(cfg.rig_rt).apply()
-    for text in guard.warnings:
-        say(f"rt (rig): {text}")
-    return guard
 
 
 class _IdleHint:

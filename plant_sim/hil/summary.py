@@ -235,11 +235,9 @@ def format_summary(s: dict[str, Any]) -> str:
             f"p99 {_fmt_ns(rt, 'p99_ns')}  max {_fmt_ns(rt, 'max_ns')}"
         )
     rts = s.get("rt") or {}
-    if any(rts.values()):
-        ctl_rt = ", ".join(rts.get("controller_applied") or []) or "none"
-        rig_rt = ", ".join(rts.get("rig_applied") or []) or "none"
-        lines.append(f"  real-time settings: controller {ctl_rt}; rig {rig_rt}")
-        for w in (rts.get("controller_warnings") or []) + (rts.get("rig_warnings") or []):
+    if rts.get("applied") or rts.get("warnings"):
+        lines.append(f"  real-time settings (controller): {', '.join(rts.get('applied') or []) or 'none'}")
+        for w in rts.get("warnings") or []:
             lines.append(f"          not applied: {w}")
     lines.append(
         f"  deadline misses: controller {s.get('controller_deadline_misses')}, "
@@ -345,11 +343,8 @@ def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: P
         faults["recorder_dropped"] = rec["dropped"]
     s["faults"] = faults
     last_ctl = ctrls[-1] if ctrls else {}
-    rig_rt = result.get("rig_rt") or {}
-    s["rt"] = {"controller_applied": list(last_ctl.get("rt_applied") or []),
-               "controller_warnings": list(last_ctl.get("rt_warnings") or []),
-               "rig_applied": list(rig_rt.get("applied") or []),
-               "rig_warnings": list(rig_rt.get("warnings") or [])}
+    s["rt"] = {"applied": list(last_ctl.get("rt_applied") or []),
+               "warnings": list(last_ctl.get("rt_warnings") or [])}
     s["monitor"] = mon
     s["recorder"] = rec
     return _clean(s)
