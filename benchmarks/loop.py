@@ -12,10 +12,18 @@ chaos-control case q = 0.98, omega = 7.78) of ``--duration`` wall seconds. Repor
   plant or recorder) between two threads/processes' buses - its round trip p50/p99 and the ratio of
   the rig's round trip to it.
 
+- host steal time during the run (``/proc/stat``): time the hypervisor took the vCPUs away; each
+  such stall of a few ms shows up as a run of deadline misses that no setting inside the guest
+  can prevent.
+
+Each rate is run twice, back to back: with the controller's default settings and with the ``--rt``
+profile of ``mrhil hil`` (``plant_sim.hil.rt_profile``: SCHED_FIFO, mlockall, gc frozen, PM QoS
+CPU latency 0 us); the ratio rt/default of p50 and p99 is printed.
+
 Targets on the virtual bus: controller p99 < 300 us at 1 kHz, no deadline misses at 100 Hz.
 
     .venv/bin/python benchmarks/loop.py                          # virtual bus, 1 kHz and 100 Hz, 60 s each
-    .venv/bin/python benchmarks/loop.py --rates 1000 --duration 10
+    .venv/bin/python benchmarks/loop.py --rates 1000 --duration 10 --profiles rt
     .venv/bin/mrhil vcan run -- .venv/bin/python benchmarks/loop.py --bus socketcan:vcan0
 """
 
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import threading
@@ -80,10 +89,21 @@ def bare_echo_round_trip_ns(spec: str, n: int, period_s: float) -> dict[str, flo
             "p99_ns": float(np.percentile(r, 99)), "max_ns": float(r.max())}
 
 
+def steal_s() -> float | None:
+    """Host steal time of all CPUs so far, s (``/proc/stat``), or None where unavailable."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
-             switch_interval_s: float | None = None) -> dict[str, Any]:
+             switch_interval_s: float | None = None, profile: str = "default") -> dict[str, Any]:
     from controller.config import ControllerConfig
     from plant_sim.hil.rig import HilConfig, run_hil
+    from plant_sim.hil.rt_profile import realtime_profile
     from plant_sim.model import SuspensionParams
     from plant_sim.node import PlantConfig, divisor_for_rate
 
@@ -92,14 +112,22 @@ def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
     plant = PlantConfig(params=params, h=h, sensor_divisor=divisor_for_rate(h, rate_hz),
                         publish_velocity=True)
     spec = bus if not bus.startswith("virtual") else f"virtual:bench-{uuid.uuid4().hex[:8]}"
-    cfg = HilConfig(plant=plant, controller=ControllerConfig(K1=0.0, K2=2.0), bus=spec, mode="realtime",
+    ccfg = ControllerConfig(K1=0.0, K2=2.0)
+    if profile == "rt":
+        ccfg = ccfg.replace(rt=realtime_profile())
+    cfg = HilConfig(plant=plant, controller=ccfg, bus=spec, mode="realtime",
                     before_s=0.0, duration_s=duration_s, transient_s=min(20.0, duration_s / 2),
                     record=str(out_dir / f"loop_{int(rate_hz)}.mcap"), rerun="none",
                     **({} if switch_interval_s is None else {"switch_interval_s": switch_interval_s}))
+    steal0 = steal_s()
     s = run_hil(cfg)
+    steal1 = steal_s()
     ctl = s["segments"][-1].get("controller", {})
     return {
         "rate_hz": rate_hz, "duration_s": duration_s, "bus": bus, "topology": s["topology"],
+        "profile": profile, "rt_applied": (s.get("rt") or {}).get("applied"),
+        "rt_warnings": (s.get("rt") or {}).get("warnings"),
+        "host_steal_s": None if steal0 is None or steal1 is None else steal1 - steal0,
         "controller_latency_us": {k: ctl.get(f"latency_{k}_us") for k in ("p50", "p99", "max", "mean")},
         "controller_latency_samples": ctl.get("latency_samples"),
         "controller_deadline_misses": ctl.get("deadline_misses"),
@@ -122,21 +150,36 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline-samples", type=int, default=5000)
     ap.add_argument("--switch-interval", type=float, default=None,
                     help="sys.setswitchinterval during the run, s (default: the rig's HilConfig default)")
+    ap.add_argument("--profiles", default="default,rt",
+                    help="comma-separated: default (the controller's defaults) and/or rt (mrhil hil --rt)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",") if r]
+    profiles = [p for p in args.profiles.split(",") if p]
+    for p in profiles:
+        if p not in ("default", "rt"):
+            ap.error(f"--profiles: unknown profile {p!r} (default, rt)")
     results: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="mrhil-loop-") as tmp:
         spec = args.bus if not args.bus.startswith("virtual") else f"virtual:base-{uuid.uuid4().hex[:8]}"
         base = bare_echo_round_trip_ns(spec, args.baseline_samples, 0.001)
         for rate in rates:
-            r = run_rate(args.bus, rate, args.duration, Path(tmp), args.switch_interval)
-            rt = r["plant_round_trip_ns"] or {}
-            r["baseline_round_trip_ns"] = base
-            if rt.get("p50_ns") and base.get("p50_ns"):
-                r["round_trip_ratio_p50"] = rt["p50_ns"] / base["p50_ns"]
-                r["round_trip_ratio_p99"] = rt["p99_ns"] / base["p99_ns"]
-            results.append(r)
+            by_profile: dict[str, dict[str, Any]] = {}
+            for profile in profiles:
+                r = run_rate(args.bus, rate, args.duration, Path(tmp), args.switch_interval, profile)
+                rt = r["plant_round_trip_ns"] or {}
+                r["baseline_round_trip_ns"] = base
+                if rt.get("p50_ns") and base.get("p50_ns"):
+                    r["round_trip_ratio_p50"] = rt["p50_ns"] / base["p50_ns"]
+                    r["round_trip_ratio_p99"] = rt["p99_ns"] / base["p99_ns"]
+                by_profile[profile] = r
+                results.append(r)
+            if "default" in by_profile and "rt" in by_profile:
+                d = by_profile["default"]["controller_latency_us"]
+                q = by_profile["rt"]["controller_latency_us"]
+                if d.get("p50") and d.get("p99"):
+                    by_profile["rt"]["rt_over_default_p50"] = q["p50"] / d["p50"]
+                    by_profile["rt"]["rt_over_default_p99"] = q["p99"] / d["p99"]
     if args.json:
         json.dump(results, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -147,7 +190,10 @@ def main(argv: list[str] | None = None) -> int:
         lat = r["controller_latency_us"]
         rt = r["plant_round_trip_ns"] or {}
         print(f"{r['rate_hz']:6.0f} Hz, {r['duration_s']:g} s on {r['bus']} ({r['topology']}), "
-              f"{r['periods']} periods:")
+              f"{r['periods']} periods, profile {r['profile']}:")
+        if r["rt_applied"] or r["rt_warnings"]:
+            print(f"    rt applied: {', '.join(r['rt_applied'] or []) or 'none'}"
+                  + (f"; not applied: {'; '.join(r['rt_warnings'])}" if r["rt_warnings"] else ""))
         print(f"    controller latency p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  "
               f"max {lat['max']:.1f} us  ({r['controller_latency_samples']} samples), "
               f"deadline misses {r['controller_deadline_misses']}, timeouts {r['controller_timeouts']}")
@@ -157,6 +203,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"p50 {r.get('round_trip_ratio_p50', 0):.2f}x p99 {r.get('round_trip_ratio_p99', 0):.2f}x")
         print(f"    plant deadline misses {r['plant_deadline_misses']}, overruns {r['plant_overruns']}, "
               f"recorder dropped {r['recorder_dropped']}, motion after control: {r['after_class']}")
+        steal = r["host_steal_s"]
+        print(f"    host steal time during the run: {'n/a' if steal is None else f'{steal * 1e3:.0f} ms'}")
+        if "rt_over_default_p99" in r:
+            print(f"    rt / default: p50 {r['rt_over_default_p50']:.2f}x  "
+                  f"p99 {r['rt_over_default_p99']:.2f}x")
     return 0
 
 

@@ -365,7 +365,11 @@ class PlantNode:
 
     def _receive(self, deadline: float, wanted_echo: int, stop: Callable[[], bool],
                  until_echo: bool = False) -> bool:
-        """Receive commands until ``wanted_echo`` arrives (lockstep) or ``deadline`` (perf_counter s)."""
+        """Receive commands until ``wanted_echo`` arrives (lockstep) or ``deadline`` (perf_counter s).
+
+        ``until_echo`` (the start-up handshake): wait for the echo in either mode, and do not count
+        its round trip (it measures the controller's start-up, not the loop).
+        """
         core = self.core
         bus = self.bus
         got = False
@@ -385,10 +389,11 @@ class PlantNode:
                 continue
             if frame.counter_echo == wanted_echo:
                 m.commands_ok += 1
-                rt = time.perf_counter_ns() - self._sent_ns
-                self._rt.append(rt)
-                if rt > self._rt_max:
-                    self._rt_max = rt
+                if not until_echo:
+                    rt = time.perf_counter_ns() - self._sent_ns
+                    self._rt.append(rt)
+                    if rt > self._rt_max:
+                        self._rt_max = rt
                 got = True
                 if lockstep:
                     return True
