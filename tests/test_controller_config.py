@@ -79,3 +79,15 @@ def test_mrhil_control_usage_errors(tmp_path: Path) -> None:
     f.write_text("bogus = 1\n")
     assert main(["control", "--bus", "virtual:cfgtest", "--config", str(f)]) == 2
     assert main(["control", "--bus", "virtual:cfgtest", "--duration", "-1"]) == 2
+
+
+def test_control_cpu_latency_flag_reaches_the_rt_options() -> None:
+    import argparse
+
+    from bridge.cli import UsageError
+    from controller.cli.control import config_from_args
+
+    cfg, _ = config_from_args(argparse.Namespace(config=None, cpu_latency_us=0, sched_fifo=50))
+    assert cfg.rt.cpu_dma_latency_us == 0 and cfg.rt.sched_fifo_priority == 50
+    with pytest.raises(UsageError, match="cpu_dma_latency_us"):
+        config_from_args(argparse.Namespace(config=None, cpu_latency_us=-5))

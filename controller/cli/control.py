@@ -81,6 +81,8 @@ def config_from_args(args: argparse.Namespace, base: Any = None) -> tuple[Any, d
         rt["gc_freeze"] = True
     if getattr(args, "switch_interval", None) is not None:
         rt["switch_interval_s"] = args.switch_interval
+    if getattr(args, "cpu_latency_us", None) is not None:
+        rt["cpu_dma_latency_us"] = args.cpu_latency_us
     try:
         cfg = base if base is not None else ControllerConfig()
         if getattr(args, "config", None):
@@ -108,6 +110,9 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--mlockall", action="store_true", help="mlockall(MCL_CURRENT|MCL_FUTURE)")
     p.add_argument("--gc-freeze", action="store_true", help="gc.freeze() and disable the GC while running")
     p.add_argument("--switch-interval", type=float, metavar="S", help="sys.setswitchinterval while running")
+    p.add_argument("--cpu-latency-us", type=int, metavar="US",
+                   help="hold a PM QoS CPU latency request while running (/dev/cpu_dma_latency; 0: idle "
+                        "CPUs poll instead of sleeping)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run)
 
