@@ -119,8 +119,14 @@ def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
                     before_s=0.0, duration_s=duration_s, transient_s=min(20.0, duration_s / 2),
                     record=str(out_dir / f"loop_{int(rate_hz)}.mcap"), rerun="none",
                     **({} if switch_interval_s is None else {"switch_interval_s": switch_interval_s}))
+    from plant_sim.hil.rig import HilError
+
     steal0 = steal_s()
-    s = run_hil(cfg)
+    try:
+        s = run_hil(cfg)
+    except HilError as err:  # e.g. the closed loop diverged: a result too, reported, not a crash
+        return {"rate_hz": rate_hz, "duration_s": duration_s, "bus": bus, "profile": profile,
+                "error": str(err), "host_steal_s": None}
     steal1 = steal_s()
     ctl = s["segments"][-1].get("controller", {})
     return {
@@ -132,6 +138,7 @@ def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
         "controller_latency_samples": ctl.get("latency_samples"),
         "controller_deadline_misses": ctl.get("deadline_misses"),
         "controller_timeouts": ctl.get("timeouts"),
+        "controller_superseded": ctl.get("superseded"),
         "plant_round_trip_ns": s.get("round_trip_ns"),
         "plant_deadline_misses": s.get("plant_deadline_misses"),
         "plant_overruns": (s.get("plant") or {}).get("overruns"),
@@ -167,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             by_profile: dict[str, dict[str, Any]] = {}
             for profile in profiles:
                 r = run_rate(args.bus, rate, args.duration, Path(tmp), args.switch_interval, profile)
-                rt = r["plant_round_trip_ns"] or {}
+                rt = r.get("plant_round_trip_ns") or {}
                 r["baseline_round_trip_ns"] = base
                 if rt.get("p50_ns") and base.get("p50_ns"):
                     r["round_trip_ratio_p50"] = rt["p50_ns"] / base["p50_ns"]
@@ -175,9 +182,9 @@ def main(argv: list[str] | None = None) -> int:
                 by_profile[profile] = r
                 results.append(r)
             if "default" in by_profile and "rt" in by_profile:
-                d = by_profile["default"]["controller_latency_us"]
-                q = by_profile["rt"]["controller_latency_us"]
-                if d.get("p50") and d.get("p99"):
+                d = by_profile["default"].get("controller_latency_us") or {}
+                q = by_profile["rt"].get("controller_latency_us") or {}
+                if d.get("p50") and d.get("p99") and q.get("p50") and q.get("p99"):
                     by_profile["rt"]["rt_over_default_p50"] = q["p50"] / d["p50"]
                     by_profile["rt"]["rt_over_default_p99"] = q["p99"] / d["p99"]
     if args.json:
@@ -187,6 +194,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bare echo baseline on {args.bus}: round trip p50 {base['p50_ns'] / 1e3:.1f} us, "
           f"p99 {base['p99_ns'] / 1e3:.1f} us, max {base['max_ns'] / 1e3:.1f} us ({int(base['n'])} samples)")
     for r in results:
+        if "error" in r:
+            print(f"{r['rate_hz']:6.0f} Hz, {r['duration_s']:g} s on {r['bus']}, profile {r['profile']}: "
+                  f"FAILED: {r['error']}")
+            continue
         lat = r["controller_latency_us"]
         rt = r["plant_round_trip_ns"] or {}
         print(f"{r['rate_hz']:6.0f} Hz, {r['duration_s']:g} s on {r['bus']} ({r['topology']}), "
@@ -196,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
                   + (f"; not applied: {'; '.join(r['rt_warnings'])}" if r["rt_warnings"] else ""))
         print(f"    controller latency p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  "
               f"max {lat['max']:.1f} us  ({r['controller_latency_samples']} samples), "
-              f"deadline misses {r['controller_deadline_misses']}, timeouts {r['controller_timeouts']}")
+              f"deadline misses {r['controller_deadline_misses']}, timeouts {r['controller_timeouts']}, "
+              f"superseded {r['controller_superseded']}")
         if rt:
             print(f"    plant round trip p50 {rt['p50_ns'] / 1e3:.1f} us  p99 {rt['p99_ns'] / 1e3:.1f} us  "
                   f"max {rt['max_ns'] / 1e3:.1f} us; ratio to bare echo "

@@ -116,6 +116,10 @@ class ControllerConfig:
     status_period_s: period of the CTRL_STATUS heartbeat.
     listen_only: decode and compute but transmit nothing (state LISTEN_ONLY).
     latency_capacity: latency samples kept for percentiles (a ring; the max is exact over the run).
+    answer_newest: when the loop falls behind (a sensor frame older than one period, and a newer one
+        already queued), the older frames still go through the controller (checks, estimator, law)
+        but only the newest is commanded: a command computed from a stale sample is delayed feedback,
+        and a backlog that grows delays it without bound. Counted as ``superseded`` in the metrics.
     rt: real-time options of the live loop.
     """
 
@@ -143,6 +147,7 @@ class ControllerConfig:
     status_period_s: float = 0.1
     listen_only: bool = False
     latency_capacity: int = 1 << 18
+    answer_newest: bool = True
     rt: RtOptions = field(default_factory=RtOptions)
 
     def __post_init__(self) -> None:
@@ -179,7 +184,7 @@ _FLOATS = {
 }
 _INTS = {"corner", "degrade_after", "fail_safe_after", "recover_after", "init_frames", "estimator_window",
          "latency_capacity"}
-_BOOLS = {"semi_active", "listen_only"}
+_BOOLS = {"semi_active", "listen_only", "answer_newest"}
 _STRS = {"velocity_source": VELOCITY_SOURCES, "fallback": FALLBACK_SOURCES,
          "fractional_scheme": FRACTIONAL_SCHEMES}
 

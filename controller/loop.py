@@ -9,6 +9,12 @@ Per iteration::
     latency = t_send - t_rx                           into a preallocated int64 ring
     no frame by the deadline -> controller.on_timeout(now); the next deadline is one period later
 
+Falling behind (``answer_newest``): a sensor frame that waited more than a period makes the loop poll
+the bus once without blocking; if a newer frame of this corner is queued, the older one has gone
+through the controller (its checks and state updates stand) but is not commanded - the newer one
+is handled next. Without it a backlog would be answered frame by frame, each command later than the
+last, which is feedback delayed without bound.
+
 Nothing on that path logs or does I/O other than the bus; recording (``bridge.mcap_log.Recorder``,
 non-blocking, bounded queue) happens after the command has gone out, followed by the recorder's
 ``wake()`` hint (where it has one) so that its writer thread does its work while this loop is idle.
@@ -41,6 +47,8 @@ from controller.core import warm_up as _warm_up_core
 from controller.rt import RtGuard
 from controller.safety import Fault, State
 
+SUPERSEDED_PREFIX = "superseded: behind, a newer sensor frame was queued; no command for counter "
+"""Event text (source ``controller``) for an output that was not commanded; ``controller.replay`` reads it."""
 _STOP_POLL_S = 0.05  # longest a blocked recv waits before checking the stop event
 _TS_SANE_S = 1.0  # a frame timestamp further than this from time.time() is not on the wall clock
 
@@ -65,6 +73,7 @@ class LoopMetrics:
     latency_mean_us: float = math.nan
     latency_source: str = ""
     latency_excluded: int = 0
+    superseded: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     bad_events: dict[str, int] = field(default_factory=dict)
     bus_events: dict[str, int] = field(default_factory=dict)
@@ -162,6 +171,10 @@ class ControlLoop:
         # the recorder's "caller is idle" hint (bridge.mcap_log.Recorder.wake), given after each command
         rec_wake = getattr(rec, "wake", None) if rec is not None else None
         transmit = not cfg.listen_only
+        answer_newest = cfg.answer_newest
+        pending_msg: Any = None
+        pending_event: Any = None
+        superseded = 0
         sensor_id = ctl.sensor_id
         period_s = cfg.period_s
         period_ns = cfg.period_ns
@@ -208,8 +221,13 @@ class ControlLoop:
                     wait = t_end - now
                 if wait < 0.0:
                     wait = 0.0
-                msg, bus_event = bus_recv(bus, wait)
+                if pending_msg is not None or pending_event is not None:
+                    msg, bus_event = pending_msg, pending_event  # polled while catching up
+                    pending_msg = pending_event = None
+                else:
+                    msg, bus_event = bus_recv(bus, wait)
                 out: ControlOutput | None = None
+                newer_queued = False
                 t_rx_ns = 0
                 if bus_event is not None:
                     # an error frame or a failed receive: flag it, never raise; do not spin on a dead bus
@@ -237,9 +255,18 @@ class ControlLoop:
                         sensors += 1
                         # a frame queued before the loop went live must not start a burst of timeouts
                         deadline = (ts if ts > t_start else t_start) + timeout_s
+                        if answer_newest and t_wall - ts > period_s:
+                            pending_msg, pending_event = bus_recv(bus, 0.0)
+                            if pending_msg is not None and pending_msg.arbitration_id == sensor_id:
+                                newer_queued = True  # this output is superseded by the newer frame's
+                                superseded += 1
+                                if rec is not None:
+                                    rec.event(out.t_ns, "INFO", "controller",
+                                              f"{SUPERSEDED_PREFIX}{out.counter_echo}")
+                                out = None
                 else:
                     frames += 1  # another corner's or kind's frame: it must not hold off the timeout
-                if out is None and deadline <= clock():
+                if out is None and not newer_queued and deadline <= clock():
                     timeouts += 1
                     deadline += period_s
                     out = ctl.on_timeout(int(clock() * 1e9))
@@ -323,6 +350,7 @@ class ControlLoop:
             m.deadline_misses = misses
             m.latency_samples = n_lat
             m.latency_excluded = early
+            m.superseded = superseded
             if n_lat:
                 kept = lat[: min(n_lat, cap)]
                 p50, p99 = np.percentile(kept, [50.0, 99.0])
@@ -367,4 +395,4 @@ def run(config: ControllerConfig, contract: Any, bus: Any, *, stop_event: thread
     return loop.run(stop_event=stop_event, duration_s=duration_s)
 
 
-__all__ = ["ControlLoop", "LoopMetrics", "run"]
+__all__ = ["SUPERSEDED_PREFIX", "ControlLoop", "LoopMetrics", "run"]

@@ -21,6 +21,10 @@ The log (an MCAP written by ``bridge.mcap_log.Recorder``) holds the raw frames t
 Logs of ``mrhil hil`` hold segments (metadata ``segments``), each run by a fresh controller with its
 own gains; each is replayed the same way with its own fresh controller.
 
+Outputs the live loop did not command because it was behind (``answer_newest``: a newer sensor frame
+was already queued) are logged as ``controller`` events (``controller.loop.SUPERSEDED_PREFIX`` and the
+echoed counter); the replay runs those frames through its controller too and does not encode them.
+
 Limit: a command whose transmission failed live (TX queue full) was not recorded but did advance
 the E2E alive counter; the replay then reports a divergence there.
 """
@@ -83,11 +87,14 @@ class ControllerReplayReport:
     changed: dict[str, Any] = field(default_factory=dict)
     final_state: str = ""
     segments: list[str] = field(default_factory=list)
+    superseded: int = 0
 
     def summary(self) -> str:
         head = (f"{self.path}: {self.sensor_frames} sensor frames, {self.timeouts} timeouts, "
                 f"{self.recorded_commands} recorded / {self.replayed_commands} replayed commands, "
                 f"{self.matched} identical")
+        if self.superseded:
+            head += f", {self.superseded} superseded (not commanded live)"
         if len(self.segments) > 1:
             head += f"; segments {', '.join(self.segments)}"
         if self.changed:
@@ -150,6 +157,7 @@ class _SegmentResult:
     n_out: int = 0
     matched: int = 0
     timeouts: int = 0
+    superseded: int = 0
     divergence: Divergence | None = None
     final_state: str = ""
 
@@ -195,8 +203,32 @@ def _window_starts(sensors: list[Any], config: ControllerConfig, contract: Any) 
     return starts
 
 
+_SUPERSEDED_MATCH_NS = 500_000_000  # a superseded-output event and its frame: same counter, this close
+
+
+def _superseded_events(reader: Any) -> list[tuple[int, int]]:
+    """``[(t_ns, counter_echo)]`` of the outputs the live loop did not command, in log order."""
+    from bridge.mcap_log import schemas as S
+    from controller.loop import SUPERSEDED_PREFIX
+
+    out: list[tuple[int, int]] = []
+    for item in reader.messages(topics=[S.TOPIC_EVENTS]):
+        log = item.message
+        text = getattr(log, "message", "")
+        if getattr(log, "name", "") == "controller" and text.startswith(SUPERSEDED_PREFIX):
+            try:
+                counter = int(text[len(SUPERSEDED_PREFIX):].split()[0])
+            except (ValueError, IndexError):
+                continue
+            t_ns = int(log.timestamp.seconds) * 1_000_000_000 + int(log.timestamp.nanos)
+            out.append((t_ns, counter))
+    out.sort()
+    return out
+
+
 def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerConfig, contract: Any,
-                    cmd_offset: int, sensor_offset: int, timeouts_from: str = "recorded") -> _SegmentResult:
+                    cmd_offset: int, sensor_offset: int, timeouts_from: str = "recorded",
+                    superseded: list[tuple[int, int]] | None = None) -> _SegmentResult:
     """One fresh Controller/Encoder/Decoder over one segment's frames (what the live rig restarted).
 
     Timeouts: ``"recorded"`` - in the window after each accepted frame k, as many as the log holds
@@ -240,6 +272,21 @@ def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerC
         if out is not None:
             compare(out, sensor_index)
 
+    skips = superseded or []
+    next_skip = 0
+
+    def was_superseded(out: Any) -> bool:
+        """Consume the next superseded-output event if it is this output's."""
+        nonlocal next_skip
+        while next_skip < len(skips) and skips[next_skip][0] < out.t_ns - _SUPERSEDED_MATCH_NS:
+            next_skip += 1  # an event of an earlier segment or corner
+        if next_skip < len(skips):
+            t_ev, counter = skips[next_skip]
+            if counter == out.counter_echo and abs(t_ev - out.t_ns) <= _SUPERSEDED_MATCH_NS:
+                next_skip += 1
+                return True
+        return False
+
     deadline = math.inf
     g = -1  # index into groups of the current window, or None when the log does not explain it
     window: int | None = None
@@ -267,6 +314,11 @@ def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerC
             close_window(ts, k - 1)  # unexplained window: deadline rule between frames
         reject, frame = dec.decode(msg)
         out = ctl.on_sensor(reject, frame, int(ts * 1e9))
+        if out is not None and skips and was_superseded(out):
+            deadline = ts + timeout_s
+            res.superseded += 1
+            window = None  # nothing was commanded for it: the next frame follows at once
+            continue
         if out is not None:
             deadline = ts + timeout_s
             if new_window and groups is not None:
@@ -364,6 +416,7 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
         sensors = _dedupe(sensors_rx or sensors_any)
         recorded = _dedupe(cmds_tx or cmds_any)
         plan = _segments(reader, len(sensors))
+        superseded = _superseded_events(reader)
     if not sensors:
         raise ControllerOperationError(
             f"{os.fspath(path)!r} holds no SENSOR frames of corner {config.corner}")
@@ -397,10 +450,12 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
             continue
         seg_cfg = config.replace(**{**gains, **changed})
         used = seg_cfg
-        res = _replay_segment(sensors[sa:sb], recorded[ca:cb], seg_cfg, contract, ca, sa)
+        res = _replay_segment(sensors[sa:sb], recorded[ca:cb], seg_cfg, contract, ca, sa,
+                              superseded=superseded)
         total.n_out += res.n_out
         total.matched += res.matched
         total.timeouts += res.timeouts
+        total.superseded += res.superseded
         total.final_state = res.final_state
         if total.divergence is None and res.divergence is not None:
             total.divergence = res.divergence
@@ -415,7 +470,7 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
         replayed_commands=total.n_out, matched=total.matched,
         identical=total.divergence is None and total.n_out == n_recorded, first_divergence=total.divergence,
         config=used, config_source=source, changed=changed, final_state=total.final_state,
-        segments=[name for name, _, _ in plan])
+        segments=[name for name, _, _ in plan], superseded=total.superseded)
 
 
 __all__ = ["METADATA_KEY", "ControllerReplayReport", "Divergence", "config_metadata",

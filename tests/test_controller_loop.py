@@ -293,45 +293,64 @@ def test_other_corners_traffic_does_not_hold_off_the_timeout(harness: Any) -> No
     assert m.timeouts >= 3 and m.frames_received > 100
 
 
-def test_frames_queued_before_the_loop_is_live_are_answered_but_not_timed() -> None:
-    """Frames waiting while the loop warms up are answered, are not latency samples, and their old
-    timestamps start no burst of timeouts (the first deadline counts from when the loop went live)."""
+def _queued_then_live(cfg: ControllerConfig, n_queued: int, n_live: int) -> tuple[list[int], LoopMetrics]:
+    """Queue ``n_queued`` frames (older than a timeout when read), start the loop, then send
+    ``n_live`` frames one at a time, each after the previous command. Returns (echoes, metrics)."""
     from bridge.bus import open_bus
 
     channel = f"virtual:early-{uuid.uuid4().hex[:8]}"
     ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
     sensor_bus = open_bus(channel, contract=CONTRACT)
     enc, dec = Encoder(CONTRACT), Decoder(CONTRACT)
-    loop = ControlLoop(CFG, CONTRACT, ctl_bus)
+    loop = ControlLoop(cfg, CONTRACT, ctl_bus)
     loop.warm_up()
+    echoes: list[int] = []
     try:
-        for k in range(3):
+        for k in range(n_queued):
             sensor_bus.send(enc.sensor(k, 0.001 * k, 0.0))
-        time.sleep(1.5 * CFG.timeout_periods * CFG.period_s)  # older than a whole timeout when read
+        time.sleep(1.5 * cfg.timeout_periods * cfg.period_s)
         stop = threading.Event()
         out: dict[str, LoopMetrics] = {}
         th = threading.Thread(target=lambda: out.update(m=loop.run(stop_event=stop)), daemon=True)
         th.start()
-        echoes: list[int] = []
         t_end = time.monotonic() + 5.0
-        k = 3
-        while time.monotonic() < t_end and k < 8:
+        k = n_queued
+        while time.monotonic() < t_end and k < n_queued + n_live:
             msg = sensor_bus.recv(0.05)
             if msg is None:
                 continue
             _, frame = dec.decode(msg)
             if isinstance(frame, DamperCommandFrame):
                 echoes.append(frame.counter_echo)
-                if frame.counter_echo >= 2:  # the queued ones are answered: now the live frames
+                if frame.counter_echo >= n_queued - 1:  # the backlog is answered: now the live frames
                     sensor_bus.send(enc.sensor(k, 0.001 * k, 0.0))
                     k += 1
+        t_end = time.monotonic() + 0.5
+        while time.monotonic() < t_end and (not echoes or echoes[-1] < k - 1):  # the last echo
+            msg = sensor_bus.recv(0.05)
+            _, frame = dec.decode(msg) if msg is not None else (None, None)
+            if isinstance(frame, DamperCommandFrame):
+                echoes.append(frame.counter_echo)
         stop.set()
         th.join(10.0)
     finally:
         ctl_bus.shutdown()
         sensor_bus.shutdown()
-    m = out["m"]
-    assert echoes[:3] == [0, 1, 2]
-    assert m.latency_excluded == 3 and m.latency_samples == k - 3 == 5
+    return echoes, out["m"]
+
+
+def test_frames_queued_before_the_loop_is_live_are_not_timed_and_only_the_newest_is_commanded() -> None:
+    """A backlog waiting while the loop warms up: every frame goes through the controller, only the
+    newest is commanded (``answer_newest``), none is a latency sample, and their old timestamps start
+    no burst of timeouts (the first deadline counts from when the loop went live)."""
+    echoes, m = _queued_then_live(CFG, 3, 5)
+    assert echoes[0] == 2 and echoes[1:] == [3, 4, 5, 6, 7]
+    assert m.superseded == 2 and m.sensor_frames == 8
+    assert m.latency_excluded == 1 and m.latency_samples == 5
     assert m.timeouts == 0
     assert m.latency_max_us < 1e6 * CFG.timeout_periods * CFG.period_s
+
+
+def test_answer_newest_off_answers_every_queued_frame() -> None:
+    echoes, m = _queued_then_live(CFG.replace(answer_newest=False), 3, 2)
+    assert echoes == [0, 1, 2, 3, 4] and m.superseded == 0 and m.latency_excluded == 3

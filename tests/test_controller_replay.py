@@ -226,3 +226,57 @@ def test_timeouts_come_from_the_recorded_commands_not_the_clock(tmp_path: Path) 
                                [m for m in frames if m.arbitration_id == cid], cfg, CONTRACT, 0, 0,
                                timeouts_from="deadline")
     assert by_clock.divergence is not None and by_clock.divergence.index == 10
+
+
+def test_a_backlog_the_loop_skipped_replays_bit_for_bit(tmp_path: Path) -> None:
+    """Frames queued while the loop was not reading (a backlog): live, only the newest of them was
+    commanded; the replay runs all of them through its controller, encodes only what was sent, and
+    matches every command bit for bit (a changed gain still diverges)."""
+    from bridge.bus import open_bus
+
+    log = tmp_path / "backlog.mcap"
+    cfg = CFG.replace(timeout_periods=20.0)
+    channel = f"virtual:rp-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
+    sensor_bus = open_bus(channel, contract=CONTRACT)
+    rec = Recorder(str(log), CONTRACT, metadata=config_metadata(cfg))
+    loop = ControlLoop(cfg, CONTRACT, ctl_bus, recorder=rec)
+    loop.warm_up()
+    enc, dec = Encoder(CONTRACT, corner=0), Decoder(CONTRACT)
+    stop = threading.Event()
+    th = threading.Thread(target=loop.run, kwargs={"stop_event": stop}, daemon=True)
+
+    def wait_echo(k: int) -> None:
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:
+            msg = sensor_bus.recv(0.05)
+            _, frame = dec.decode(msg) if msg is not None else (None, None)
+            if isinstance(frame, DamperCommandFrame) and frame.counter_echo == k:
+                return
+        raise AssertionError(f"no command echoing {k}")
+
+    def y(k: int) -> float:
+        return 0.05 * math.sin(0.3 * k)
+
+    try:
+        for k in range(12):  # the backlog: queued before the loop reads, all older than a period
+            sensor_bus.send(enc.sensor(k, y(k), 0.01 * k))
+        time.sleep(3 * cfg.period_s)
+        th.start()
+        wait_echo(11)
+        for k in range(12, 30):
+            sensor_bus.send(enc.sensor(k, y(k), None if k % 4 == 0 else 0.01 * k))
+            wait_echo(k)
+    finally:
+        stop.set()
+        th.join(timeout=10.0)
+        rec.close()
+        ctl_bus.shutdown()
+        sensor_bus.shutdown()
+    assert loop.metrics.superseded == 11
+    report = replay_through_controller(log)
+    assert report.identical, report.summary()
+    assert report.superseded == 11 and report.replayed_commands == report.recorded_commands
+    assert report.recorded_commands >= 19
+    what_if = replay_through_controller(log, changes={"K1": 2.0})
+    assert not what_if.identical and what_if.first_divergence is not None

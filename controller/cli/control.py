@@ -122,7 +122,8 @@ def _print_metrics(m: Any, out: Any = sys.stdout) -> None:
         return "n/a" if math.isnan(v) else f"{v:.1f} us"
 
     print(f"controller: {m.sensor_frames} sensor frames, {m.commands_sent} commands sent, "
-          f"{m.timeouts} timeouts, {m.deadline_misses} deadline misses in {m.wall_s:.2f} s", file=out)
+          f"{m.timeouts} timeouts, {m.deadline_misses} deadline misses, {m.superseded} superseded "
+          f"(behind: not commanded) in {m.wall_s:.2f} s", file=out)
     print(f"latency ({m.latency_samples} samples): p50 {us(m.latency_p50_us)}, p99 {us(m.latency_p99_us)}, "
           f"max {us(m.latency_max_us)} [{m.latency_source}]", file=out)
     print(f"final state {m.final_state}, faults {m.faults:#06x}, rejected {m.rejected or 'none'}, "

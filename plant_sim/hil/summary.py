@@ -325,7 +325,7 @@ def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: P
     names = [seg.name for seg in segments] or ["vehicle"]
     faults: dict[str, Any] = {}
     for name, c in zip(names, ctrls, strict=False):
-        for k in ("faults", "rejected", "bad_events", "bus_events", "timeouts", "tx_failures"):
+        for k in ("faults", "rejected", "bad_events", "bus_events", "timeouts", "tx_failures", "superseded"):
             if c.get(k):
                 faults[f"controller_{name}_{k}"] = c[k]
     s["controller_final_state"] = [c.get("final_state") for c in ctrls]
