@@ -148,6 +148,36 @@ def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
     }
 
 
+def print_result(r: dict[str, Any]) -> None:
+    """One rate/profile result, human-readable."""
+    if "error" in r:
+        print(f"{r['rate_hz']:6.0f} Hz, {r['duration_s']:g} s on {r['bus']}, profile {r['profile']}: "
+              f"FAILED: {r['error']}", flush=True)
+        return
+    lat = r["controller_latency_us"]
+    rt = r["plant_round_trip_ns"] or {}
+    print(f"{r['rate_hz']:6.0f} Hz, {r['duration_s']:g} s on {r['bus']} ({r['topology']}), "
+          f"{r['periods']} periods, profile {r['profile']}:")
+    if r["rt_applied"] or r["rt_warnings"]:
+        print(f"    rt applied: {', '.join(r['rt_applied'] or []) or 'none'}"
+              + (f"; not applied: {'; '.join(r['rt_warnings'])}" if r["rt_warnings"] else ""))
+    print(f"    controller latency p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  "
+          f"max {lat['max']:.1f} us  ({r['controller_latency_samples']} samples), "
+          f"deadline misses {r['controller_deadline_misses']}, timeouts {r['controller_timeouts']}, "
+          f"superseded {r['controller_superseded']}")
+    if rt:
+        print(f"    plant round trip p50 {rt['p50_ns'] / 1e3:.1f} us  p99 {rt['p99_ns'] / 1e3:.1f} us  "
+              f"max {rt['max_ns'] / 1e3:.1f} us; ratio to bare echo "
+              f"p50 {r.get('round_trip_ratio_p50', 0):.2f}x p99 {r.get('round_trip_ratio_p99', 0):.2f}x")
+    print(f"    plant deadline misses {r['plant_deadline_misses']}, overruns {r['plant_overruns']}, "
+          f"recorder dropped {r['recorder_dropped']}, motion after control: {r['after_class']}")
+    steal = r["host_steal_s"]
+    print(f"    host steal time during the run: {'n/a' if steal is None else f'{steal * 1e3:.0f} ms'}")
+    if "rt_over_default_p99" in r:
+        print(f"    rt / default: p50 {r['rt_over_default_p50']:.2f}x  p99 {r['rt_over_default_p99']:.2f}x")
+    sys.stdout.flush()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bus", default="virtual:bench")
@@ -167,9 +197,14 @@ def main(argv: list[str] | None = None) -> int:
         if p not in ("default", "rt"):
             ap.error(f"--profiles: unknown profile {p!r} (default, rt)")
     results: list[dict[str, Any]] = []
+    say = (lambda _r: None) if args.json else print_result  # each result as soon as it is measured
     with tempfile.TemporaryDirectory(prefix="mrhil-loop-") as tmp:
         spec = args.bus if not args.bus.startswith("virtual") else f"virtual:base-{uuid.uuid4().hex[:8]}"
         base = bare_echo_round_trip_ns(spec, args.baseline_samples, 0.001)
+        if not args.json:
+            print(f"bare echo baseline on {args.bus}: round trip p50 {base['p50_ns'] / 1e3:.1f} us, "
+                  f"p99 {base['p99_ns'] / 1e3:.1f} us, max {base['max_ns'] / 1e3:.1f} us "
+                  f"({int(base['n'])} samples)", flush=True)
         for rate in rates:
             by_profile: dict[str, dict[str, Any]] = {}
             for profile in profiles:
@@ -181,45 +216,16 @@ def main(argv: list[str] | None = None) -> int:
                     r["round_trip_ratio_p99"] = rt["p99_ns"] / base["p99_ns"]
                 by_profile[profile] = r
                 results.append(r)
-            if "default" in by_profile and "rt" in by_profile:
-                d = by_profile["default"].get("controller_latency_us") or {}
-                q = by_profile["rt"].get("controller_latency_us") or {}
-                if d.get("p50") and d.get("p99") and q.get("p50") and q.get("p99"):
-                    by_profile["rt"]["rt_over_default_p50"] = q["p50"] / d["p50"]
-                    by_profile["rt"]["rt_over_default_p99"] = q["p99"] / d["p99"]
+                if profile == "rt" and "default" in by_profile:
+                    d = by_profile["default"].get("controller_latency_us") or {}
+                    q = r.get("controller_latency_us") or {}
+                    if d.get("p50") and d.get("p99") and q.get("p50") and q.get("p99"):
+                        r["rt_over_default_p50"] = q["p50"] / d["p50"]
+                        r["rt_over_default_p99"] = q["p99"] / d["p99"]
+                say(r)
     if args.json:
         json.dump(results, sys.stdout, indent=2)
         sys.stdout.write("\n")
-        return 0
-    print(f"bare echo baseline on {args.bus}: round trip p50 {base['p50_ns'] / 1e3:.1f} us, "
-          f"p99 {base['p99_ns'] / 1e3:.1f} us, max {base['max_ns'] / 1e3:.1f} us ({int(base['n'])} samples)")
-    for r in results:
-        if "error" in r:
-            print(f"{r['rate_hz']:6.0f} Hz, {r['duration_s']:g} s on {r['bus']}, profile {r['profile']}: "
-                  f"FAILED: {r['error']}")
-            continue
-        lat = r["controller_latency_us"]
-        rt = r["plant_round_trip_ns"] or {}
-        print(f"{r['rate_hz']:6.0f} Hz, {r['duration_s']:g} s on {r['bus']} ({r['topology']}), "
-              f"{r['periods']} periods, profile {r['profile']}:")
-        if r["rt_applied"] or r["rt_warnings"]:
-            print(f"    rt applied: {', '.join(r['rt_applied'] or []) or 'none'}"
-                  + (f"; not applied: {'; '.join(r['rt_warnings'])}" if r["rt_warnings"] else ""))
-        print(f"    controller latency p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  "
-              f"max {lat['max']:.1f} us  ({r['controller_latency_samples']} samples), "
-              f"deadline misses {r['controller_deadline_misses']}, timeouts {r['controller_timeouts']}, "
-              f"superseded {r['controller_superseded']}")
-        if rt:
-            print(f"    plant round trip p50 {rt['p50_ns'] / 1e3:.1f} us  p99 {rt['p99_ns'] / 1e3:.1f} us  "
-                  f"max {rt['max_ns'] / 1e3:.1f} us; ratio to bare echo "
-                  f"p50 {r.get('round_trip_ratio_p50', 0):.2f}x p99 {r.get('round_trip_ratio_p99', 0):.2f}x")
-        print(f"    plant deadline misses {r['plant_deadline_misses']}, overruns {r['plant_overruns']}, "
-              f"recorder dropped {r['recorder_dropped']}, motion after control: {r['after_class']}")
-        steal = r["host_steal_s"]
-        print(f"    host steal time during the run: {'n/a' if steal is None else f'{steal * 1e3:.0f} ms'}")
-        if "rt_over_default_p99" in r:
-            print(f"    rt / default: p50 {r['rt_over_default_p50']:.2f}x  "
-                  f"p99 {r['rt_over_default_p99']:.2f}x")
     return 0
 
 
