@@ -175,6 +175,7 @@ class ControlLoop:
         pending_msg: Any = None
         pending_event: Any = None
         superseded = 0
+        stale_t_ns = stale_echo = 0
         sensor_id = ctl.sensor_id
         period_s = cfg.period_s
         period_ns = cfg.period_ns
@@ -260,9 +261,7 @@ class ControlLoop:
                             if pending_msg is not None and pending_msg.arbitration_id == sensor_id:
                                 newer_queued = True  # this output is superseded by the newer frame's
                                 superseded += 1
-                                if rec is not None:
-                                    rec.event(out.t_ns, "INFO", "controller",
-                                              f"{SUPERSEDED_PREFIX}{out.counter_echo}")
+                                stale_t_ns, stale_echo = out.t_ns, out.counter_echo
                                 out = None
                 else:
                     frames += 1  # another corner's or kind's frame: it must not hold off the timeout
@@ -301,6 +300,8 @@ class ControlLoop:
                                 misses += 1
                 # ---- off the critical path: recording, heartbeat
                 if rec is not None:
+                    if newer_queued:  # what controller.replay needs to skip this output too
+                        rec.event(stale_t_ns, "INFO", "controller", f"{SUPERSEDED_PREFIX}{stale_echo}")
                     if rec_frames and msg is not None:
                         rec.frame(msg, "rx")
                     if out is not None:

@@ -7,6 +7,7 @@ import threading
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -23,8 +24,12 @@ CFG = ControllerConfig(K1=0.8, K2=1.5, sensor_rate_hz=20.0, timeout_periods=4.0,
                        q=0.98, rate_limit_a_per_s=40.0, degrade_after=2, fail_safe_after=4, recover_after=3)
 
 
-def record_run(path: Path, cfg: ControllerConfig) -> int:
-    """Run the loop with a recorder; a fake sensor sends 40 frames, pauses (timeouts), sends 20 more."""
+_Rig = tuple[Any, Any, Recorder, ControlLoop, threading.Event, threading.Thread]
+
+
+def _recording_loop(path: Path, cfg: ControllerConfig) -> _Rig:
+    """A warmed-up loop recording to ``path`` on a fresh virtual channel, its thread not started yet;
+    returns (controller bus, sensor bus, recorder, loop, stop event, thread)."""
     from bridge.bus import open_bus
 
     channel = f"virtual:rp-{uuid.uuid4().hex[:8]}"
@@ -35,6 +40,12 @@ def record_run(path: Path, cfg: ControllerConfig) -> int:
     loop.warm_up()
     stop = threading.Event()
     th = threading.Thread(target=loop.run, kwargs={"stop_event": stop}, daemon=True)
+    return ctl_bus, sensor_bus, rec, loop, stop, th
+
+
+def record_run(path: Path, cfg: ControllerConfig) -> int:
+    """Run the loop with a recorder; a fake sensor sends 40 frames, pauses (timeouts), sends 20 more."""
+    ctl_bus, sensor_bus, rec, loop, stop, th = _recording_loop(path, cfg)
     th.start()
     enc, dec = Encoder(CONTRACT, corner=0), Decoder(CONTRACT)
     echoes = 0
@@ -232,19 +243,10 @@ def test_a_backlog_the_loop_skipped_replays_bit_for_bit(tmp_path: Path) -> None:
     """Frames queued while the loop was not reading (a backlog): live, only the newest of them was
     commanded; the replay runs all of them through its controller, encodes only what was sent, and
     matches every command bit for bit (a changed gain still diverges)."""
-    from bridge.bus import open_bus
-
     log = tmp_path / "backlog.mcap"
     cfg = CFG.replace(timeout_periods=20.0)
-    channel = f"virtual:rp-{uuid.uuid4().hex[:8]}"
-    ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
-    sensor_bus = open_bus(channel, contract=CONTRACT)
-    rec = Recorder(str(log), CONTRACT, metadata=config_metadata(cfg))
-    loop = ControlLoop(cfg, CONTRACT, ctl_bus, recorder=rec)
-    loop.warm_up()
+    ctl_bus, sensor_bus, rec, loop, stop, th = _recording_loop(log, cfg)
     enc, dec = Encoder(CONTRACT, corner=0), Decoder(CONTRACT)
-    stop = threading.Event()
-    th = threading.Thread(target=loop.run, kwargs={"stop_event": stop}, daemon=True)
 
     def wait_echo(k: int) -> None:
         t_end = time.monotonic() + 2.0
