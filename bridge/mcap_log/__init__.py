@@ -1,5 +1,7 @@
 """MCAP logging: protobuf schemas, the :class:`Recorder`, the :class:`LogReader` and :func:`recover`.
 
+The :class:`RecordSink` Protocol (:mod:`bridge.mcap_log.sink`) is what the recorder and its stand-ins offer.
+
 Topics (see :mod:`bridge.mcap_log.schemas`): ``/can/rx`` and ``/can/tx`` (``mrhil.CanFrame``),
 ``/decoded/sensor``, ``/decoded/command``, ``/decoded/status``, ``/plant/state``,
 ``/controller/state`` and ``/events`` (``foxglove.Log``).
@@ -9,6 +11,7 @@ from bridge.mcap_log.errors import LogError, LogInitializationError, LogOperatio
 from bridge.mcap_log.reader import LogMessage, LogReader, read_log, to_can_message
 from bridge.mcap_log.recorder import Recorder
 from bridge.mcap_log.recover import RecoveryReport, recover
+from bridge.mcap_log.sink import RecordSink
 
 __all__ = [
     "LogError",
@@ -17,6 +20,7 @@ __all__ = [
     "LogOperationError",
     "LogReader",
     "LogTimeoutError",
+    "RecordSink",
     "Recorder",
     "RecoveryReport",
     "read_log",
