@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     import can
 
     from bridge.codec import DamperCommandFrame, SensorFrame, StatusFrame
+    from bridge.vocab import ControllerEventKind
 
 __all__ = ["RecordSink"]
 
@@ -56,8 +57,7 @@ class RecordSink(Protocol):
         """Queue a log event; ``level`` is a name (``"info"``) or a ``logging`` level number."""
         ...
 
-    # ``kind`` is bridge.vocab.ControllerEventKind (an IntEnum); typed ``int`` until that module lands.
-    def controller_event(self, t_ns: int, kind: int, counter: int, text: str) -> None:
+    def controller_event(self, t_ns: int, kind: ControllerEventKind, counter: int, text: str) -> None:
         """Queue a typed controller event (e.g. a superseded output) for alive counter ``counter``."""
         ...
 
