@@ -17,7 +17,7 @@ import sys
 import threading
 from typing import Any
 
-from plant_sim.hil.options import (
+from plant_sim.cli.options import (
     DEFAULT_BUS,
     add_actuator_args,
     add_model_args,

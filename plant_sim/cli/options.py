@@ -1,14 +1,20 @@
-"""Command-line options shared by ``mrhil plant`` and ``mrhil hil``: the model, the plant node, the actuator.
+"""Plant-node options (model, sensor, actuator) shared by ``mrhil plant`` and ``mrhil hil``.
 
-The model options mirror ``mrhil simulate`` (SuspensionParams fields; ``--q`` sets both orders).
-Only argparse here: the heavy imports happen in the functions that build configurations.
+The model options mirror ``mrhil simulate`` (SuspensionParams fields; ``--q`` sets both orders). No
+feedback gains here: K1/K2 belong to the controller's configuration, the plant model never carries
+them. Only argparse here: the heavy imports happen in the functions that build configurations.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from plant_sim.actuator import ActuatorConfig
+    from plant_sim.model import Road, SuspensionParams
+    from plant_sim.node import PlantConfig
 
 __all__ = [
     "DEFAULT_BUS",
@@ -81,8 +87,8 @@ def add_actuator_args(p: argparse.ArgumentParser) -> None:
                    help="the damper's fail-safe coil currents, A")
 
 
-def params_from_args(args: argparse.Namespace) -> Any:
-    """SuspensionParams from the model options, feedback gains zero (the bus carries the feedback).
+def params_from_args(args: argparse.Namespace) -> SuspensionParams:
+    """SuspensionParams from the model options; K1/K2 stay at their default 0 (the bus carries the feedback).
 
     Raises bridge.cli.UsageError naming the value SuspensionParams rejects.
     """
@@ -98,8 +104,6 @@ def params_from_args(args: argparse.Namespace) -> Any:
     if q is not None:
         changes.setdefault("q1", float(q))
         changes.setdefault("q2", float(q))
-    changes["K1"] = 0.0
-    changes["K2"] = 0.0
     for k, v in changes.items():
         if not math.isfinite(v):
             raise UsageError(f"--{k} must be finite, got {v!r}")
@@ -109,7 +113,7 @@ def params_from_args(args: argparse.Namespace) -> Any:
         raise UsageError(str(err)) from err
 
 
-def road_from_args(args: argparse.Namespace) -> Any:
+def road_from_args(args: argparse.Namespace) -> Road | None:
     """The road of ``--road`` (None: the paper's sine of the parameters). Raises UsageError."""
     from bridge.cli import UsageError
     from plant_sim.model import RoadError, parse_road
@@ -120,7 +124,8 @@ def road_from_args(args: argparse.Namespace) -> Any:
         raise UsageError(f"--road: {err}") from err
 
 
-def actuator_config_from_args(args: argparse.Namespace) -> Any:
+def actuator_config_from_args(args: argparse.Namespace) -> ActuatorConfig:
+    """ActuatorConfig from the actuator options (SI: s, A). Raises bridge.cli.UsageError on a bad value."""
     from bridge.cli import UsageError
     from plant_sim.actuator import ActuatorConfig, ActuatorError
 
@@ -138,7 +143,7 @@ def actuator_config_from_args(args: argparse.Namespace) -> Any:
         raise UsageError(str(err)) from err
 
 
-def plant_config_from_args(args: argparse.Namespace, **overrides: Any) -> Any:
+def plant_config_from_args(args: argparse.Namespace, **overrides: Any) -> PlantConfig:
     """PlantConfig from model, sensor and actuator options. Raises bridge.cli.UsageError on a bad value."""
     from bridge.cli import UsageError
     from plant_sim.node import PlantConfig, PlantNodeError, divisor_for_rate
