@@ -37,15 +37,25 @@ import math
 import threading
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+import bridge.bus as _bus
+from bridge.bus import BusEvent, BusEventKind
+from bridge.codec import Decoder, Encoder
+from bridge.vocab import Fault
 from controller.config import ControllerConfig
 from controller.core import CAUSE_SENSOR, Controller, ControlOutput
 from controller.core import warm_up as _warm_up_core
 from controller.rt import RtGuard
-from controller.safety import Fault, State
+from controller.safety import State
+
+if TYPE_CHECKING:
+    import can
+
+    from bridge.contract import Contract
+    from bridge.mcap_log import RecordSink
 
 SUPERSEDED_PREFIX = "superseded: behind, a newer sensor frame was queued; no command for counter "
 """Event text (source ``controller``) for an output that was not commanded; ``controller.replay`` reads it."""
@@ -90,38 +100,35 @@ class LoopMetrics:
 
 
 _RECOVERED = ("RESTARTED", "ERROR_ACTIVE")
-_FAILED_RECV = ("RECEIVE_FAILED", "INTERFACE_DOWN")
+_FAILED_RECV = (BusEventKind.RECEIVE_FAILED, BusEventKind.INTERFACE_DOWN)
 
 
-def _event_bits(event: Any) -> tuple[int, str]:
-    """Fault bits and a name for a ``bridge.bus.BusEvent``: BUS_OFF -> BUS_OFF; RESTARTED and
-    ERROR_ACTIVE (the controller recovered) -> 0; anything else (queue full, error frames) -> BUS_ERROR."""
-    kind = getattr(event, "kind", event)
-    name = getattr(kind, "name", None) or str(kind)
-    upper = name.upper()
-    if "BUS_OFF" in upper:
-        return int(Fault.BUS_OFF), name
-    if upper in _RECOVERED:
-        return 0, name
-    return int(Fault.BUS_ERROR), name
+def _event_bits(event: BusEvent) -> int:
+    """Fault bits of a ``bridge.bus.BusEvent``: BUS_OFF -> BUS_OFF; RESTARTED and ERROR_ACTIVE (the
+    controller recovered) -> 0; anything else (queue full, error frames) -> BUS_ERROR."""
+    name = event.kind.name
+    if "BUS_OFF" in name:
+        return int(Fault.BUS_OFF)
+    if name in _RECOVERED:
+        return 0
+    return int(Fault.BUS_ERROR)
 
 
 class ControlLoop:
     """The live loop of the module docstring for one corner.
 
-    config: ControllerConfig; contract: bridge.contract.Contract; bus: an open python-can bus
-    (``bridge.bus.open_bus(spec, contract=contract, kinds=("SENSOR",))``), not closed by the loop.
-    recorder: optional ``bridge.mcap_log.Recorder``; record_frames: also record raw rx/tx frames
-    (turn off when another listener records the bus already); controller: an existing Controller
-    (default: a new one from config and contract).
+    config: the controller's configuration; contract: the loaded CAN contract; bus: an open python-can
+    bus (``bridge.bus.open_bus(spec, contract=contract, kinds=("SENSOR",))``), not closed by the loop.
+    recorder: optional sink (``bridge.mcap_log.Recorder`` or a stand-in); record_frames: also record raw
+    rx/tx frames (turn off when another listener records the bus already); controller: an existing
+    Controller (default: a new one from config and contract).
 
     ``run()`` may be called from any thread (once); ``stop()`` ends it from another thread.
     """
 
-    def __init__(self, config: ControllerConfig, contract: Any, bus: Any, *, recorder: Any = None,
-                 record_frames: bool = True, controller: Controller | None = None) -> None:
-        from bridge.codec import Decoder, Encoder
-
+    def __init__(self, config: ControllerConfig, contract: Contract, bus: can.BusABC, *,
+                 recorder: RecordSink | None = None, record_frames: bool = True,
+                 controller: Controller | None = None) -> None:
         self.config = config
         self.contract = contract
         self.bus = bus
@@ -134,6 +141,11 @@ class ControlLoop:
         self._latency = np.zeros(config.latency_capacity, dtype=np.int64)
         self.metrics = LoopMetrics()
         self._warm = False
+        # per-run state of the cold paths (reset by _begin)
+        self._bus_events: dict[str, int] = {}
+        self._status_sent = 0
+        self._misses_at_status = 0
+        self._last_state = self.controller.state
 
     def stop(self) -> None:
         """Ask a running loop to return (thread-safe)."""
@@ -144,7 +156,6 @@ class ControlLoop:
         if self._warm:
             return
         _warm_up_core(self.contract, self.config)
-        from bridge.codec import Decoder, Encoder
         enc = Encoder(self.contract, corner=self.config.corner)
         Decoder(self.contract).decode(enc.sensor(0, 0.0, None))
         enc.damper_command(0, 0.0, 0.0, self.controller.out.mode)
@@ -153,12 +164,12 @@ class ControlLoop:
     def run(self, stop_event: threading.Event | None = None, duration_s: float | None = None) -> LoopMetrics:
         """Run until ``stop_event`` is set, ``stop()`` is called or ``duration_s`` elapses.
 
+        The per-frame path (receive, decode, law, encode, send, latency) is inlined here; the
+        recording, the heartbeat, bus events and the final metrics are methods off that path.
         Returns the LoopMetrics. Bus errors and full TX queues are counted, never raised.
         """
-        from bridge.bus import recv as bus_recv
-        from bridge.bus import send
-
-        self.warm_up()
+        bus_recv = _bus.recv
+        bus_send = _bus.send
         cfg = self.config
         ctl = self.controller
         stop = stop_event if stop_event is not None else self._stop
@@ -167,49 +178,27 @@ class ControlLoop:
         decode = self.decoder.decode
         encode_cmd = self.encoder.damper_command
         rec = self.recorder
-        rec_frames = rec is not None and self.record_frames
-        # the recorder's "caller is idle" hint (bridge.mcap_log.Recorder.wake), given after each command
-        rec_wake = getattr(rec, "wake", None) if rec is not None else None
         transmit = not cfg.listen_only
         answer_newest = cfg.answer_newest
-        pending_msg: Any = None
-        pending_event: Any = None
-        superseded = 0
-        stale_t_ns = stale_echo = 0
         sensor_id = ctl.sensor_id
         period_s = cfg.period_s
         period_ns = cfg.period_ns
         timeout_s = cfg.timeout_periods * period_s
-        status_period_s = cfg.status_period_s
         lat = self._latency
         cap = lat.shape[0]
-        m = self.metrics
-        n_lat = 0
-        lat_max = 0
-        lat_sum = 0
-        misses = 0
-        misses_at_status = 0
-        frames = 0
-        sensors = 0
-        commands = 0
-        sent = 0
-        tx_fail = 0
-        timeouts = 0
-        status_sent = 0
-        foreign_ts = 0
-        bus_events: dict[str, int] = {}
-        last_state = ctl.state
-        guard = RtGuard(cfg.rt).apply()
-        m.rt_applied = list(guard.applied)
-        m.rt_warnings = list(guard.warnings)
+        pending_msg: can.Message | None = None
+        pending_event: BusEvent | None = None
+        stale_t_ns = stale_echo = superseded = 0
+        n_lat = lat_max = lat_sum = misses = early = foreign_ts = 0
+        frames = sensors = commands = sent = tx_fail = timeouts = 0
         clock = time.time
+        guard = self._begin()
         t_start = clock()
         live_ns = int(t_start * 1e9)
-        early = 0
         ctl.start(live_ns)
         t_end = math.inf if duration_s is None else t_start + duration_s
         deadline = math.inf
-        next_status = t_start + status_period_s
+        next_status = t_start + cfg.status_period_s
         try:
             while not stop.is_set() and not own_stop.is_set():
                 now = clock()
@@ -231,15 +220,7 @@ class ControlLoop:
                 newer_queued = False
                 t_rx_ns = 0
                 if bus_event is not None:
-                    # an error frame or a failed receive: flag it, never raise; do not spin on a dead bus
-                    bits, name = _event_bits(bus_event)
-                    bus_events[name] = bus_events.get(name, 0) + 1
-                    if bits:
-                        ctl.on_bus_event(bits, int(clock() * 1e9))
-                    else:
-                        ctl.on_tx_ok()
-                    if name in _FAILED_RECV:
-                        time.sleep(min(max(wait, 0.0), 0.01))
+                    self._on_rx_event(bus_event, wait)  # flag it, never raise; do not spin on a dead bus
                 elif msg is None:
                     pass
                 elif msg.arbitration_id == sensor_id:
@@ -270,13 +251,12 @@ class ControlLoop:
                     deadline += period_s
                     out = ctl.on_timeout(int(clock() * 1e9))
                 cmd = None
-                event = None
                 latency_ns = -1
                 if out is not None:
                     commands += 1
                     if transmit:
                         cmd = encode_cmd(out.counter_echo, out.current1_a, out.current2_a, out.mode)
-                        event = send(bus, cmd)
+                        event = bus_send(bus, cmd)
                         t_tx = clock()
                         cmd.timestamp = t_tx
                         if event is None:
@@ -284,9 +264,8 @@ class ControlLoop:
                             ctl.on_tx_ok()
                         else:
                             tx_fail += 1
-                            bits, name = _event_bits(event)
-                            ctl.on_bus_event(bits, int(t_tx * 1e9))
-                            bus_events[name] = bus_events.get(name, 0) + 1
+                            self._on_tx_event(event, int(t_tx * 1e9))
+                            cmd = None  # not on the bus: not recorded as tx
                         if out.cause is CAUSE_SENSOR and t_rx_ns < live_ns:
                             early += 1  # queued while the loop was starting: not a latency of the loop
                         elif out.cause is CAUSE_SENSOR:
@@ -301,86 +280,140 @@ class ControlLoop:
                 # ---- off the critical path: recording, heartbeat
                 if rec is not None:
                     if newer_queued:  # what controller.replay needs to skip this output too
-                        rec.event(stale_t_ns, "INFO", "controller", f"{SUPERSEDED_PREFIX}{stale_echo}")
-                    if rec_frames and msg is not None:
-                        rec.frame(msg, "rx")
+                        self._record_superseded(rec, stale_t_ns, stale_echo)
+                    self._record(rec, msg, out, cmd, latency_ns)
                     if out is not None:
-                        if rec_frames and cmd is not None and event is None:
-                            rec.frame(cmd, "tx")
-                        rec.controller_state(out.t_ns, latency_ns=latency_ns, **out.record_fields())
-                        if out.state is not last_state:
-                            rec.event(out.t_ns, "WARNING" if out.state is State.FAIL_SAFE else "INFO",
-                                      "controller", f"state {last_state.name} -> {out.state.name}, "
-                                      f"faults {Fault(out.faults & 0x1FF)!r}")
-                if out is not None:
-                    last_state = out.state
-                    if rec_wake is not None:
-                        rec_wake()  # the command is out: the recorder works now, not when a frame is due
-                now = clock()
-                if transmit and now >= next_status:
-                    next_status += status_period_s
-                    if next_status < now:
-                        next_status = now + status_period_s
-                    faults = ctl.faults
-                    if misses > misses_at_status:
-                        faults |= int(Fault.LOOP_OVERRUN)
-                        misses_at_status = misses
-                    smsg = self.encoder.status("CTRL_STATUS", int(ctl.state), faults, min(misses, 0xFFFFFF))
-                    sevent = send(bus, smsg)
-                    if sevent is None:
-                        status_sent += 1
-                        if rec_frames:
-                            smsg.timestamp = clock()
-                            rec.frame(smsg, "tx")
-                    else:
-                        bits, name = _event_bits(sevent)
-                        ctl.on_bus_event(bits, int(now * 1e9))
-                        bus_events[name] = bus_events.get(name, 0) + 1
+                        rec.wake()  # the command is out: the recorder works now, not when a frame is due
+                if transmit:
+                    now = clock()
+                    if now >= next_status:
+                        next_status = self._heartbeat(now, next_status, misses)
         finally:
             guard.restore()
-            t_stop = clock()
-            ctl.finish(int(t_stop * 1e9))
-            m.wall_s = t_stop - t_start
-            m.frames_received = frames
-            m.sensor_frames = sensors
-            m.commands = commands
-            m.commands_sent = sent
-            m.tx_failures = tx_fail
-            m.status_sent = status_sent
-            m.timeouts = timeouts
-            m.deadline_misses = misses
-            m.latency_samples = n_lat
-            m.latency_excluded = early
-            m.superseded = superseded
-            if n_lat:
-                kept = lat[: min(n_lat, cap)]
-                p50, p99 = np.percentile(kept, [50.0, 99.0])
-                m.latency_p50_us = float(p50) / 1e3
-                m.latency_p99_us = float(p99) / 1e3
-                m.latency_max_us = lat_max / 1e3
-                m.latency_mean_us = lat_sum / n_lat / 1e3
-            m.latency_source = _latency_source(bus)
-            if foreign_ts:
-                m.latency_source += f" ({foreign_ts} frames off the wall clock: receive time used)"
-            m.rejected = {k.name: int(v) for k, v in self.decoder.counts.items()
-                          if getattr(k, "name", "") != "OK" and v}
-            m.bad_events = ctl.safety.counts_by_reason()
-            m.bus_events = bus_events
-            m.time_in_state_s = ctl.safety.time_in_state_s()
-            m.final_state = ctl.state.name
-            m.faults = int(ctl.faults)
-            m.transitions = ctl.safety.transitions
-            if rec is not None:
-                m.recorder_dropped = int(getattr(rec, "dropped", 0))
-        return m
+            m = self.metrics
+            m.frames_received, m.sensor_frames, m.commands, m.commands_sent = frames, sensors, commands, sent
+            m.tx_failures, m.timeouts, m.deadline_misses = tx_fail, timeouts, misses
+            m.latency_samples, m.latency_excluded, m.superseded = n_lat, early, superseded
+            self._finish(t_start, lat_sum, lat_max, foreign_ts)
+        return self.metrics
 
-    def latencies_ns(self) -> np.ndarray:
-        """The latency samples kept (the last ``latency_capacity``), in ns, in ring order."""
-        n = min(self.metrics.latency_samples, self._latency.shape[0])
-        return self._latency[:n].copy()
+    # ---- cold paths: set-up, bus events, recording, heartbeat, metrics and shutdown ----------------
+    def _begin(self) -> RtGuard:
+        """Warm up, reset the per-run state of the cold paths and apply the real-time settings."""
+        self.warm_up()
+        self._bus_events = {}
+        self._status_sent = 0
+        self._misses_at_status = 0
+        self._last_state = self.controller.state
+        guard = RtGuard(self.config.rt).apply()
+        self.metrics.rt_applied = list(guard.applied)
+        self.metrics.rt_warnings = list(guard.warnings)
+        return guard
+
+    def _count_event(self, event: BusEvent) -> int:
+        """Count ``event`` by its kind's name; return its fault bits (``_event_bits``)."""
+        name = event.kind.name
+        self._bus_events[name] = self._bus_events.get(name, 0) + 1
+        return _event_bits(event)
+
+    def _on_rx_event(self, event: BusEvent, wait_s: float) -> None:
+        """An error frame or a failed receive: flag the fault (a recovery clears it); after a failed
+        receive sleep up to ``min(wait_s, 10 ms)`` so that a dead bus does not spin the loop."""
+        bits = self._count_event(event)
+        if bits:
+            self.controller.on_bus_event(bits, int(time.time() * 1e9))
+        else:
+            self.controller.on_tx_ok()
+        if event.kind in _FAILED_RECV:
+            time.sleep(min(max(wait_s, 0.0), 0.01))
+
+    def _on_tx_event(self, event: BusEvent, t_ns: int) -> None:
+        """A failed send at ``t_ns`` (ns): count it and flag its fault bits in the controller."""
+        self.controller.on_bus_event(self._count_event(event), t_ns)
+
+    @staticmethod
+    def _record_superseded(rec: RecordSink, t_ns: int, counter: int) -> None:
+        """Record that the output for sensor counter ``counter`` (input at ``t_ns``, ns) was not sent."""
+        rec.event(t_ns, "INFO", "controller", f"{SUPERSEDED_PREFIX}{counter}")
+
+    def _record(self, rec: RecordSink, msg: can.Message | None, out: ControlOutput | None,
+                cmd: can.Message | None, latency_ns: int) -> None:
+        """Record one iteration after its command went out: the received frame, the sent command
+        (``cmd``: None when nothing was sent), the controller state (``latency_ns``: -1 when not a
+        latency sample) and a state transition event."""
+        frames = self.record_frames
+        if frames and msg is not None:
+            rec.frame(msg, "rx")
+        if out is None:
+            return
+        if frames and cmd is not None:
+            rec.frame(cmd, "tx")
+        rec.controller_state(out.t_ns, latency_ns=latency_ns, **out.record_fields())
+        last = self._last_state
+        if out.state is not last:
+            rec.event(out.t_ns, "WARNING" if out.state is State.FAIL_SAFE else "INFO", "controller",
+                      f"state {last.name} -> {out.state.name}, faults {Fault(out.faults & 0x1FF)!r}")
+        self._last_state = out.state
+
+    def _heartbeat(self, now: float, next_status: float, misses: int) -> float:
+        """Send CTRL_STATUS (state, fault bits plus LOOP_OVERRUN when a deadline was missed since the
+        last one, the deadline-miss count) at wall time ``now`` (s); return the next status time (s)."""
+        period = self.config.status_period_s
+        next_status += period
+        if next_status < now:
+            next_status = now + period
+        ctl = self.controller
+        faults = ctl.faults
+        if misses > self._misses_at_status:
+            faults |= int(Fault.LOOP_OVERRUN)
+            self._misses_at_status = misses
+        smsg = self.encoder.status("CTRL_STATUS", int(ctl.state), faults, min(misses, 0xFFFFFF))
+        event = _bus.send(self.bus, smsg)
+        if event is None:
+            self._status_sent += 1
+            if self.recorder is not None and self.record_frames:
+                smsg.timestamp = time.time()
+                self.recorder.frame(smsg, "tx")
+        else:
+            self._on_tx_event(event, int(now * 1e9))
+        return next_status
+
+    def _finish(self, t_start: float, lat_sum: int, lat_max: int, foreign_ts: int) -> None:
+        """Close the run: time-in-state accounting, latency percentiles and the remaining metrics.
+
+        t_start: wall time (s) the run went live; lat_sum / lat_max: sum and maximum of the latency
+        samples (ns); foreign_ts: frames whose timestamp was not on the wall clock.
+        """
+        ctl = self.controller
+        m = self.metrics
+        t_stop = time.time()
+        ctl.finish(int(t_stop * 1e9))
+        m.wall_s = t_stop - t_start
+        m.status_sent = self._status_sent
+        n_lat = m.latency_samples
+        if n_lat:
+            kept = self._latency[: min(n_lat, self._latency.shape[0])]
+            p50, p99 = np.percentile(kept, [50.0, 99.0])
+            m.latency_p50_us = float(p50) / 1e3
+            m.latency_p99_us = float(p99) / 1e3
+            m.latency_max_us = lat_max / 1e3
+            m.latency_mean_us = lat_sum / n_lat / 1e3
+        m.latency_source = _latency_source(self.bus)
+        if foreign_ts:
+            m.latency_source += f" ({foreign_ts} frames off the wall clock: receive time used)"
+        m.rejected = {k.name: int(v) for k, v in self.decoder.counts.items()
+                      if getattr(k, "name", "") != "OK" and v}
+        m.bad_events = ctl.safety.counts_by_reason()
+        m.bus_events = self._bus_events
+        m.time_in_state_s = ctl.safety.time_in_state_s()
+        m.final_state = ctl.state.name
+        m.faults = int(ctl.faults)
+        m.transitions = ctl.safety.transitions
+        if self.recorder is not None:
+            m.recorder_dropped = int(self.recorder.dropped)
 
 
-def _latency_source(bus: Any) -> str:
+def _latency_source(bus: can.BusABC) -> str:
     kind = type(bus).__name__.lower()
     if "virtual" in kind:
         return "virtual bus: sender's time.time() at send -> time.time() after our send returned"
@@ -389,11 +422,4 @@ def _latency_source(bus: Any) -> str:
     return f"{type(bus).__name__} msg.timestamp -> time.time() after our send returned"
 
 
-def run(config: ControllerConfig, contract: Any, bus: Any, *, stop_event: threading.Event | None = None,
-        duration_s: float | None = None, recorder: Any = None, record_frames: bool = True) -> LoopMetrics:
-    """Build a :class:`ControlLoop` and run it (see ``ControlLoop.run``)."""
-    loop = ControlLoop(config, contract, bus, recorder=recorder, record_frames=record_frames)
-    return loop.run(stop_event=stop_event, duration_s=duration_s)
-
-
-__all__ = ["SUPERSEDED_PREFIX", "ControlLoop", "LoopMetrics", "run"]
+__all__ = ["SUPERSEDED_PREFIX", "ControlLoop", "LoopMetrics"]
