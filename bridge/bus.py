@@ -32,11 +32,14 @@ import can
 
 from bridge.contract import Contract
 from bridge.errors import BusInitializationError, BusSpecError
+from bridge.vocab import Fault
 
 __all__ = [
+    "BUS_EVENT_MEANING",
     "BusEvent",
     "BusEventKind",
     "BusSpec",
+    "Severity",
     "classify_error_frame",
     "open_bus",
     "parse_bus_spec",
@@ -67,6 +70,47 @@ class BusEventKind(enum.Enum):
     ERROR_FRAME = "error_frame"  # an error frame with no class this module knows
 
 
+class Severity(enum.IntEnum):
+    """How bad a :class:`BusEvent` is; the values are ``foxglove.Log.Level`` (a recorder takes them as is)."""
+
+    INFO = 2
+    """A recovery: the controller is back (restarted after bus-off, error-active again)."""
+    WARNING = 3
+    """The bus still works, degraded or busy (error counters rising, arbitration lost, queue full)."""
+    ERROR = 4
+    """A frame was lost or the bus misbehaved (send/receive failure, protocol or transceiver error)."""
+    FATAL = 5
+    """Nothing gets through until the bus or interface comes back (bus-off, interface down)."""
+
+
+_I, _W, _E, _F = Severity.INFO, Severity.WARNING, Severity.ERROR, Severity.FATAL
+_OK, _BERR, _BOFF = Fault(0), Fault.BUS_ERROR, Fault.BUS_OFF
+
+BUS_EVENT_MEANING: Mapping[BusEventKind, tuple[Severity, Fault]] = {
+    BusEventKind.TX_QUEUE_FULL: (_W, _BERR),
+    BusEventKind.TX_TIMEOUT: (_E, _BERR),
+    BusEventKind.SEND_FAILED: (_E, _BERR),
+    BusEventKind.RECEIVE_FAILED: (_E, _BERR),
+    BusEventKind.INTERFACE_DOWN: (_F, _BERR),
+    BusEventKind.BUS_OFF: (_F, _BOFF),
+    BusEventKind.ERROR_PASSIVE: (_W, _BERR),
+    BusEventKind.ERROR_WARNING: (_W, _BERR),
+    BusEventKind.CONTROLLER_OVERFLOW: (_E, _BERR),
+    BusEventKind.RESTARTED: (_I, _OK),
+    BusEventKind.ERROR_ACTIVE: (_I, _OK),
+    BusEventKind.ACK_MISSING: (_E, _BERR),
+    BusEventKind.PROTOCOL_VIOLATION: (_E, _BERR),
+    BusEventKind.TRANSCEIVER: (_E, _BERR),
+    BusEventKind.LOST_ARBITRATION: (_W, _BERR),
+    BusEventKind.BUS_ERROR: (_E, _BERR),
+    BusEventKind.ERROR_FRAME: (_E, _BERR),
+}
+"""The one table of what a bus event means: ``kind -> (severity, fault bit of CTRL_STATUS.Faults)``.
+
+``Fault.BUS_OFF`` for bus-off; ``Fault(0)`` (exactly the INFO events) for a recovery, which clears
+the bus fault bits like a successful transmission; ``Fault.BUS_ERROR`` for everything else."""
+
+
 @dataclass(frozen=True, slots=True)
 class BusEvent:
     """A typed bus event. ``timestamp_ns``: integer nanoseconds (the frame's timestamp, else now).
@@ -85,6 +129,16 @@ class BusEvent:
     tx_errors: int | None = None
     rx_errors: int | None = None
     errno: int | None = None
+
+    @property
+    def severity(self) -> Severity:
+        """How bad the event is (:data:`BUS_EVENT_MEANING`)."""
+        return BUS_EVENT_MEANING[self.kind][0]
+
+    @property
+    def fault(self) -> Fault:
+        """The fault bit the event implies (:data:`BUS_EVENT_MEANING`); ``Fault(0)`` for a recovery."""
+        return BUS_EVENT_MEANING[self.kind][1]
 
 
 # ---- SocketCAN error frames (linux/can/error.h) ------------------------------------------------

@@ -47,6 +47,7 @@ import can
 from bridge.contract import KINDS, Contract, MessageSpec, SignalSpec
 from bridge.e2e import COUNTER_MODULO, profile2_crc8
 from bridge.errors import ContractError, EncodeError
+from bridge.vocab import DamperMode  # re-exported: the codec's frames carry it
 
 
 class CodecMessage(can.Message):
@@ -97,17 +98,6 @@ class Reject(enum.Enum):
     OUT_OF_RANGE = "out_of_range"
     NOT_FINITE = "not_finite"
     UNKNOWN_ID = "unknown_id"
-
-
-class DamperMode(enum.IntEnum):
-    """Damper driver mode. The wire values come from the DBC value table of ``DAMPER_CMD.Mode``
-    (matched by name at start-up); the integer values here equal those of ``bridge/mrhil.dbc``."""
-
-    PASSIVE = 0
-    """Fail-safe: currents ignored, passive damping."""
-    ACTIVE = 1
-    LISTEN_ONLY = 2
-    TEST = 3
 
 
 @dataclass(slots=True)

@@ -37,9 +37,11 @@ from cantools.database.can.formats.arxml.message_specifics import AutosarMessage
 
 from bridge.e2e import Profile2, parse_data_id_list
 from bridge.errors import ContractError
+from bridge.vocab import check_vocabulary
 
 __all__ = [
     "KINDS",
+    "SEQUENCE_COUNTERS",
     "Contract",
     "MessageSpec",
     "SignalSpec",
@@ -57,6 +59,9 @@ REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
     "PLANT_STATUS": (*_E2E_SIGNALS, "State", "Faults", "LoopOverruns"),
 }
 """Signals each kind must define; the codec addresses them by these names."""
+
+SEQUENCE_COUNTERS: dict[str, str] = {"SENSOR": "SampleCounter", "DAMPER_CMD": "CounterEcho"}
+"""The sequence-counter signal of each kind that has one (a DAMPER_CMD echoes its SENSOR's)."""
 
 _KIND_LIST = ", ".join(KINDS)
 _MAX_STD_ID = 0x7FF
@@ -108,7 +113,8 @@ class MessageSpec:
 class Contract:
     """The loaded, validated CAN contract. Build it with :func:`load_contract`.
 
-    Attributes: ``db`` (the ``cantools`` database, ids already overridden), ``fd`` (CAN FD framing),
+    Attributes: ``db`` (the ``cantools`` database, ids already overridden; for ``bridge`` and its
+    tests only -- other packages ask the methods below), ``fd`` (CAN FD framing),
     ``corners`` (number of corners), ``messages`` (``{(kind, corner): MessageSpec}``),
     ``by_frame_id`` (``{frame_id: MessageSpec}``).
     """
@@ -156,6 +162,26 @@ class Contract:
     def frame_id(self, kind: str, corner: int = 0) -> int:
         """CAN id of ``kind`` (one of :data:`KINDS`) at ``corner``; ``ValueError`` for bad arguments."""
         return self.message(kind, corner).frame_id
+
+    def counter_modulo(self, kind: str) -> int:
+        """Modulo of ``kind``'s sequence counter, ``2**length`` of its DBC signal (it wraps to 0).
+
+        SENSOR: ``SampleCounter``; DAMPER_CMD: ``CounterEcho`` (see :data:`SEQUENCE_COUNTERS`).
+        Every corner has the same layout. Raises ``ValueError`` for a kind without one.
+        """
+        if kind not in SEQUENCE_COUNTERS:
+            raise ValueError(
+                f"message kind {kind!r} has no sequence counter; "
+                f"expected one of {', '.join(SEQUENCE_COUNTERS)}"
+            )
+        return 1 << self.message(kind, 0).signals[SEQUENCE_COUNTERS[kind]].length
+
+    def alive_modulo(self, kind: str) -> int:
+        """Modulo of ``kind``'s E2E alive counter, ``2**length`` of ``E2E_AliveCounter`` (16 for profile 2).
+
+        Raises ``ValueError`` for an unknown kind.
+        """
+        return 1 << self.message(kind, 0).signals["E2E_AliveCounter"].length
 
     def cantools_message(self, kind: str, corner: int = 0) -> cantools.database.can.Message:
         """The ``cantools`` message object of ``kind`` at ``corner``."""
@@ -283,7 +309,12 @@ def _check_override_value(key: str, value: Any) -> int:
     return value
 
 
-def _read_dbc(dbc_path: str | Path | None) -> tuple[str, str]:
+def _read_dbc(dbc_path: str | Path | None, dbc_text: str | None) -> tuple[str, str]:
+    """``(text, source)`` of the DBC: the given text, the file ``dbc_path``, else the packaged one."""
+    if dbc_text is not None:
+        if dbc_path is not None:
+            raise ContractError("give the DBC as dbc_path or as dbc_text, not both")
+        return dbc_text, "<dbc text>"
     if dbc_path is None:
         ref = importlib.resources.files("bridge").joinpath(_DEFAULT_DBC)
         return ref.read_text(encoding="utf-8"), f"bridge/{_DEFAULT_DBC}"
@@ -296,32 +327,20 @@ def _read_dbc(dbc_path: str | Path | None) -> tuple[str, str]:
         raise ContractError(f"DBC file {str(path)!r} is not UTF-8 text: {err}") from err
 
 
-def load_contract(
-    dbc_path: str | Path | None = None,
-    id_overrides: Mapping[str, int] | None = None,
-    fd: bool = False,
-) -> Contract:
-    """Load and validate the CAN contract.
-
-    ``dbc_path``: a DBC file; default the packaged ``bridge/mrhil.dbc``.
-    ``id_overrides``: ``{KIND: base_id}`` moves all corners of a kind to ``base_id + corner``;
-    ``{MESSAGE_NAME: id}`` (e.g. ``"SENSOR_RL"``) moves one message. Name overrides win over kind
-    overrides. Ids must be 11-bit and unique.
-    ``fd``: mark every message for CAN FD framing (same 8-byte layouts, bit-rate switch on).
-
-    Raises :class:`bridge.errors.ContractError` naming the file, message, signal or override at fault.
-    """
-    text, source = _read_dbc(dbc_path)
+def _parse_dbc(text: str, source: str) -> cantools.database.can.Database:
     try:
         loaded = cantools.database.load_string(text, database_format="dbc", strict=True)
     except Exception as err:  # cantools raises ParseError, Error, ValueError, ...
         raise ContractError(f"cannot parse DBC {source!r}: {err}") from err
     if not isinstance(loaded, cantools.database.can.Database):
         raise ContractError(f"DBC {source!r} did not load as a CAN database")
-    db = loaded
+    return loaded
 
-    db_attrs = db.dbc.attributes if db.dbc is not None else {}
-    corners = int(db_attrs["CornerCount"].value) if "CornerCount" in db_attrs else 4
+
+def _messages_by_kind(
+    db: cantools.database.can.Database, corners: int, source: str
+) -> dict[tuple[str, int], Any]:
+    """``{(kind, corner): cantools message}``: exactly one message per kind and corner."""
     raw: dict[tuple[str, int], Any] = {}
     for msg in db.messages:
         where = f"message {msg.name}"
@@ -339,9 +358,13 @@ def load_contract(
         for corner in range(corners):
             if (kind, corner) not in raw:
                 raise ContractError(f"DBC {source!r} lacks a {kind} message for corner {corner}")
+    return raw
 
-    # ID overrides: kinds first, then message names.
-    overrides = dict(id_overrides or {})
+
+def _apply_overrides(
+    raw: Mapping[tuple[str, int], Any], overrides: Mapping[str, int], corners: int, source: str
+) -> None:
+    """Move ids: kind overrides (``base + corner``) first, then message-name overrides."""
     by_name = {m.name: m for m in raw.values()}
     for key, value in overrides.items():
         if key not in KINDS and key not in by_name:
@@ -361,6 +384,9 @@ def load_contract(
     for key, value in overrides.items():
         if key in by_name:
             by_name[key].frame_id = value
+
+
+def _check_unique_ids(raw: Mapping[tuple[str, int], Any], fd: bool) -> None:
     seen: dict[tuple[int, bool], str] = {}
     for msg in raw.values():
         ident = (msg.frame_id, bool(msg.is_extended_frame))
@@ -369,44 +395,51 @@ def load_contract(
         seen[ident] = msg.name
         if fd:
             msg.is_fd = True
-    if overrides or fd:
-        db.refresh()
 
-    messages: dict[tuple[str, int], MessageSpec] = {}
-    for (kind, corner), msg in raw.items():
-        where = f"message {msg.name}"
-        if _attr(msg, "E2E_Profile", where) != "AUTOSAR_P02":
-            raise ContractError(f"{where}: E2E_Profile must be 'AUTOSAR_P02'")
-        profile = Profile2(parse_data_id_list(str(_attr(msg, "E2E_DataIDList", where)), msg.name))
-        _attach_autosar_e2e(msg, profile)
-        signals = {s.name: _signal_spec(s, msg.name) for s in msg.signals}
-        for name in REQUIRED_SIGNALS[kind]:
-            if name not in signals:
-                raise ContractError(f"{where}: {kind} needs a signal named {name!r}")
-        crc, alive = signals["E2E_CRC"], signals["E2E_AliveCounter"]
-        if (crc.start, crc.length, alive.start, alive.length) != (0, 8, 8, 4):
-            raise ContractError(f"{where}: E2E profile 2 needs E2E_CRC at 0|8 and E2E_AliveCounter at 8|4")
-        if msg.length != 8:
-            raise ContractError(f"{where}: length {msg.length} bytes; the contract layouts are 8 bytes")
-        cycle = msg.dbc.attributes.get("GenMsgCycleTime") if msg.dbc else None
-        messages[(kind, corner)] = MessageSpec(
-            kind=kind,
-            corner=corner,
-            name=msg.name,
-            frame_id=msg.frame_id,
-            is_extended_id=bool(msg.is_extended_frame),
-            length=msg.length,
-            signals=signals,
-            e2e=profile,
-            cycle_time_ms=int(cycle.value) if cycle is not None else None,
-        )
+
+def _message_spec(kind: str, corner: int, msg: Any) -> MessageSpec:
+    where = f"message {msg.name}"
+    if _attr(msg, "E2E_Profile", where) != "AUTOSAR_P02":
+        raise ContractError(f"{where}: E2E_Profile must be 'AUTOSAR_P02'")
+    profile = Profile2(parse_data_id_list(str(_attr(msg, "E2E_DataIDList", where)), msg.name))
+    _attach_autosar_e2e(msg, profile)
+    signals = {s.name: _signal_spec(s, msg.name) for s in msg.signals}
+    for name in REQUIRED_SIGNALS[kind]:
+        if name not in signals:
+            raise ContractError(f"{where}: {kind} needs a signal named {name!r}")
+    crc, alive = signals["E2E_CRC"], signals["E2E_AliveCounter"]
+    if (crc.start, crc.length, alive.start, alive.length) != (0, 8, 8, 4):
+        raise ContractError(f"{where}: E2E profile 2 needs E2E_CRC at 0|8 and E2E_AliveCounter at 8|4")
+    if msg.length != 8:
+        raise ContractError(f"{where}: length {msg.length} bytes; the contract layouts are 8 bytes")
+    cycle = msg.dbc.attributes.get("GenMsgCycleTime") if msg.dbc else None
+    return MessageSpec(
+        kind=kind,
+        corner=corner,
+        name=msg.name,
+        frame_id=msg.frame_id,
+        is_extended_id=bool(msg.is_extended_frame),
+        length=msg.length,
+        signals=signals,
+        e2e=profile,
+        cycle_time_ms=int(cycle.value) if cycle is not None else None,
+    )
+
+
+def _message_specs(raw: Mapping[tuple[str, int], Any], corners: int) -> dict[tuple[str, int], MessageSpec]:
+    """Validated :class:`MessageSpec` per (kind, corner); every corner of a kind has one layout."""
+    messages = {key: _message_spec(key[0], key[1], msg) for key, msg in raw.items()}
     for kind in KINDS:
         first = messages[(kind, 0)]
         for corner in range(1, corners):
             other = messages[(kind, corner)]
             if _layout_key(other) != _layout_key(first):
                 raise ContractError(f"message {other.name}: layout differs from {first.name}")
+    return messages
 
+
+def _actuator_gains(raw: Mapping[tuple[str, int], Any], corners: int) -> dict[int, tuple[float, str]]:
+    """``{channel: (gain, unit)}`` of DAMPER_CMD Current1/Current2, equal on every corner."""
     gains: dict[int, tuple[float, str]] = {}
     for channel in (1, 2):
         values = set()
@@ -422,6 +455,43 @@ def load_contract(
         if len(values) != 1:
             raise ContractError(f"ActuatorGain of Current{channel} differs between corners: {sorted(values)}")
         gains[channel] = values.pop()
+    return gains
 
-    dbc_text = db.as_dbc_string() if (overrides or fd) else text
-    return Contract(db, messages, corners, fd, dbc_text, source, gains)
+
+def load_contract(
+    dbc_path: str | Path | None = None,
+    id_overrides: Mapping[str, int] | None = None,
+    fd: bool = False,
+    *,
+    dbc_text: str | None = None,
+) -> Contract:
+    """Load and validate the CAN contract.
+
+    ``dbc_path``: a DBC file; default the packaged ``bridge/mrhil.dbc``.
+    ``dbc_text``: the DBC source itself (e.g. the copy attached to a log), instead of ``dbc_path``.
+    ``id_overrides``: ``{KIND: base_id}`` moves all corners of a kind to ``base_id + corner``;
+    ``{MESSAGE_NAME: id}`` (e.g. ``"SENSOR_RL"``) moves one message. Name overrides win over kind
+    overrides. Ids must be 11-bit and unique.
+    ``fd``: mark every message for CAN FD framing (same 8-byte layouts, bit-rate switch on).
+
+    The node states, damper modes and fault bits of :mod:`bridge.vocab` are checked against the
+    DBC's value tables and the ``Faults`` comment (:func:`bridge.vocab.check_vocabulary`).
+
+    Raises :class:`bridge.errors.ContractError` naming the file, message, signal, override or
+    vocabulary entry at fault.
+    """
+    text, source = _read_dbc(dbc_path, dbc_text)
+    db = _parse_dbc(text, source)
+    db_attrs = db.dbc.attributes if db.dbc is not None else {}
+    corners = int(db_attrs["CornerCount"].value) if "CornerCount" in db_attrs else 4
+    raw = _messages_by_kind(db, corners, source)
+    check_vocabulary(db)
+    overrides = dict(id_overrides or {})
+    _apply_overrides(raw, overrides, corners, source)
+    _check_unique_ids(raw, fd)
+    if overrides or fd:
+        db.refresh()
+    messages = _message_specs(raw, corners)
+    gains = _actuator_gains(raw, corners)
+    dbc_out = db.as_dbc_string() if (overrides or fd) else text
+    return Contract(db, messages, corners, fd, dbc_out, source, gains)

@@ -5,14 +5,14 @@ python-can splits its own (initialization, operation, timeout)::
 
     BridgeError
     ├── BridgeInitializationError      something could not be set up: fix the input and retry
-    │   ├── ContractError              the DBC, an ID override or a contract option is invalid
-    │   │   └── ConfigError            a TOML configuration file is invalid (names file, key, value)
+    │   ├── ContractError              the DBC (or its vocabulary), an ID override or an option is invalid
     │   └── BusInitializationError     a bus spec is malformed or the driver refused to open it
+    │       └── BusSpecError           the bus spec string itself is malformed (also a ValueError)
     ├── BridgeOperationError           something failed while running
-    │   ├── EncodeError                a value cannot be encoded (NaN/inf, wrong type); also a ValueError
-    │   └── BusOperationError          a bus operation failed in a way no typed BusEvent describes
+    │   └── EncodeError                a value cannot be encoded (NaN/inf, wrong type); also a ValueError
     └── BridgeTimeoutError             an operation ran out of time
-        └── BusTimeoutError
+
+Bus trouble while running is not raised: :mod:`bridge.bus` returns it as typed ``BusEvent`` values.
 
 Driver errors are wrapped with ``raise ... from err`` so the original cause stays attached.
 Other ``bridge`` sub-packages (recording, replay) subclass the three middle classes.
@@ -26,10 +26,7 @@ __all__ = [
     "BridgeOperationError",
     "BridgeTimeoutError",
     "BusInitializationError",
-    "BusOperationError",
     "BusSpecError",
-    "BusTimeoutError",
-    "ConfigError",
     "ContractError",
     "EncodeError",
 ]
@@ -55,10 +52,6 @@ class ContractError(BridgeInitializationError):
     """The CAN contract (DBC file, ID overrides, options) is invalid; the message names the culprit."""
 
 
-class ConfigError(ContractError):
-    """A TOML configuration file is invalid; the message names the file, the key and the value."""
-
-
 class BusInitializationError(BridgeInitializationError):
     """A bus spec is malformed, or python-can could not open the bus it names."""
 
@@ -67,14 +60,6 @@ class BusSpecError(BusInitializationError, ValueError):
     """A bus spec string is malformed (a usage error: the CLI exits 2)."""
 
     exit_code = 2
-
-
-class BusOperationError(BridgeOperationError):
-    """A bus operation failed in a way that no :class:`bridge.bus.BusEvent` describes."""
-
-
-class BusTimeoutError(BridgeTimeoutError):
-    """A bus operation timed out."""
 
 
 class EncodeError(BridgeOperationError, ValueError):

@@ -12,11 +12,14 @@ import os
 import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
 from bridge.errors import BridgeInitializationError, BridgeOperationError
+
+if TYPE_CHECKING:
+    from bridge.contract import Contract
 
 __all__ = ["FORMAT_SUFFIXES", "FormatError", "ImportReport", "export_frames", "import_frames"]
 
@@ -93,7 +96,7 @@ def export_frames(
 def import_frames(
     in_path: str | os.PathLike[str],
     mcap_path: str | os.PathLike[str],
-    contract: Any = None,
+    contract: Contract | None = None,
     metadata: dict[str, Any] | None = None,
 ) -> ImportReport:
     """Read a candump ``.log`` / ``.asc`` / ``.blf`` (anything ``can.LogReader`` reads) into MCAP.

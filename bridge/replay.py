@@ -14,13 +14,21 @@ from __future__ import annotations
 import os
 import time
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bridge.errors import BridgeInitializationError, BridgeOperationError
+
+if TYPE_CHECKING:
+    import can
+
+    from bridge.bus import BusEvent
+    from bridge.mcap_log import LogReader
+
+    SendFn = Callable[[can.BusABC, can.Message], BusEvent | None]
 
 __all__ = ["ReplayError", "ReplayReport", "replay_onto_bus"]
 
@@ -86,7 +94,7 @@ def _wait_until(t_due: float) -> None:
             time.sleep(remaining - _SPIN_S)
 
 
-def _send(bus: Any, msg: Any, send: Any) -> Any:
+def _send(bus: can.BusABC, msg: can.Message, send: SendFn) -> BusEvent | None:
     """Send with retries while the transmit queue is full; returns None or the last BusEvent."""
     from bridge.bus import BusEventKind
 
@@ -110,7 +118,7 @@ def replay_onto_bus(
     end_s: float | None = None,
     *,
     directions: Iterable[str] = ("rx", "tx"),
-    bus: Any = None,
+    bus: can.BusABC | None = None,
 ) -> ReplayReport:
     """Send the raw frames of ``log_path`` onto ``bus_spec`` (see :func:`bridge.bus.open_bus`).
 
@@ -149,8 +157,8 @@ def replay_onto_bus(
     except LogError as err:
         raise ReplayError(str(err)) from err
 
-    buses: dict[str, Any] = {}
-    owned: list[Any] = []
+    buses: dict[str, can.BusABC] = {}
+    owned: list[can.BusABC] = []
     try:
         try:
             buses[bus_spec] = bus if bus is not None else open_bus(bus_spec)
@@ -175,9 +183,9 @@ def replay_onto_bus(
 
 
 def _play(
-    reader: Any,
+    reader: LogReader,
     path: str,
-    buses: dict[str, Any],
+    buses: dict[str, can.BusABC],
     default_spec: str,
     speed: float,
     remap: dict[int, int],
@@ -186,7 +194,7 @@ def _play(
     start_s: float | None,
     end_s: float | None,
     dirs: tuple[str, ...],
-    send: Any,
+    send: SendFn,
 ) -> ReplayReport:
     errors: list[float] = []
     events: Counter[str] = Counter()

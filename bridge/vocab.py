@@ -23,10 +23,12 @@ from __future__ import annotations
 import enum
 import re
 from collections.abc import Iterable, Iterator, Mapping
-
-import cantools.database
+from typing import TYPE_CHECKING
 
 from bridge.errors import ContractError
+
+if TYPE_CHECKING:  # importing this module stays light: no cantools at run time
+    import cantools.database
 
 __all__ = ["ControllerEventKind", "DamperMode", "Fault", "NodeState", "check_vocabulary"]
 

@@ -275,3 +275,20 @@ def test_send_only_bus_receives_no_contract_frames() -> None:
         assert send(sender, Encoder(CONTRACT, 0).sensor(1, 0.0)) is None
         got, _ = recv(other, timeout=0.1)
         assert got is not None and got.arbitration_id == CONTRACT.frame_id("SENSOR", 0)
+
+
+def test_every_bus_event_kind_carries_its_meaning() -> None:
+    from bridge.bus import BUS_EVENT_MEANING, BusEvent, Severity
+    from bridge.vocab import Fault
+
+    assert set(BUS_EVENT_MEANING) == set(BusEventKind)
+    recovered = {BusEventKind.RESTARTED, BusEventKind.ERROR_ACTIVE}
+    for kind in BusEventKind:
+        event = BusEvent(kind, 0, "x")
+        assert (event.severity, event.fault) == BUS_EVENT_MEANING[kind]
+        if kind is BusEventKind.BUS_OFF:
+            assert event.fault is Fault.BUS_OFF and event.severity is Severity.FATAL
+        elif kind in recovered:
+            assert event.fault == Fault(0) and event.severity is Severity.INFO
+        else:
+            assert event.fault is Fault.BUS_ERROR and event.severity > Severity.INFO

@@ -1,4 +1,4 @@
-"""The CAN contract: DBC content against the requirements, overrides, FD, filters, TOML config."""
+"""The CAN contract: DBC content against the requirements, overrides, FD, filters, vocabulary."""
 
 from __future__ import annotations
 
@@ -7,9 +7,8 @@ from pathlib import Path
 import cantools
 import pytest
 
-from bridge.config import contract_config_from_mapping, load_contract_config, load_contract_from_toml
 from bridge.contract import KINDS, load_contract
-from bridge.errors import BridgeError, ConfigError, ContractError
+from bridge.errors import BridgeError, ContractError
 
 DBC = Path(__file__).resolve().parents[1] / "bridge" / "mrhil.dbc"
 
@@ -176,57 +175,70 @@ def test_bad_dbc_files(tmp_path) -> None:
     assert issubclass(ContractError, BridgeError)
 
 
-# ---- TOML configuration ------------------------------------------------------------------------
+# ---- vocabulary, counters, DBC text ------------------------------------------------------------
 
 
-def test_toml_config_round_trip(tmp_path) -> None:
-    (tmp_path / "copy.dbc").write_text(DBC.read_text())
-    cfg = tmp_path / "hil.toml"
-    cfg.write_text(
-        '[contract]\ndbc = "copy.dbc"\nfd = true\n'
-        "[contract.ids]\nSENSOR = 0x120\nDAMPER_CMD_RR = 0x3A0\n"
-        "[other]\nwhatever = 1\n"
-    )
-    conf = load_contract_config(cfg)
-    assert conf.dbc_path == tmp_path / "copy.dbc"
-    assert dict(conf.id_overrides) == {"SENSOR": 0x120, "DAMPER_CMD_RR": 0x3A0}
-    c = load_contract_from_toml(cfg)
-    assert c.fd and c.frame_id("SENSOR", 1) == 0x121 and c.frame_id("DAMPER_CMD", 3) == 0x3A0
+def test_vocabulary_matches_the_dbc(contract) -> None:
+    from bridge.vocab import DamperMode, Fault, NodeState
 
-
-def test_toml_without_contract_table_gives_defaults(tmp_path) -> None:
-    cfg = tmp_path / "x.toml"
-    cfg.write_text("[plant]\nh = 0.001\n")
-    c = load_contract_from_toml(cfg)
-    assert c.frame_id("SENSOR", 0) == load_contract().frame_id("SENSOR", 0)
+    states = contract.message("CTRL_STATUS").signals["State"].choices
+    assert {name: raw for raw, name in states.items()} == {s.name: int(s) for s in NodeState}
+    modes = contract.message("DAMPER_CMD").signals["Mode"].choices
+    assert {name: raw for raw, name in modes.items()} == {m.name: int(m) for m in DamperMode}
+    assert [f.name for f in Fault] == [
+        "SENSOR_TIMEOUT", "E2E_ERROR", "RANGE_ERROR", "LOOP_OVERRUN", "BUS_ERROR", "BUS_OFF",
+        "NOT_FINITE", "WATCHDOG", "DIVERGED",
+    ]
 
 
 @pytest.mark.parametrize(
-    ("body", "match"),
+    ("old", "new", "match"),
     [
-        ("[contract]\nfdd = true\n", "unknown key 'fdd'"),
-        ('[contract]\nfd = "yes"\n', "fd = 'yes'"),
-        ("[contract]\ndbc = 3\n", "dbc = 3"),
-        ('[contract.ids]\nSENSOR = "0x120"\n', r"\[contract.ids\] SENSOR = '0x120'"),
-        ("[contract.ids]\nSENSOR = 0x900\n", "SENSOR = 0x900"),
-        ("[contract.ids]\nWHEEL = 0x300\n", "'WHEEL'"),
-        ("[contract.ids]\nSENSOR = 0x100\n", "used by both"),
-        ("[contract\n", "invalid TOML"),
-        ('[contract]\ndbc = "nope.dbc"\n', "nope.dbc"),
+        # a renamed node state: in the value table and in every State signal
+        ('5 "STOPPED"', '5 "HALTED"', r"NodeState.STOPPED"),
+        # a renumbered node state
+        ('4 "FAIL_SAFE" 3 "DEGRADED"', '3 "FAIL_SAFE" 4 "DEGRADED"', r"DEGRADED is 4 in the DBC"),
+        # a renamed damper mode
+        ('3 "TEST"', '3 "BENCH"', r"DamperMode.TEST"),
+        # a fault bit moved, one renamed, one added
+        ("8 DIVERGED", "9 DIVERGED", r"DIVERGED at bit 9"),
+        ("7 WATCHDOG", "7 WATCHDOG_EXPIRED", r"WATCHDOG"),
+        ("8 DIVERGED, 9..15", "8 DIVERGED, 9 OVERHEAT, 10..15", r"'OVERHEAT'"),
     ],
 )
-def test_toml_errors_name_file_key_and_value(tmp_path, body, match) -> None:
-    cfg = tmp_path / "bad.toml"
-    cfg.write_text(body)
-    with pytest.raises(ConfigError, match=match) as info:
-        load_contract_from_toml(cfg)
-    assert "bad.toml" in str(info.value)
+def test_a_dbc_that_disagrees_with_the_vocabulary_fails_to_load(old, new, match) -> None:
+    text = DBC.read_text()
+    assert old in text
+    with pytest.raises(ContractError, match=match):
+        load_contract(dbc_text=text.replace(old, new))
 
 
-def test_config_missing_file_and_mapping_api(tmp_path) -> None:
-    with pytest.raises(ConfigError, match=r"absent.toml"):
-        load_contract_config(tmp_path / "absent.toml")
-    conf = contract_config_from_mapping({"ids": {"PLANT_STATUS": 0x500}}, source="app.toml")
-    assert conf.load().frame_id("PLANT_STATUS", 2) == 0x502
-    with pytest.raises(ConfigError, match=r"app.toml"):
-        contract_config_from_mapping([1, 2], source="app.toml")
+def test_one_status_message_with_another_fault_comment_fails(tmp_path) -> None:
+    text = DBC.read_text()
+    one = 'CM_ SG_ 401 Faults "Fault bits: 0 SENSOR_TIMEOUT'
+    assert one in text
+    path = tmp_path / "f.dbc"
+    path.write_text(text.replace(one, 'CM_ SG_ 401 Faults "Fault bits: 1 SENSOR_TIMEOUT'))
+    with pytest.raises(ContractError, match=r"PLANT_STATUS_FR\.Faults.*SENSOR_TIMEOUT at bit 1"):
+        load_contract(path)
+
+
+def test_counter_modulo_comes_from_the_signal_length(contract) -> None:
+    assert contract.counter_modulo("SENSOR") == 1 << 16
+    assert contract.counter_modulo("DAMPER_CMD") == 1 << 16
+    assert contract.alive_modulo("SENSOR") == 16 == contract.alive_modulo("CTRL_STATUS")
+    with pytest.raises(ValueError, match="'CTRL_STATUS'"):
+        contract.counter_modulo("CTRL_STATUS")
+    old, new = "SampleCounter : 48|16@1+ (1,0) [0|65535]", "SampleCounter : 48|12@1+ (1,0) [0|4095]"
+    text = DBC.read_text().replace(old, new)
+    assert load_contract(dbc_text=text).counter_modulo("SENSOR") == 1 << 12
+
+
+def test_load_contract_from_text(contract) -> None:
+    c = load_contract(dbc_text=contract.dbc_text, id_overrides={"SENSOR": 0x200})
+    assert c.frame_id("SENSOR", 1) == 0x201 and c.source == "<dbc text>"
+    assert load_contract(dbc_text=contract.dbc_text).dbc_text == contract.dbc_text
+    with pytest.raises(ContractError, match="not both"):
+        load_contract(DBC, dbc_text=contract.dbc_text)
+    with pytest.raises(ContractError, match="<dbc text>"):
+        load_contract(dbc_text="this is not a dbc {")
