@@ -252,3 +252,25 @@ def test_recorder_is_a_can_listener(tmp_path: Path) -> None:
         tx.shutdown()
     got = [m.message.data[0] for m in LogReader(tmp_path / "l.mcap").messages([S.TOPIC_CAN_RX])]
     assert got == list(range(50))
+
+
+def test_controller_events_are_typed_on_their_own_channel(tmp_path: Path) -> None:
+    from bridge.mcap_log import ControllerEventRecord
+    from bridge.vocab import ControllerEventKind as Kind
+
+    # the proto enum mirrors bridge.vocab name for name
+    proto_kinds = {v.name: v.number for v in S.ControllerEvent.DESCRIPTOR.enum_types_by_name["Kind"].values}
+    assert proto_kinds == {k.name: int(k) for k in Kind}
+    path = tmp_path / "ev.mcap"
+    with Recorder(path, load_contract()) as rec:
+        rec.controller_event(1_000, Kind.SUPERSEDED, 65535, "behind")
+        rec.event(1_500, "info", "controller", "a free-text event")
+        rec.controller_event(2_000, Kind.NOTE, 0, "note")
+    assert rec.written == 3 and rec.rejected == 0
+    with LogReader(path) as reader:
+        assert reader.topics()[S.TOPIC_CONTROLLER_EVENTS] == 2
+        assert list(reader.controller_events()) == [
+            ControllerEventRecord(1_000, Kind.SUPERSEDED, 65535, "behind"),
+            ControllerEventRecord(2_000, Kind.NOTE, 0, "note"),
+        ]
+        assert [e.t_ns for e in reader.controller_events([Kind.SUPERSEDED])] == [1_000]

@@ -16,6 +16,7 @@ import pytest
 from bridge.contract import load_contract
 from bridge.mcap_log import Recorder
 from bridge.mcap_log import schemas as S
+from bridge.vocab import ControllerEventKind
 
 
 def _rerun() -> str:
@@ -92,7 +93,8 @@ def log_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
             )
             if i % 50 == 0:
                 rec.event(t, "info", "test", f"event {i}")
-    assert rec.written == 200 * 7 + 4
+                rec.controller_event(t, ControllerEventKind.SUPERSEDED, i, f"superseded {i}")
+    assert rec.written == 200 * 7 + 4 + 4
     return path
 
 

@@ -4,16 +4,18 @@ The :class:`RecordSink` Protocol (:mod:`bridge.mcap_log.sink`) is what the recor
 
 Topics (see :mod:`bridge.mcap_log.schemas`): ``/can/rx`` and ``/can/tx`` (``mrhil.CanFrame``),
 ``/decoded/sensor``, ``/decoded/command``, ``/decoded/status``, ``/plant/state``,
-``/controller/state`` and ``/events`` (``foxglove.Log``).
+``/controller/state``, ``/controller/events`` (``mrhil.ControllerEvent``) and ``/events``
+(``foxglove.Log``).
 """
 
 from bridge.mcap_log.errors import LogError, LogInitializationError, LogOperationError, LogTimeoutError
-from bridge.mcap_log.reader import LogMessage, LogReader, read_log, to_can_message
+from bridge.mcap_log.reader import ControllerEventRecord, LogMessage, LogReader, read_log, to_can_message
 from bridge.mcap_log.recorder import Recorder
 from bridge.mcap_log.recover import RecoveryReport, recover
 from bridge.mcap_log.sink import RecordSink
 
 __all__ = [
+    "ControllerEventRecord",
     "LogError",
     "LogInitializationError",
     "LogMessage",

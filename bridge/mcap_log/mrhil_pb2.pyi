@@ -157,3 +157,21 @@ class ControllerState(_message.Message):
     faults: int
     latency_ns: int
     def __init__(self, timestamp_ns: _Optional[int] = ..., counter: _Optional[int] = ..., y_m: _Optional[float] = ..., z_mps: _Optional[float] = ..., z_source: _Optional[str] = ..., u1: _Optional[float] = ..., u2: _Optional[float] = ..., current1_raw_a: _Optional[float] = ..., current2_raw_a: _Optional[float] = ..., current1_a: _Optional[float] = ..., current2_a: _Optional[float] = ..., clipped: _Optional[bool] = ..., mode: _Optional[str] = ..., state: _Optional[str] = ..., faults: _Optional[int] = ..., latency_ns: _Optional[int] = ...) -> None: ...
+
+class ControllerEvent(_message.Message):
+    __slots__ = ("timestamp_ns", "kind", "counter", "text")
+    class Kind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        NOTE: _ClassVar[ControllerEvent.Kind]
+        SUPERSEDED: _ClassVar[ControllerEvent.Kind]
+    NOTE: ControllerEvent.Kind
+    SUPERSEDED: ControllerEvent.Kind
+    TIMESTAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    COUNTER_FIELD_NUMBER: _ClassVar[int]
+    TEXT_FIELD_NUMBER: _ClassVar[int]
+    timestamp_ns: int
+    kind: ControllerEvent.Kind
+    counter: int
+    text: str
+    def __init__(self, timestamp_ns: _Optional[int] = ..., kind: _Optional[_Union[ControllerEvent.Kind, str]] = ..., counter: _Optional[int] = ..., text: _Optional[str] = ...) -> None: ...

@@ -21,6 +21,7 @@ from bridge.mcap_log import schemas as S
 from bridge.mcap_log.errors import LogInitializationError
 from bridge.mcap_log.recorder import DBC_ATTACHMENT_NAME, METADATA_NAME
 from bridge.mcap_log.recover import MAGIC, ScanStats, scan
+from bridge.vocab import ControllerEventKind
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,19 @@ class LogMessage:
     log_time_ns: int
     schema_name: str
     message: Any
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerEventRecord:
+    """One typed controller event read back (``mrhil.ControllerEvent`` on ``/controller/events``).
+
+    ``t_ns``: ns since the Unix epoch; ``counter``: the sensor sample counter it is about.
+    """
+
+    t_ns: int
+    kind: ControllerEventKind
+    counter: int
+    text: str
 
 
 def to_can_message(frame: Any) -> can.Message:
@@ -160,6 +174,23 @@ class LogReader:
         topics = [S.TOPIC_CAN_RX if d == "rx" else S.TOPIC_CAN_TX for d in directions]
         for m in self.messages(topics, start_ns, end_ns):
             yield ("tx" if m.topic == S.TOPIC_CAN_TX else "rx"), to_can_message(m.message)
+
+    def controller_events(
+        self, kinds: Iterable[ControllerEventKind] | None = None
+    ) -> Iterator[ControllerEventRecord]:
+        """Typed controller events in log-time order, optionally only those of ``kinds``.
+
+        An event whose kind this version does not know (written by a newer one) is skipped.
+        """
+        wanted = None if kinds is None else {int(k) for k in kinds}
+        known = {int(k) for k in ControllerEventKind}
+        for m in self.messages([S.TOPIC_CONTROLLER_EVENTS]):
+            ev = m.message
+            if ev.kind not in known or (wanted is not None and ev.kind not in wanted):
+                continue
+            yield ControllerEventRecord(
+                int(ev.timestamp_ns), ControllerEventKind(ev.kind), int(ev.counter), ev.text
+            )
 
     def _records(self, kind: type) -> Iterator[Any]:
         if self.complete:

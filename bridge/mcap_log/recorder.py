@@ -30,7 +30,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 from google.protobuf.descriptor import FieldDescriptor
@@ -42,6 +42,10 @@ from bridge._version import __version__
 from bridge.mcap_log import schemas as S
 from bridge.mcap_log.errors import LogInitializationError, LogOperationError
 
+if TYPE_CHECKING:
+    from bridge.contract import Contract
+    from bridge.vocab import ControllerEventKind
+
 _log = logging.getLogger(__name__)
 
 PART_SUFFIX = ".part"
@@ -50,7 +54,7 @@ DBC_ATTACHMENT_NAME = "mrhil.dbc"
 DBC_MEDIA_TYPE = "text/x-dbc"
 
 # queue item kinds
-_RAW, _SENSOR, _COMMAND, _STATUS, _PLANT, _CTRL, _EVENT = range(7)
+_RAW, _SENSOR, _COMMAND, _STATUS, _PLANT, _CTRL, _EVENT, _CTRL_EVENT = range(8)
 
 _POLL_S = 0.002  # writer poll period with no wake() hints
 _HINTED_POLL_S = 0.02  # fallback poll once a caller has called wake()
@@ -86,28 +90,6 @@ def _build(cls: Any, t_ns: int, fields: Mapping[str, Any]) -> Any:
     kwargs = {name: conv[name](value) for name, value in fields.items() if value is not None}
     kwargs["timestamp_ns"] = t_ns
     return cls(**kwargs)
-
-
-def dbc_text_of(contract: Any) -> str | None:
-    """The DBC source of a contract: its file if it names one, else cantools' rendering of ``db``."""
-    for attr in ("dbc_text", "dbc_source"):
-        text = getattr(contract, attr, None)
-        if isinstance(text, str):
-            return text
-    path = getattr(contract, "dbc_path", None)
-    if path is not None:
-        try:
-            with open(path, encoding="utf-8") as fh:
-                return fh.read()
-        except OSError:
-            pass
-    db = getattr(contract, "db", None)
-    if db is not None and hasattr(db, "as_dbc_string"):
-        try:
-            return str(db.as_dbc_string())
-        except Exception:
-            return None
-    return None
 
 
 def _metadata_strings(metadata: Mapping[str, Any] | None) -> dict[str, str]:
@@ -154,7 +136,7 @@ class Recorder(can.Listener):
     def __init__(
         self,
         path: str | os.PathLike[str],
-        contract: Any = None,
+        contract: Contract | None = None,
         metadata: Mapping[str, Any] | None = None,
         *,
         queue_size: int = 262_144,
@@ -210,7 +192,7 @@ class Recorder(can.Listener):
                     topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_ids[name]
                 )
             self._writer.add_metadata(METADATA_NAME, _metadata_strings(metadata))
-            text = dbc_text if dbc_text is not None else (dbc_text_of(contract) if contract else None)
+            text = dbc_text if dbc_text is not None else (None if contract is None else contract.dbc_text)
             if text is not None:
                 now = time.time_ns()
                 self._writer.add_attachment(now, now, DBC_ATTACHMENT_NAME, DBC_MEDIA_TYPE, text.encode())
@@ -298,6 +280,14 @@ class Recorder(can.Listener):
     def event(self, t_ns: int, level: Any, source: str, text: str) -> None:
         """Queue an event (``foxglove.Log``); ``level`` is a name (``"info"``) or a logging level."""
         self._put((_EVENT, t_ns, level, source, text))
+
+    def controller_event(self, t_ns: int, kind: ControllerEventKind, counter: int, text: str) -> None:
+        """Queue a typed controller event (``mrhil.ControllerEvent`` on ``/controller/events``).
+
+        ``kind``: a :class:`bridge.vocab.ControllerEventKind`; ``counter``: the sensor sample counter
+        it is about (e.g. the echo of a superseded output); ``t_ns``: ns since the Unix epoch.
+        """
+        self._put((_CTRL_EVENT, t_ns, kind, counter, text))
 
     # can.Listener
     def on_message_received(self, msg: can.Message) -> None:
@@ -399,6 +389,12 @@ class Recorder(can.Listener):
             log = S.Log(level=S.log_level(level), message=str(text), name=str(source))
             log.timestamp.seconds, log.timestamp.nanos = divmod(int(t_ns), 1_000_000_000)
             return S.TOPIC_EVENTS, int(t_ns), log
+        if kind == _CTRL_EVENT:
+            _, t_ns, ev_kind, counter, text = item
+            event = S.ControllerEvent(
+                timestamp_ns=int(t_ns), kind=int(ev_kind), counter=int(counter), text=str(text)
+            )
+            return S.TOPIC_CONTROLLER_EVENTS, int(t_ns), event
         raise ValueError(f"unknown queue item kind {kind!r}")
 
     def _write_item(self, item: tuple[Any, ...]) -> None:

@@ -8,6 +8,10 @@ The ``.proto`` sources (``mrhil.proto``, ``foxglove/Log.proto``) are the schema 
         --python_out=bridge/mcap_log --pyi_out=bridge/mcap_log \\
         bridge/mcap_log/mrhil.proto bridge/mcap_log/foxglove/Log.proto
 
+(``grpcio-tools`` is a development tool, not a dependency; its bundled protoc must emit gencode no
+newer than the ``protobuf`` floor pinned in ``pyproject.toml``: libprotoc 35.1 -> gencode 7.35.1.)
+``mrhil.ControllerEvent.Kind`` mirrors :class:`bridge.vocab.ControllerEventKind` name for name.
+
 Every channel is protobuf-encoded with the full ``FileDescriptorSet`` as its schema, so Rerun,
 Foxglove and PlotJuggler decode it without help.
 """
@@ -36,6 +40,7 @@ TOPIC_COMMAND: Final = "/decoded/command"
 TOPIC_STATUS: Final = "/decoded/status"
 TOPIC_PLANT: Final = "/plant/state"
 TOPIC_CONTROLLER: Final = "/controller/state"
+TOPIC_CONTROLLER_EVENTS: Final = "/controller/events"
 TOPIC_EVENTS: Final = "/events"
 
 RAW_TOPICS: Final = (TOPIC_CAN_RX, TOPIC_CAN_TX)
@@ -46,6 +51,7 @@ DamperCommand: Any = mrhil_pb2.DamperCommand
 StatusSignals: Any = mrhil_pb2.StatusSignals
 PlantState: Any = mrhil_pb2.PlantState
 ControllerState: Any = mrhil_pb2.ControllerState
+ControllerEvent: Any = mrhil_pb2.ControllerEvent
 Log: Any = Log_pb2.Log
 Direction: Any = mrhil_pb2.Direction
 
@@ -59,6 +65,7 @@ TOPICS: Final[dict[str, type[ProtoMessage]]] = {
     TOPIC_PLANT: PlantState,
     TOPIC_CONTROLLER: ControllerState,
     TOPIC_EVENTS: Log,
+    TOPIC_CONTROLLER_EVENTS: ControllerEvent,
 }
 
 #: protobuf full name -> message class (for decoding what we wrote).
