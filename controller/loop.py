@@ -99,19 +99,7 @@ class LoopMetrics:
         return asdict(self)
 
 
-_RECOVERED = ("RESTARTED", "ERROR_ACTIVE")
 _FAILED_RECV = (BusEventKind.RECEIVE_FAILED, BusEventKind.INTERFACE_DOWN)
-
-
-def _event_bits(event: BusEvent) -> int:
-    """Fault bits of a ``bridge.bus.BusEvent``: BUS_OFF -> BUS_OFF; RESTARTED and ERROR_ACTIVE (the
-    controller recovered) -> 0; anything else (queue full, error frames) -> BUS_ERROR."""
-    name = event.kind.name
-    if "BUS_OFF" in name:
-        return int(Fault.BUS_OFF)
-    if name in _RECOVERED:
-        return 0
-    return int(Fault.BUS_ERROR)
 
 
 class ControlLoop:
@@ -311,10 +299,11 @@ class ControlLoop:
         return guard
 
     def _count_event(self, event: BusEvent) -> int:
-        """Count ``event`` by its kind's name; return its fault bits (``_event_bits``)."""
+        """Count ``event`` by its kind's name; return its fault bits (``BusEvent.fault``: BUS_OFF,
+        BUS_ERROR, or 0 for a recovery)."""
         name = event.kind.name
         self._bus_events[name] = self._bus_events.get(name, 0) + 1
-        return _event_bits(event)
+        return int(event.fault)
 
     def _on_rx_event(self, event: BusEvent, wait_s: float) -> None:
         """An error frame or a failed receive: flag the fault (a recovery clears it); after a failed

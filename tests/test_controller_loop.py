@@ -159,13 +159,11 @@ def test_bad_crc_frames_then_recovery(harness: Any) -> None:
 
 
 def test_full_tx_queue_is_counted_not_raised(harness: Any, monkeypatch: pytest.MonkeyPatch) -> None:
-    import types
-
     import bridge.bus
 
     real_send = bridge.bus.send
     calls = {"n": 0}
-    full = types.SimpleNamespace(kind=types.SimpleNamespace(name="TX_QUEUE_FULL"))
+    full = bridge.bus.BusEvent(bridge.bus.BusEventKind.TX_QUEUE_FULL, 0)
 
     def flaky_send(bus: Any, msg: Any) -> Any:
         calls["n"] += 1
