@@ -15,7 +15,12 @@ import math
 import signal
 import sys
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any, TextIO
+
+if TYPE_CHECKING:
+    from bridge.mcap_log import Recorder
+    from controller.config import ControllerConfig
+    from controller.loop import LoopMetrics
 
 _OVERRIDES: tuple[tuple[str, str, Any, str], ...] = (
     ("--K1", "K1", float, "gain K1 of u1 = K1*y"),
@@ -50,7 +55,8 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
                    help="clip energy-injecting feedback to zero")
 
 
-def config_from_args(args: argparse.Namespace, base: Any = None) -> tuple[Any, dict[str, Any]]:
+def config_from_args(args: argparse.Namespace,
+                     base: ControllerConfig | None = None) -> tuple[ControllerConfig, dict[str, Any]]:
     """(ControllerConfig, {changed key: value}) from ``--config`` and the override flags.
 
     Raises bridge.cli.UsageError naming the bad file, key or value.
@@ -117,7 +123,7 @@ def add_subparser(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _print_metrics(m: Any, out: Any = sys.stdout) -> None:
+def _print_metrics(m: LoopMetrics, out: TextIO = sys.stdout) -> None:
     def us(v: float) -> str:
         return "n/a" if math.isnan(v) else f"{v:.1f} us"
 
@@ -161,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
         if isinstance(err, BusSpecError):
             raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
-    recorder = None
+    recorder: Recorder | None = None
     stop = threading.Event()
     old = {}
     if threading.current_thread() is threading.main_thread():

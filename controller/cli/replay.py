@@ -16,9 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from controller.cli.control import add_config_args, config_from_args
+
+if TYPE_CHECKING:
+    from bridge.contract import Contract
 
 
 def _int(text: str) -> int:
@@ -76,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
     return _mode_rerun(args, CommandError, UsageError)
 
 
-def _mode_bus(args: argparse.Namespace, CommandError: Any, UsageError: Any) -> int:
+def _mode_bus(args: argparse.Namespace, CommandError: type[Exception],
+              UsageError: type[Exception]) -> int:
     from bridge.replay import ReplayError, replay_onto_bus
 
     try:
@@ -96,7 +100,8 @@ def _mode_bus(args: argparse.Namespace, CommandError: Any, UsageError: Any) -> i
     return 0
 
 
-def _mode_controller(args: argparse.Namespace, CommandError: Any, UsageError: Any) -> int:
+def _mode_controller(args: argparse.Namespace, CommandError: type[Exception],
+                     UsageError: type[Exception]) -> int:
     from bridge.contract import load_contract
     from controller.errors import ConfigError, ControllerError
     from controller.replay import replay_through_controller
@@ -112,7 +117,7 @@ def _mode_controller(args: argparse.Namespace, CommandError: Any, UsageError: An
             cfg = load_config(args.config)
         except ConfigError as err:
             raise UsageError(str(err)) from err
-    contract = None
+    contract: Contract | None = None
     if args.dbc:
         try:
             contract = load_contract(dbc_path=args.dbc)
@@ -138,7 +143,8 @@ def _mode_controller(args: argparse.Namespace, CommandError: Any, UsageError: An
     return 1
 
 
-def _mode_rerun(args: argparse.Namespace, CommandError: Any, UsageError: Any) -> int:
+def _mode_rerun(args: argparse.Namespace, CommandError: type[Exception],
+                UsageError: type[Exception]) -> int:
     from bridge import views
 
     target = args.rerun
