@@ -25,10 +25,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from plant_sim.errors import PlantSimInitializationError
+
 __all__ = ["Actuator", "ActuatorConfig", "ActuatorError"]
 
 
-class ActuatorError(ValueError):
+class ActuatorError(PlantSimInitializationError):
     """A bad actuator configuration; the message names the offending value."""
 
 

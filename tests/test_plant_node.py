@@ -19,16 +19,8 @@ from bridge.codec import DamperCommandFrame, DamperMode, Decoder, Encoder, Rejec
 from bridge.contract import load_contract
 from plant_sim.actuator import Actuator, ActuatorConfig, ActuatorError
 from plant_sim.model import SuspensionParams
-from plant_sim.node import (
-    FAULT_CMD_TIMEOUT,
-    STATE_ACTIVE,
-    STATE_FAIL_SAFE,
-    PlantConfig,
-    PlantCore,
-    PlantNode,
-    PlantNodeError,
-    divisor_for_rate,
-)
+from plant_sim.node import PlantConfig, PlantNode, PlantNodeError, divisor_for_rate
+from plant_sim.plant_core import FAULT_CMD_TIMEOUT, STATE_ACTIVE, STATE_FAIL_SAFE, PlantCore
 
 CONTRACT = load_contract()
 GAINS = (CONTRACT.actuator_gain(1), CONTRACT.actuator_gain(2))

@@ -15,7 +15,7 @@ import math
 import signal
 import sys
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from plant_sim.cli.options import (
     DEFAULT_BUS,
@@ -24,6 +24,13 @@ from plant_sim.cli.options import (
     add_sensor_args,
     plant_config_from_args,
 )
+
+if TYPE_CHECKING:
+    import can
+
+    from bridge.contract import Contract
+    from bridge.mcap_log import Recorder
+    from plant_sim.node_config import PlantConfig
 
 
 def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
@@ -87,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _open(spec: str, contract: Any) -> Any:
+def _open(spec: str, contract: Contract) -> can.BusABC:
     from bridge.bus import open_bus
     from bridge.cli import CommandError, UsageError
 
@@ -101,7 +108,8 @@ def _open(spec: str, contract: Any) -> Any:
         raise CommandError(f"cannot open bus {spec!r}: {err}") from err
 
 
-def _recorder(path: str | None, contract: Any, cfg: Any, args: argparse.Namespace) -> Any:
+def _recorder(path: str | None, contract: Contract, cfg: PlantConfig,
+              args: argparse.Namespace) -> Recorder | None:
     if path is None:
         return None
     from bridge.cli import CommandError
