@@ -22,6 +22,8 @@ from collections.abc import Callable
 import numpy as np
 from numba import njit, types
 
+from plant_sim.fde.base import CaputoSolver, ProgressCallback
+from plant_sim.fde.problem import FloatArray
 from plant_sim.fde.rhs import RHS_TYPE, RhsPointer
 from plant_sim.fde.weights import abm_weights, step_factors
 
@@ -143,7 +145,7 @@ def solve_direct(
 ) -> tuple[np.ndarray, int]:
     """Run the direct O(N²) scheme; return ``(U (n_steps+1, d), first_bad_step or -1)``.
 
-    Inputs are assumed validated by :func:`plant_sim.fde.solve`.
+    Inputs are assumed validated (:class:`DirectSolver` does it through ``check_problem``).
     """
     arr = AbmArrays(q, u0, h, n_steps)
     n_nodes = arr.n_nodes
@@ -158,3 +160,19 @@ def solve_direct(
         if bad >= 0:
             return arr.U, int(bad)
     return arr.U, -1
+
+
+class DirectSolver(CaputoSolver):
+    """The O(N²) reference: every history sum term by term (:func:`solve_direct`).
+
+    Constructor and ``solve(n_steps)`` as :class:`~plant_sim.fde.base.CaputoSolver`.
+    """
+
+    method = "direct"
+    exact_history = True
+    constant_memory = False
+
+    def _solve_impl(self, n_steps: int, progress: ProgressCallback | None) -> tuple[FloatArray, int]:
+        pb = self.problem
+        return solve_direct(pb.rhs_ptr, pb.q, pb.u0, pb.h, n_steps, pb.params, self.corrector_iterations,
+                            pb.t0, self.divergence_bound, progress)  # fmt: skip

@@ -24,8 +24,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from plant_sim.fde.base import CaputoSolver, ProgressCallback
 from plant_sim.fde.direct import AbmArrays, abm_block
+from plant_sim.fde.problem import DEFAULT_BOUND, FloatArray, check_count
 from plant_sim.fde.rhs import RhsPointer
 
 LEAF_STEPS = 128
@@ -79,7 +82,7 @@ def solve_fft(
 ) -> tuple[np.ndarray, int]:
     """Run the FFT-accelerated scheme; return ``(U (n_steps+1, d), first_bad_step or -1)``.
 
-    Inputs are assumed validated by :func:`plant_sim.fde.solve`.
+    Inputs are assumed validated (:class:`FftSolver` does it through ``check_problem``).
     """
     arr = AbmArrays(q, u0, h, n_steps)
     n_nodes = arr.n_nodes
@@ -118,3 +121,37 @@ def solve_fft(
         acc_p[:, e : e + n_out] += conv[0, :, L - 1 : L - 1 + n_out]
         acc_c[:, e : e + n_out] += conv[1, :, L - 1 : L - 1 + n_out]
     return arr.U, -1
+
+
+class FftSolver(CaputoSolver):
+    """The DFF scheme with its far history by FFT convolution (:func:`solve_fft`), O(N log² N).
+
+    Constructor and ``solve(n_steps)`` as :class:`~plant_sim.fde.base.CaputoSolver`, plus
+    ``leaf_steps`` (>= 1): the leaf block length summed term by term (default :data:`LEAF_STEPS`).
+    """
+
+    method = "fft"
+    exact_history = True
+    constant_memory = False
+
+    def __init__(
+        self,
+        rhs: Callable[..., None],
+        q: float | ArrayLike,
+        u0: ArrayLike,
+        h: float,
+        params: ArrayLike,
+        t0: float = 0.0,
+        *,
+        corrector_iterations: int = 1,
+        divergence_bound: float = DEFAULT_BOUND,
+        leaf_steps: int = LEAF_STEPS,
+    ) -> None:
+        super().__init__(rhs, q, u0, h, params, t0, corrector_iterations=corrector_iterations,
+                         divergence_bound=divergence_bound)  # fmt: skip
+        self.leaf_steps = check_count("leaf_steps", leaf_steps, 1)
+
+    def _solve_impl(self, n_steps: int, progress: ProgressCallback | None) -> tuple[FloatArray, int]:
+        pb = self.problem
+        return solve_fft(pb.rhs_ptr, pb.q, pb.u0, pb.h, n_steps, pb.params, self.corrector_iterations, pb.t0,
+                         self.divergence_bound, progress, self.leaf_steps)  # fmt: skip

@@ -42,16 +42,25 @@ bit and the scheme is the plain DFF one. ``solve_soe``/``run`` (constant params)
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
 
 import numba
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from plant_sim.fde.base import CaputoSolver, ProgressCallback
 from plant_sim.fde.errors import FdeInitializationError, FdeOperationError
-from plant_sim.fde.rhs import check_rhs
+from plant_sim.fde.problem import (
+    DEFAULT_BOUND,
+    FloatArray,
+    check_bound,
+    check_count,
+    check_n_steps,
+    check_problem,
+)
 from plant_sim.fde.soe_kernels import (
     STATUS_OK,
     local_weights,
@@ -62,26 +71,15 @@ from plant_sim.fde.soe_kernels import (
     soe_run,
 )
 
-FloatArray = NDArray[np.float64]
-
 #: Default number of steps done exactly with the DFF weights.
 DEFAULT_WINDOW = 8
-#: Default divergence bound on ``|u_i|`` (same as ``solve``).
-DEFAULT_BOUND = 1e8
 #: Default horizon (steps) on which the kernel tolerance is verified: ~11.6 days at 1 kHz.
 DEFAULT_HORIZON_STEPS = 1.0e9
+#: Default relative tolerance of the kernel's sum of exponentials.
+DEFAULT_TOL = 1e-10
 
-
-def _orders(q: float | ArrayLike, d: int) -> FloatArray:
-    qa = np.asarray(q, dtype=np.float64)
-    if qa.ndim == 0:
-        qa = np.full(d, float(qa))
-    if qa.shape != (d,):
-        raise FdeInitializationError(f"q must be a float or have shape ({d},), got shape {qa.shape}")
-    for i, qi in enumerate(qa):
-        if not (math.isfinite(qi) and 0.0 < qi <= 1.0):
-            raise FdeInitializationError(f"q[{i}] must be in (0, 1], got {qi}")
-    return qa
+__all__ = ["DEFAULT_BOUND", "DEFAULT_HORIZON_STEPS", "DEFAULT_TOL", "DEFAULT_WINDOW", "STATUS_OK",
+           "SoeSolver", "SoeStepper", "solve_soe"]
 
 
 class SoeStepper:
@@ -106,40 +104,15 @@ class SoeStepper:
     """
 
     def __init__(self, rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: float,
-                 params: ArrayLike, tol: float = 1e-10, *, corrector_iterations: int = 1, t0: float = 0.0,
-                 window: int = DEFAULT_WINDOW, horizon_steps: float = DEFAULT_HORIZON_STEPS,
+                 params: ArrayLike, tol: float = DEFAULT_TOL, *, corrector_iterations: int = 1,
+                 t0: float = 0.0, window: int = DEFAULT_WINDOW, horizon_steps: float = DEFAULT_HORIZON_STEPS,
                  divergence_bound: float = DEFAULT_BOUND) -> None:
-        rhs_ptr = check_rhs(rhs)
-        u0a = np.array(u0, dtype=np.float64)
-        if u0a.ndim != 1 or u0a.shape[0] < 1:
-            raise FdeInitializationError(f"u0 must be 1-dimensional and non-empty, got shape {u0a.shape}")
-        if not np.all(np.isfinite(u0a)):
-            raise FdeInitializationError(f"u0 must be finite, got {u0a}")
-        d = u0a.shape[0]
-        try:
-            h = float(h)
-        except (TypeError, ValueError) as err:
-            raise FdeInitializationError(f"h must be a finite number > 0, got {h!r}") from err
-        if not (math.isfinite(h) and h > 0.0):
-            raise FdeInitializationError(f"h must be a finite number > 0, got {h!r}")
-        if not math.isfinite(t0):
-            raise FdeInitializationError(f"t0 must be finite, got {t0!r}")
-        if int(corrector_iterations) != corrector_iterations or corrector_iterations < 0:
-            raise FdeInitializationError(
-                f"corrector_iterations must be an int >= 0, got {corrector_iterations!r}")
-        if not divergence_bound > 0.0:
-            raise FdeInitializationError(f"divergence_bound must be > 0, got {divergence_bound!r}")
-        if int(window) != window or window < 1:
-            raise FdeInitializationError(f"window must be an int >= 1, got {window!r}")
-        pa = np.ascontiguousarray(params, dtype=np.float64)
-        if pa.ndim != 1:
-            raise FdeInitializationError(f"params must be 1-dimensional, got shape {pa.shape}")
-        qa = _orders(q, d)
-        window = int(window)
-        try:
-            quads = [soe_quadrature(float(qi), window, float(horizon_steps), float(tol)) for qi in qa]
-        except ValueError as err:
-            raise FdeInitializationError(str(err)) from err
+        pb = check_problem(rhs, q, u0, h, params, t0)
+        n_corr = check_count("corrector_iterations", corrector_iterations, 0)
+        bound = check_bound(divergence_bound)
+        window = check_count("window", window, 1)
+        u0a, qa, h, pa, d = pb.u0, pb.q, pb.h, pb.params, pb.d
+        quads = [soe_quadrature(float(qi), window, float(horizon_steps), float(tol)) for qi in qa]
         n_modes = max(s.shape[0] for s, _ in quads)
         coef = np.zeros((6, d, n_modes))
         lw = np.zeros((5, d, window))
@@ -154,8 +127,8 @@ class SoeStepper:
 
         self.rhs = rhs
         self.q = qa
-        self.h = float(h)
-        self.t0 = float(t0)
+        self.h = h
+        self.t0 = pb.t0
         self.tol = float(tol)
         self.window = window
         self.horizon_steps = float(horizon_steps)
@@ -163,8 +136,8 @@ class SoeStepper:
         self.params = pa
         self._u0 = u0a.copy()
         self._u = u0a.copy()
-        self._cfg = np.array([self.h, self.t0, float(divergence_bound)])
-        self._iw = np.array([0, int(corrector_iterations), 0], dtype=np.int64)
+        self._cfg = np.array([self.h, self.t0, bound])
+        self._iw = np.array([0, n_corr, 0], dtype=np.int64)
         self._ring_p = np.zeros((window + 1, d))
         self._ring_m = np.zeros((window + 1, d))
         self._work = np.zeros((4, d))
@@ -174,12 +147,11 @@ class SoeStepper:
         self._nmodes = nmodes
         self._view = self._u.view()
         self._view.flags.writeable = False
-        self._rhs_ptr = rhs_ptr
-        self._args = (rhs_ptr, self._u, self._u0, self.params, self._cfg, self._iw, self._ring_p,
+        self._args = (pb.rhs_ptr, self._u, self._u0, self.params, self._cfg, self._iw, self._ring_p,
                       self._ring_m, self._work, self._ymem, self._coef, self._lw, self._nmodes)
         self._run = _entry_point(soe_run)
         self._step_args: tuple[Any, ...] = (rhs, *self._args[1:])
-        self._advance: Callable[..., int] | None = None  # compiled on the first step() (prepare_step)
+        self._raw: Callable[[], int] | None = None  # the raw step, compiled on first use (prepare_step)
 
     # -- state ---------------------------------------------------------------------------------------
     @property
@@ -204,17 +176,34 @@ class SoeStepper:
         return int(sum(a.nbytes for a in arrays))
 
     # -- stepping ------------------------------------------------------------------------------------
-    def prepare_step(self) -> Callable[..., int]:
-        """Compile (once per rhs and process, ~1 s) the kernel behind ``step``; returns its entry point.
+    def prepare_step(self) -> Callable[[], int]:
+        """Compile (once per rhs and process, ~1 s) the kernel behind ``step``; return the raw step.
 
-        ``step`` calls it itself; call it up front to keep the JIT out of a real-time loop.
+        The raw step is a zero-argument callable with the meaning of :meth:`raw_step` (advance one step
+        in place, return :data:`STATUS_OK` or ``STATUS_DIVERGED``), bound to this stepper's arrays; it
+        skips a Python frame, for hot loops such as ``SuspensionPlant.step``. ``step`` calls this
+        itself; call it up front to keep the JIT out of a real-time loop.
         """
-        if self._advance is None:
-            ep = _specialised_entry_point(self._step_args)
+        if self._raw is None:
+            args = self._step_args
+            ep = _specialised_entry_point(args)
             if ep is None:  # pragma: no cover - numba internals changed: slower, same numbers
-                ep, self._step_args = soe_advance, self._args
-            self._advance = ep
-        return self._advance
+                ep, args = soe_advance, self._args
+            self._raw = functools.partial(ep, *args)
+        return self._raw
+
+    def raw_step(self) -> int:
+        """Advance one step in place with the current ``params`` held over it, without checks or allocation.
+
+        The new state is written into the array behind :attr:`state`; ``n`` and ``t`` advance.
+
+        Returns:
+            :data:`STATUS_OK` (0), or ``STATUS_DIVERGED`` (1) when the new state would be non-finite or
+            beyond ``divergence_bound``: the state, the memory and ``n`` are then left at step ``n``.
+            Nothing is raised (a caller raises its own error, as ``step`` and ``SuspensionPlant.step`` do).
+        """
+        raw = self._raw if self._raw is not None else self.prepare_step()
+        return raw()
 
     def step(self) -> FloatArray:
         """Advance one step with the current ``params`` held over it; return the read-only state view.
@@ -223,8 +212,8 @@ class SoeStepper:
             FdeOperationError: the new state is not finite or beyond ``divergence_bound`` (the state
                 is left at step ``n``). ``solve_soe`` reports divergence as a status instead.
         """
-        advance = self._advance if self._advance is not None else self.prepare_step()
-        if advance(*self._step_args) != STATUS_OK:
+        raw = self._raw if self._raw is not None else self.prepare_step()
+        if raw() != STATUS_OK:
             raise FdeOperationError(f"solution not finite at t = {self.t0 + (self.n + 1) * self.h:.6g} s "
                                     f"(step {self.n + 1})")
         return self._view
@@ -281,10 +270,27 @@ def _entry_point(dispatcher: Any) -> Callable[..., int]:
     return dispatcher  # type: ignore[no-any-return]
 
 
+def _run(stepper: SoeStepper, n: int, progress: ProgressCallback | None, progress_chunk: int
+         ) -> tuple[FloatArray, int]:
+    """Run ``n`` steps of ``stepper`` into one (n+1, d) array; return (states, steps done)."""
+    if progress is None:
+        return stepper.run(n)
+    out = np.empty((n + 1, stepper.state.shape[0]))
+    done = 0
+    while done < n:
+        k = min(int(progress_chunk), n - done)
+        _, got = stepper.run(k, out[done : done + k + 1])  # row slices stay C-contiguous
+        done += got
+        progress(done, n)
+        if got < k:
+            break
+    return out, done
+
+
 def solve_soe(rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: float, n_steps: int,
-              params: ArrayLike, corrector_iterations: int = 1, tol: float = 1e-10, t0: float = 0.0,
+              params: ArrayLike, corrector_iterations: int = 1, tol: float = DEFAULT_TOL, t0: float = 0.0,
               *, divergence_bound: float = DEFAULT_BOUND,
-              progress: Callable[[int, int], None] | None = None,
+              progress: ProgressCallback | None = None,
               progress_chunk: int = 100_000) -> tuple[FloatArray, FloatArray, int, str]:
     """Solve ``D^q u = F(t, u)`` for ``n_steps`` steps with the SOE scheme (params constant).
 
@@ -296,23 +302,51 @@ def solve_soe(rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: 
     Raises:
         FdeInitializationError: a bad argument.
     """
-    if int(n_steps) != n_steps or n_steps < 0:
-        raise FdeInitializationError(f"n_steps must be an int >= 0, got {n_steps!r}")
+    n = check_n_steps(n_steps, 0)
     stepper = SoeStepper(rhs, q, u0, h, params, tol, corrector_iterations=corrector_iterations, t0=t0,
                          divergence_bound=divergence_bound)
-    n = int(n_steps)
-    if progress is None:
-        out, done = stepper.run(n)
-    else:
-        out = np.empty((n + 1, stepper.state.shape[0]))
-        done = 0
-        while done < n:
-            k = min(int(progress_chunk), n - done)
-            _, got = stepper.run(k, out[done : done + k + 1])  # row slices stay C-contiguous
-            done += got
-            progress(done, n)
-            if got < k:
-                break
+    out, done = _run(stepper, n, progress, progress_chunk)
     u = out[: done + 1]
     t = stepper.t0 + np.arange(done + 1, dtype=np.float64) * stepper.h
-    return t.astype(np.float64, copy=False), u, done, "ok" if done == n_steps else "diverged"
+    return t.astype(np.float64, copy=False), u, done, "ok" if done == n else "diverged"
+
+
+class SoeSolver(CaputoSolver):
+    """The DFF scheme with a sum-of-exponentials memory, offline (a :class:`SoeStepper` run in one go).
+
+    Constructor and ``solve(n_steps)`` as :class:`~plant_sim.fde.base.CaputoSolver`, plus ``tol``: the
+    relative tolerance (finite, > 0; verified range 1e-15 .. 1e-2) of the kernel's exponential sum.
+    Memory is constant in the number of steps (the (N+1, d) output aside).
+    """
+
+    method = "soe"
+    exact_history = False
+    constant_memory = True
+
+    def __init__(self, rhs: Callable[..., None], q: float | ArrayLike, u0: ArrayLike, h: float,
+                 params: ArrayLike, t0: float = 0.0, *, corrector_iterations: int = 1,
+                 divergence_bound: float = DEFAULT_BOUND, tol: float = DEFAULT_TOL) -> None:
+        super().__init__(rhs, q, u0, h, params, t0, corrector_iterations=corrector_iterations,
+                         divergence_bound=divergence_bound)
+        tol_f = float(tol)
+        if not (math.isfinite(tol_f) and tol_f > 0.0):
+            raise FdeInitializationError(f"soe tol={tol!r} must be finite and > 0")
+        self._tol = tol_f
+        self._stepper = self._new_stepper()  # builds (and so checks) the quadrature for tol now
+
+    def _new_stepper(self) -> SoeStepper:
+        pb = self.problem
+        return SoeStepper(pb.rhs, pb.q, pb.u0, pb.h, pb.params, self._tol,
+                          corrector_iterations=self.corrector_iterations, t0=pb.t0,
+                          divergence_bound=self.divergence_bound)
+
+    @property
+    def tol(self) -> float:
+        """The relative tolerance of the kernel's sum of exponentials."""
+        return self._tol
+
+    def _solve_impl(self, n_steps: int, progress: ProgressCallback | None) -> tuple[FloatArray, int]:
+        stepper = self._stepper if self._stepper.n == 0 else self._new_stepper()
+        self._stepper = stepper
+        out, done = _run(stepper, n_steps, progress, 100_000)
+        return out, (-1 if done == n_steps else done + 1)

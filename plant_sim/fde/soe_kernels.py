@@ -42,6 +42,8 @@ from numba import njit, types
 from numpy.polynomial.legendre import leggauss
 from numpy.typing import NDArray
 
+from plant_sim.fde.errors import FdeInitializationError
+from plant_sim.fde.problem import check_count, check_order
 from plant_sim.fde.rhs import RHS_TYPE
 
 FloatArray = NDArray[np.float64]
@@ -119,10 +121,12 @@ def soe_quadrature(q: float, window: int, horizon: float, tol: float) -> tuple[F
     memoised per argument tuple (fresh copies are returned).
 
     Raises:
-        ValueError: for ``q`` outside ``(0, 1]``, ``window < 1``, ``horizon <= window`` or ``tol``
-            outside ``[1e-15, 1e-2]``, or if no candidate reaches ``tol`` (not expected in that range).
+        FdeInitializationError (a ``ValueError``): for ``q`` outside ``(0, 1]``, ``window < 1``,
+            ``horizon <= window`` or ``tol`` outside ``[1e-15, 1e-2]``, or if no candidate reaches ``tol``
+            (not expected in that range).
     """
-    s, w = _soe_quadrature_cached(float(q), int(window), float(horizon), float(tol))
+    n_window = check_count("window", window, 1)
+    s, w = _soe_quadrature_cached(check_order(q), n_window, float(horizon), float(tol))
     return s.copy(), w.copy()
 
 
@@ -130,14 +134,10 @@ def soe_quadrature(q: float, window: int, horizon: float, tol: float) -> tuple[F
 def _soe_quadrature_cached(q: float, window: int, horizon: float, tol: float
                            ) -> tuple[FloatArray, FloatArray]:
     """Uncached body of :func:`soe_quadrature`."""
-    if not 0.0 < q <= 1.0:
-        raise ValueError(f"q must be in (0, 1], got {q}")
-    if window < 1:
-        raise ValueError(f"window must be >= 1 step, got {window}")
     if not horizon > window:
-        raise ValueError(f"horizon_steps must exceed the window ({window}), got {horizon}")
+        raise FdeInitializationError(f"horizon_steps must exceed the window ({window}), got {horizon}")
     if not 1e-15 <= tol <= 1e-2:
-        raise ValueError(f"tol must be in [1e-15, 1e-2], got {tol}")
+        raise FdeInitializationError(f"tol must be in [1e-15, 1e-2], got {tol}")
     if q == 1.0:
         return np.zeros(1), np.ones(1)
     beta = 1.0 - q
@@ -149,7 +149,7 @@ def _soe_quadrature_cached(q: float, window: int, horizon: float, tol: float
         err = soe_relative_error(q, s, w, float(window), float(horizon))
         if err < 0.5 * tol:
             return s, w
-    raise ValueError(f"no sum of exponentials reached tol={tol} for q={q} (best {err:.3e})")
+    raise FdeInitializationError(f"no sum of exponentials reached tol={tol} for q={q} (best {err:.3e})")
 
 
 def _phi_rect(s: float) -> float:

@@ -40,7 +40,7 @@ import math
 import numpy as np
 from numba import njit
 
-from plant_sim.fde.errors import FdeInitializationError
+from plant_sim.fde.problem import check_count, check_order
 
 _LN2 = math.log(2.0)
 _SERIES_RTOL = 1e-17
@@ -113,11 +113,8 @@ def abm_weights(q: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Raises:
         FdeInitializationError: ``q`` outside (0, 1] or ``n`` negative.
     """
-    q = float(q)
-    if not (0.0 < q <= 1.0):
-        raise FdeInitializationError(f"order q={q!r} must be in (0, 1]")
-    if n < 0:
-        raise FdeInitializationError(f"number of weights n={n!r} must be >= 0")
+    q = check_order(q)
+    n = check_count("number of weights n", n, 0)
     b = np.empty(n)
     a = np.empty(n)
     c = np.empty(n)
