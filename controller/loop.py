@@ -13,13 +13,16 @@ Falling behind (``answer_newest``): a sensor frame that waited more than a perio
 the bus once without blocking; if a newer frame of this corner is queued, the older one has gone
 through the controller (its checks and state updates stand) but is not commanded - the newer one
 is handled next. Without it a backlog would be answered frame by frame, each command later than the
-last, which is feedback delayed without bound.
+last, which is feedback delayed without bound. The output not commanded is recorded as a typed
+``ControllerEventKind.SUPERSEDED`` event carrying its counter echo, which ``controller.replay`` reads.
 
-Nothing on that path logs or does I/O other than the bus; recording (``bridge.mcap_log.Recorder``,
-non-blocking, bounded queue) happens after the command has gone out, followed by the recorder's
-``wake()`` hint (where it has one) so that its writer thread does its work while this loop is idle.
-A CTRL_STATUS heartbeat goes out every ``status_period_s`` with the state, fault bits (plus
-LOOP_OVERRUN when a deadline was missed since the last heartbeat) and the deadline-miss count.
+Nothing on that path logs or does I/O other than the bus; recording (a ``bridge.mcap_log.RecordSink``,
+non-blocking, bounded queue) happens after the command has gone out, followed by the sink's
+``wake()`` hint so that the recorder's writer thread does its work while this loop is idle.
+``ControlLoop.run`` holds that per-frame path inline; recording, the heartbeat, bus events and the
+final metrics are its methods. A CTRL_STATUS heartbeat goes out every ``status_period_s`` with the
+state, fault bits (plus LOOP_OVERRUN when a deadline was missed since the last heartbeat) and the
+deadline-miss count.
 
 What the latency measures: ``t_rx`` is ``msg.timestamp`` of the received frame - on socketcan the
 kernel's receive timestamp; on python-can's ``virtual`` bus the *sender's* ``time.time()`` when it
@@ -44,7 +47,7 @@ import numpy as np
 import bridge.bus as _bus
 from bridge.bus import BusEvent, BusEventKind
 from bridge.codec import Decoder, Encoder
-from bridge.vocab import Fault
+from bridge.vocab import ControllerEventKind, Fault
 from controller.config import ControllerConfig
 from controller.core import CAUSE_SENSOR, Controller, ControlOutput
 from controller.core import warm_up as _warm_up_core
@@ -57,8 +60,6 @@ if TYPE_CHECKING:
     from bridge.contract import Contract
     from bridge.mcap_log import RecordSink
 
-SUPERSEDED_PREFIX = "superseded: behind, a newer sensor frame was queued; no command for counter "
-"""Event text (source ``controller``) for an output that was not commanded; ``controller.replay`` reads it."""
 _STOP_POLL_S = 0.05  # longest a blocked recv waits before checking the stop event
 _TS_SANE_S = 1.0  # a frame timestamp further than this from time.time() is not on the wall clock
 
@@ -323,7 +324,8 @@ class ControlLoop:
     @staticmethod
     def _record_superseded(rec: RecordSink, t_ns: int, counter: int) -> None:
         """Record that the output for sensor counter ``counter`` (input at ``t_ns``, ns) was not sent."""
-        rec.event(t_ns, "INFO", "controller", f"{SUPERSEDED_PREFIX}{counter}")
+        rec.controller_event(t_ns, ControllerEventKind.SUPERSEDED, counter,
+                             "behind: a newer sensor frame was queued; this output was not commanded")
 
     def _record(self, rec: RecordSink, msg: can.Message | None, out: ControlOutput | None,
                 cmd: can.Message | None, latency_ns: int) -> None:
@@ -411,4 +413,4 @@ def _latency_source(bus: can.BusABC) -> str:
     return f"{type(bus).__name__} msg.timestamp -> time.time() after our send returned"
 
 
-__all__ = ["SUPERSEDED_PREFIX", "ControlLoop", "LoopMetrics"]
+__all__ = ["ControlLoop", "LoopMetrics"]
