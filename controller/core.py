@@ -29,14 +29,21 @@ allocation per sample); call :meth:`ControlOutput.copy` to keep one.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from bridge.vocab import DamperMode, Fault
 from controller.config import ControllerConfig
 from controller.errors import ControllerInitializationError
 from controller.estimator import FilteredDerivative, FractionalDerivative
 from controller.estimator import warm_up as _warm_up_estimators
 from controller.law import Law, LawParams
-from controller.safety import Fault, Reason, Safety, State
+from controller.safety import Reason, Safety, State
+
+if TYPE_CHECKING:  # bridge.codec / bridge.contract load cantools: imported where first needed
+    import can
+
+    from bridge.codec import Encoder, Frame, Reject
+    from bridge.contract import Contract
 
 CAUSE_SENSOR = "sensor"
 CAUSE_REJECT = "reject"
@@ -47,18 +54,18 @@ CAUSE_TIMEOUT = "timeout"
 class ControlOutput:
     """One controller decision: the command to send and the controller's internal state.
 
-    Command: counter_echo, current1_a, current2_a, mode (``bridge.codec.DamperMode``).
+    Command: counter_echo, current1_a, current2_a, mode (``bridge.vocab.DamperMode``).
     State: t_ns (input timestamp), cause ("sensor" | "reject" | "implausible" | "timeout"), y_m,
     z_mps, z_source ("frame" | "fractional" | "derivative" | "hold"), u1, u2 (law feedback terms),
     current1_raw_a / current2_raw_a (before saturation), clip_flags (``controller.law.CLIP_*``),
-    state (``controller.safety.State``), faults (``Fault`` bits), seq (index of this output).
+    state (``controller.safety.State``), faults (``bridge.vocab.Fault`` bits), seq (index of this output).
     """
 
     __slots__ = ("cause", "clip_flags", "counter_echo", "current1_a", "current1_raw_a", "current2_a",
                  "current2_raw_a", "faults", "mode", "seq", "state", "t_ns", "u1", "u2", "y_m",
                  "z_mps", "z_source")
 
-    def __init__(self, mode: Any) -> None:
+    def __init__(self, mode: DamperMode) -> None:
         self.t_ns = 0
         self.seq = -1
         self.cause = CAUSE_SENSOR
@@ -104,16 +111,6 @@ class ControlOutput:
                 f"state={self.state.name}, faults={self.faults:#x})")
 
 
-def _counter_modulo(contract: Any, corner: int) -> int:
-    """2^bits of the SENSOR sample counter (the DBC signal named like *COUNTER*, not alive/echo)."""
-    msg = contract.db.get_message_by_frame_id(contract.frame_id("SENSOR", corner=corner))
-    for sig in msg.signals:
-        name = sig.name.upper()
-        if "COUNTER" in name and "ALIVE" not in name and "ECHO" not in name:
-            return 1 << int(sig.length)
-    raise ControllerInitializationError(f"no sample counter signal in DBC message {msg.name!r}")
-
-
 class Controller:
     """Deterministic controller for one corner (see the module docstring).
 
@@ -123,8 +120,8 @@ class Controller:
     contract lacks what the controller needs.
     """
 
-    def __init__(self, config: ControllerConfig, contract: Any) -> None:
-        from bridge.codec import DamperMode, Reject, SensorFrame
+    def __init__(self, config: ControllerConfig, contract: Contract) -> None:
+        from bridge.codec import Reject, SensorFrame
 
         self.config = config
         self.contract = contract
@@ -139,7 +136,7 @@ class Controller:
                                                    config.period_s, config.semi_active))
             self.sensor_id = contract.frame_id("SENSOR", corner=config.corner)
             self.command_id = contract.frame_id("DAMPER_CMD", corner=config.corner)
-            self.counter_modulo = _counter_modulo(contract, config.corner)
+            self.counter_modulo = contract.counter_modulo("SENSOR")  # 2**bits of SampleCounter
         except ControllerInitializationError:
             raise
         except Exception as err:
@@ -154,10 +151,10 @@ class Controller:
         self._fs2 = config.fail_safe_current2_a
         self._gain1 = p.gain1
         # reject -> reason, built once (no per-frame lookups by name)
-        self._reject_reason: dict[Any, Reason] = {}
+        self._reject_reason: dict[Reject, Reason] = {}
         for rej in Reject:
             self._reject_reason[rej] = Reason.__members__.get(rej.name, Reason.UNKNOWN)
-        self._unknown_id = getattr(Reject, "UNKNOWN_ID", None)
+        self._unknown_id = Reject.UNKNOWN_ID
         self.safety = Safety(config)
         src = config.velocity_source
         est_kind = src if src != "frame" else config.fallback
@@ -184,7 +181,7 @@ class Controller:
         self.ignored = 0  # frames of other corners / kinds / unknown ids
 
     # ---------------------------------------------------------------------------- inputs
-    def on_sensor(self, reject: Any, frame: Any, t_rx_ns: int) -> ControlOutput | None:
+    def on_sensor(self, reject: Reject, frame: Frame | None, t_rx_ns: int) -> ControlOutput | None:
         """Handle one decoded frame (``bridge.codec.Decoder.decode`` result) received at t_rx_ns.
 
         Returns the command to send, or None when there is nothing to send (INIT before the first
@@ -343,12 +340,12 @@ class Controller:
     def faults(self) -> int:
         return self.safety.faults
 
-    def encode(self, out: ControlOutput, encoder: Any) -> Any:
+    def encode(self, out: ControlOutput, encoder: Encoder) -> can.Message:
         """The DAMPER_CMD ``can.Message`` for ``out`` (this corner's ``Encoder``)."""
         return encoder.damper_command(out.counter_echo, out.current1_a, out.current2_a, out.mode)
 
 
-def warm_up(contract: Any, config: ControllerConfig | None = None) -> None:
+def warm_up(contract: Contract, config: ControllerConfig | None = None) -> None:
     """Compile/load the numba kernels and exercise every path once, on a throwaway controller."""
     from bridge.codec import Encoder, Reject, SensorFrame
 

@@ -1,4 +1,7 @@
-"""The controller's exception tree (STANDARDS: Initialization / Operation / Timeout subclasses)."""
+"""The controller's exception tree: Initialization and Operation subclasses of :class:`ControllerError`.
+
+There is no timeout class: a sensor timeout is a safety event (``controller.safety``), never raised.
+"""
 
 from __future__ import annotations
 
@@ -19,14 +22,9 @@ class ControllerOperationError(ControllerError):
     """A failure while running (an unrecoverable bus error, a replay that cannot be read)."""
 
 
-class ControllerTimeoutError(ControllerOperationError):
-    """An operation did not complete within its deadline."""
-
-
 __all__ = [
     "ConfigError",
     "ControllerError",
     "ControllerInitializationError",
     "ControllerOperationError",
-    "ControllerTimeoutError",
 ]

@@ -22,8 +22,9 @@ Logs of ``mrhil hil`` hold segments (metadata ``segments``), each run by a fresh
 own gains; each is replayed the same way with its own fresh controller.
 
 Outputs the live loop did not command because it was behind (``answer_newest``: a newer sensor frame
-was already queued) are logged as ``controller`` events (``controller.loop.SUPERSEDED_PREFIX`` and the
-echoed counter); the replay runs those frames through its controller too and does not encode them.
+was already queued) are logged as typed controller events (``mrhil.ControllerEvent`` of kind
+``SUPERSEDED`` on ``/controller/events``, with the echoed counter); the replay runs those frames
+through its controller too and does not encode them.
 
 Limit: a command whose transmission failed live (TX queue full) was not recorded but did advance
 the E2E alive counter; the replay then reports a divergence there.
@@ -34,14 +35,21 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from bridge.vocab import ControllerEventKind
 from controller.config import ControllerConfig, config_from_mapping
-from controller.core import Controller
+from controller.core import Controller, ControlOutput
 from controller.errors import ControllerOperationError
+
+if TYPE_CHECKING:  # bridge.contract / bridge.codec / bridge.mcap_log load cantools and mcap
+    import can
+
+    from bridge.codec import Decoder
+    from bridge.contract import Contract
+    from bridge.mcap_log import LogReader
 
 METADATA_KEY = "controller"
 
@@ -105,7 +113,7 @@ class ControllerReplayReport:
         return head + "\n" + self.first_divergence.describe()
 
 
-def _fields(decoder: Any, msg: Any) -> dict[str, Any] | None:
+def _fields(decoder: Decoder, msg: can.Message) -> dict[str, Any] | None:
     reject, frame = decoder.decode(msg)
     if frame is None:
         return {"reject": reject.name}
@@ -113,22 +121,15 @@ def _fields(decoder: Any, msg: Any) -> dict[str, Any] | None:
             "current2_a": frame.current2_a, "mode": frame.mode.name, "alive": frame.alive}
 
 
-def _contract_from_log(reader: Any) -> Any:
+def _contract_from_log(reader: LogReader) -> Contract:
+    """The contract of the DBC attached to the log (the packaged one if none is attached)."""
     from bridge.contract import load_contract
 
     text = reader.dbc_text()
-    if text is None:
-        return load_contract()
-    fd, tmp = tempfile.mkstemp(suffix=".dbc")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        return load_contract(dbc_path=tmp)
-    finally:
-        os.unlink(tmp)
+    return load_contract() if text is None else load_contract(dbc_text=text)
 
 
-def _recorded_config(reader: Any) -> tuple[ControllerConfig, str]:
+def _recorded_config(reader: LogReader) -> tuple[ControllerConfig, str]:
     meta = reader.run_metadata()
     raw = meta.get(METADATA_KEY)
     if raw is None:
@@ -140,8 +141,8 @@ def _recorded_config(reader: Any) -> tuple[ControllerConfig, str]:
         raise ControllerOperationError(f"the log's controller configuration is unreadable: {err}") from err
 
 
-def _dedupe(frames: list[Any]) -> list[Any]:
-    out: list[Any] = []
+def _dedupe(frames: list[can.Message]) -> list[can.Message]:
+    out: list[can.Message] = []
     seen: set[tuple[float, bytes]] = set()
     for msg in frames:
         key = (msg.timestamp, bytes(msg.data))
@@ -162,7 +163,7 @@ class _SegmentResult:
     final_state: str = ""
 
 
-def _echo_groups(recorded: list[Any], contract: Any) -> list[list[int]] | None:
+def _echo_groups(recorded: list[can.Message], contract: Contract) -> list[list[int]] | None:
     """Runs of recorded commands by echoed counter: ``[[echo, count], ...]`` in recorded order.
 
     The live loop sends from one thread, so the recorded order is its processing order; within the
@@ -187,7 +188,7 @@ def _echo_groups(recorded: list[Any], contract: Any) -> list[list[int]] | None:
     return groups
 
 
-def _window_starts(sensors: list[Any], config: ControllerConfig, contract: Any) -> list[bool]:
+def _window_starts(sensors: list[can.Message], config: ControllerConfig, contract: Contract) -> list[bool]:
     """Which sensor frames the controller accepts (cause "sensor"). Acceptance depends on the frames
     alone (decode, counter, plausibility), not on timeouts or the safety state, so a first pass
     without timeouts gives the windows of the real one."""
@@ -206,27 +207,14 @@ def _window_starts(sensors: list[Any], config: ControllerConfig, contract: Any) 
 _SUPERSEDED_MATCH_NS = 500_000_000  # a superseded-output event and its frame: same counter, this close
 
 
-def _superseded_events(reader: Any) -> list[tuple[int, int]]:
-    """``[(t_ns, counter_echo)]`` of the outputs the live loop did not command, in log order."""
-    from bridge.mcap_log import schemas as S
-    from controller.loop import SUPERSEDED_PREFIX
-
-    out: list[tuple[int, int]] = []
-    for item in reader.messages(topics=[S.TOPIC_EVENTS]):
-        log = item.message
-        text = getattr(log, "message", "")
-        if getattr(log, "name", "") == "controller" and text.startswith(SUPERSEDED_PREFIX):
-            try:
-                counter = int(text[len(SUPERSEDED_PREFIX):].split()[0])
-            except (ValueError, IndexError):
-                continue
-            t_ns = int(log.timestamp.seconds) * 1_000_000_000 + int(log.timestamp.nanos)
-            out.append((t_ns, counter))
-    out.sort()
-    return out
+def _superseded_events(reader: LogReader) -> list[tuple[int, int]]:
+    """``[(t_ns, counter_echo)]`` of the outputs the live loop did not command, in time order."""
+    events = reader.controller_events([ControllerEventKind.SUPERSEDED])
+    return sorted((ev.t_ns, ev.counter) for ev in events)
 
 
-def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerConfig, contract: Any,
+def _replay_segment(sensors: list[can.Message], recorded: list[can.Message], config: ControllerConfig,
+                    contract: Contract,
                     cmd_offset: int, sensor_offset: int, timeouts_from: str = "recorded",
                     superseded: list[tuple[int, int]] | None = None) -> _SegmentResult:
     """One fresh Controller/Encoder/Decoder over one segment's frames (what the live rig restarted).
@@ -249,7 +237,7 @@ def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerC
     check_rec = Decoder(contract)
     res = _SegmentResult()
 
-    def compare(out: Any, sensor_index: int) -> None:
+    def compare(out: ControlOutput, sensor_index: int) -> None:
         got = ctl.encode(out, enc)
         i = res.n_out
         res.n_out += 1
@@ -275,7 +263,7 @@ def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerC
     skips = superseded or []
     next_skip = 0
 
-    def was_superseded(out: Any) -> bool:
+    def was_superseded(out: ControlOutput) -> bool:
         """Consume the next superseded-output event if it is this output's."""
         nonlocal next_skip
         while next_skip < len(skips) and skips[next_skip][0] < out.t_ns - _SUPERSEDED_MATCH_NS:
@@ -347,7 +335,7 @@ def _replay_segment(sensors: list[Any], recorded: list[Any], config: ControllerC
     return res
 
 
-def _segments(reader: Any, n_sensors: int) -> list[tuple[str, int, dict[str, Any]]]:
+def _segments(reader: LogReader, n_sensors: int) -> list[tuple[str, int, dict[str, Any]]]:
     """``[(name, sensor frames, {K1, K2})]`` from the log's ``segments`` metadata (the HIL rig runs a
     fresh controller per segment), else one segment of everything."""
     raw = reader.run_metadata().get("segments")
@@ -367,7 +355,7 @@ def _segments(reader: Any, n_sensors: int) -> list[tuple[str, int, dict[str, Any
 
 
 def replay_through_controller(path: str | os.PathLike[str], *, config: ControllerConfig | None = None,
-                              changes: Mapping[str, Any] | None = None, contract: Any = None,
+                              changes: Mapping[str, Any] | None = None, contract: Contract | None = None,
                               corner: int | None = None,
                               segment: str | None = None) -> ControllerReplayReport:
     """Replay ``path`` through fresh Controllers and compare their commands with the recorded ones.
@@ -400,10 +388,10 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
             contract = _contract_from_log(reader)
         sensor_id = contract.frame_id("SENSOR", corner=config.corner)
         command_id = contract.frame_id("DAMPER_CMD", corner=config.corner)
-        sensors_rx: list[Any] = []
-        sensors_any: list[Any] = []
-        cmds_tx: list[Any] = []
-        cmds_any: list[Any] = []
+        sensors_rx: list[can.Message] = []
+        sensors_any: list[can.Message] = []
+        cmds_tx: list[can.Message] = []
+        cmds_any: list[can.Message] = []
         for direction, msg in reader.frames():
             if msg.arbitration_id == sensor_id and not msg.is_error_frame:
                 sensors_any.append(msg)

@@ -3,7 +3,7 @@
 Bad events - a sensor timeout, a rejected frame (bad CRC / E2E, repeated or skipped counter, wrong
 DLC, out of range, not finite), a stale or jumping sample counter, an implausible value (outside the
 stroke, or a step change impossible for the sample rate) - are counted per reason, and each sets its
-fault bit (the bit layout of the DBC's CTRL_STATUS ``Faults`` signal, :class:`Fault`).
+fault bit (the bit layout of the DBC's CTRL_STATUS ``Faults`` signal, :class:`bridge.vocab.Fault`).
 
 Hysteresis (counts from :class:`~controller.config.ControllerConfig`)::
 
@@ -23,40 +23,31 @@ Bus events (bus-off, a full TX queue, error frames) set their bits and are count
 move the state (the damper driver's own command timeout covers a controller that cannot transmit)
 and clear on the next successful transmission.
 
-Node states are reported with the DBC's ``NodeState`` values (INIT 0, ACTIVE 2, DEGRADED 3,
-FAIL_SAFE 4); the DBC has no listen-only node state, so LISTEN_ONLY is reported as READY (1) with
-damper mode LISTEN_ONLY.
+Node states are reported with the DBC's ``NodeState`` values (:class:`bridge.vocab.NodeState`:
+INIT 0, ACTIVE 2, DEGRADED 3, FAIL_SAFE 4); the DBC has no listen-only node state, so LISTEN_ONLY
+is reported as READY (1) with damper mode LISTEN_ONLY.
 """
 
 from __future__ import annotations
 
 import enum
 
+from bridge.vocab import Fault, NodeState
 from controller.config import ControllerConfig
 
 
 class State(enum.IntEnum):
-    """Controller states; the value is what CTRL_STATUS.State carries (DBC NodeState table)."""
+    """Controller states; the value is what CTRL_STATUS.State carries (:class:`bridge.vocab.NodeState`).
 
-    INIT = 0
-    LISTEN_ONLY = 1  # reported as READY: the DBC has no listen-only node state
-    ACTIVE = 2
-    DEGRADED = 3
-    FAIL_SAFE = 4
+    This is the controller's own machine (it has LISTEN_ONLY, which the DBC has not); each value is
+    defined from the DBC's node state that reports it.
+    """
 
-
-class Fault(enum.IntFlag):
-    """CTRL_STATUS fault bits, as documented on the DBC's ``Faults`` signal."""
-
-    SENSOR_TIMEOUT = 1 << 0
-    E2E_ERROR = 1 << 1
-    RANGE_ERROR = 1 << 2
-    LOOP_OVERRUN = 1 << 3
-    BUS_ERROR = 1 << 4
-    BUS_OFF = 1 << 5
-    NOT_FINITE = 1 << 6
-    WATCHDOG = 1 << 7
-    DIVERGED = 1 << 8
+    INIT = int(NodeState.INIT)
+    LISTEN_ONLY = int(NodeState.READY)  # reported as READY: the DBC has no listen-only node state
+    ACTIVE = int(NodeState.ACTIVE)
+    DEGRADED = int(NodeState.DEGRADED)
+    FAIL_SAFE = int(NodeState.FAIL_SAFE)
 
 
 class Reason(enum.IntEnum):
@@ -196,4 +187,5 @@ class Safety:
         return {s.name: self.time_in_state_ns[s] / 1e9 for s in State}
 
 
+# ``Fault`` is bridge.vocab's, re-exported here only for callers not yet importing it from there.
 __all__ = ["BUS_EVENT_BITS", "REASON_FAULT", "SENSOR_BITS", "Fault", "Reason", "Safety", "State"]

@@ -11,10 +11,11 @@ from hypothesis import strategies as st
 
 from bridge.codec import DamperMode, Decoder, Encoder
 from bridge.contract import load_contract
+from bridge.vocab import Fault
 from controller.config import ControllerConfig
 from controller.core import Controller, ControlOutput
 from controller.errors import ControllerInitializationError
-from controller.safety import Fault, State
+from controller.safety import State
 
 CONTRACT = load_contract()
 G1, G2 = CONTRACT.actuator_gain(1), CONTRACT.actuator_gain(2)

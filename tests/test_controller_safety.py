@@ -6,8 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from bridge.vocab import Fault
 from controller.config import ControllerConfig
-from controller.safety import REASON_FAULT, SENSOR_BITS, Fault, Reason, Safety, State
+from controller.safety import REASON_FAULT, SENSOR_BITS, Reason, Safety, State
 
 CFG = ControllerConfig(degrade_after=2, fail_safe_after=4, recover_after=5, init_frames=1)
 
