@@ -17,7 +17,7 @@ chaos-control case q = 0.98, omega = 7.78) of ``--duration`` wall seconds. Repor
   can prevent.
 
 Each rate is run twice, back to back: with the controller's default settings and with the ``--rt``
-profile of ``mrhil hil`` (``plant_sim.hil.rt_profile``: SCHED_FIFO, mlockall, gc frozen, PM QoS
+profile of ``mrhil hil`` (``rig.rt_profile``: SCHED_FIFO, mlockall, gc frozen, PM QoS
 CPU latency 0 us); the ratio rt/default of p50 and p99 is printed.
 
 Targets on the virtual bus: controller p99 < 300 us at 1 kHz, no deadline misses at 100 Hz.
@@ -102,10 +102,11 @@ def steal_s() -> float | None:
 def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
              switch_interval_s: float | None = None, profile: str = "default") -> dict[str, Any]:
     from controller.config import ControllerConfig
-    from plant_sim.hil.rig import HilConfig, run_hil
-    from plant_sim.hil.rt_profile import realtime_profile
     from plant_sim.model import SuspensionParams
     from plant_sim.node import PlantConfig, divisor_for_rate
+    from rig.config import HilConfig
+    from rig.rt_profile import realtime_profile
+    from rig.run import run_hil
 
     h = 0.001
     params = SuspensionParams().replace(q1=0.98, q2=0.98, omega=7.78)
@@ -119,12 +120,12 @@ def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
                     before_s=0.0, duration_s=duration_s, transient_s=min(20.0, duration_s / 2),
                     record=str(out_dir / f"loop_{int(rate_hz)}.mcap"), rerun="none",
                     **({} if switch_interval_s is None else {"switch_interval_s": switch_interval_s}))
-    from plant_sim.hil.rig import HilError
+    from rig.errors import RigError
 
     steal0 = steal_s()
     try:
         s = run_hil(cfg)
-    except HilError as err:  # e.g. the closed loop diverged: a result too, reported, not a crash
+    except RigError as err:  # e.g. the closed loop diverged: a result too, reported, not a crash
         return {"rate_hz": rate_hz, "duration_s": duration_s, "bus": bus, "profile": profile,
                 "error": str(err), "host_steal_s": None}
     steal1 = steal_s()

@@ -28,7 +28,7 @@ import can
 
 from bridge.bus import open_bus
 from bridge.codec import Decoder, Encoder
-from bridge.contract import load_contract
+from bridge.contract import Contract, load_contract
 from bridge.mcap_log import LogReader, Recorder
 from bridge.mcap_log import schemas as S
 from bridge.mcap_log.decoded import record_decoded
@@ -42,7 +42,7 @@ def _cpu() -> float:
 class Producer(threading.Thread):
     """Send ``frames`` cyclically at ``rate`` frames/s for ``duration`` seconds."""
 
-    def __init__(self, bus: Any, frames: list[can.Message], rate: float, duration: float) -> None:
+    def __init__(self, bus: can.BusABC, frames: list[can.Message], rate: float, duration: float) -> None:
         super().__init__(name="producer", daemon=True)
         self.bus, self.frames, self.rate, self.duration = bus, frames, rate, duration
         self.sent = 0
@@ -63,13 +63,13 @@ class Producer(threading.Thread):
         self.cpu_s = time.thread_time()
 
 
-def _frames(contract: Any, n: int) -> list[can.Message]:
+def _frames(contract: Contract, n: int) -> list[can.Message]:
     enc = Encoder(contract, corner=0)
     return [enc.sensor(i % 65536, 0.001 * (i % 1000), velocity_mps=0.01 * (i % 100)) for i in range(n)]
 
 
 def run_ours(
-    contract: Any, frames: list[can.Message], rate: float, duration: float, out: str
+    contract: Contract, frames: list[can.Message], rate: float, duration: float, out: str
 ) -> dict[str, Any]:
     rx = open_bus("virtual:bench_ours", contract=contract, kinds=("SENSOR",))
     tx = open_bus("virtual:bench_ours")

@@ -1,6 +1,6 @@
 """Lockstep equivalence: a lockstep HIL run over the virtual bus reproduces the offline reference loop.
 
-The reference (``plant_sim.hil.reference``) runs the same discrete loop with no bus: the same
+The reference (``rig.reference``) runs the same discrete loop with no bus: the same
 Encoder/Decoder bytes, the same one-sample delay, the same ``controller.core.Controller``. The HIL
 run goes through python-can's virtual bus with the plant, the live controller loop and the bus
 monitor on threads. Every SENSOR and DAMPER_CMD payload recorded in the MCAP, and every recorded
@@ -14,16 +14,18 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+import netns
 import numpy as np
 import pytest
 
 from bridge.contract import load_contract
 from bridge.mcap_log import LogReader
 from controller.config import ControllerConfig
-from plant_sim.hil.reference import run_reference
-from plant_sim.hil.rig import HilConfig, plan_segments, run_hil
 from plant_sim.model import SuspensionParams
 from plant_sim.node import PlantConfig
+from rig.config import HilConfig, plan_segments
+from rig.reference import run_reference
+from rig.run import run_hil
 
 
 def _recorded(mcap: Path, contract: Any) -> dict[str, Any]:
@@ -103,21 +105,23 @@ def test_reference_detects_a_changed_gain(tmp_path: Path) -> None:
     assert ref.sensor_data != other.sensor_data
 
 
-def _udp_multicast_spec() -> str | None:
-    """A python-can udp_multicast bus (shared between processes without kernel CAN), if it works here."""
+def _udp_multicast_spec() -> str:
+    """A python-can udp_multicast bus (shared between processes without kernel CAN), on loopback only.
+
+    Called inside the private network namespace (``tests/netns.py``): there it must work, so any
+    failure is raised, not skipped.
+    """
     import random
 
     import can
 
+    netns.require_inside("udp_multicast")
     group = f"239.74.{random.randint(0, 255)}.{random.randint(1, 254)}"
     spec = f"udp_multicast:{group},port={random.randint(40000, 60000)}"
     from bridge.bus import open_bus
 
-    try:
-        a = open_bus(spec)
-        b = open_bus(spec)
-    except Exception:
-        return None
+    a = open_bus(spec)
+    b = open_bus(spec)
     try:
         a.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"probe"))
         t_end = time.monotonic() + 2.0
@@ -125,7 +129,7 @@ def _udp_multicast_spec() -> str | None:
             m = b.recv(0.2)
             if m is not None and m.arbitration_id == 0x7FF:
                 return spec
-        return None
+        raise AssertionError(f"{spec}: the probe frame did not come back over loopback within 2 s")
     finally:
         a.shutdown()
         b.shutdown()
@@ -134,10 +138,13 @@ def _udp_multicast_spec() -> str | None:
 @pytest.mark.slow
 def test_lockstep_with_separate_processes_reproduces_reference(tmp_path: Path) -> None:
     """The process topology (spawned plant and controller processes, as on vcan0) over a bus that
-    crosses processes without kernel CAN (python-can udp_multicast on loopback)."""
+    crosses processes without kernel CAN (python-can udp_multicast), inside a private network
+    namespace where only loopback exists (``tests/netns.py``: the test re-runs itself there)."""
+    if not netns.inside():
+        netns.run_test_inside(f"tests/{Path(__file__).name}::"
+                              "test_lockstep_with_separate_processes_reproduces_reference")
+        return
     spec = _udp_multicast_spec()
-    if spec is None:
-        pytest.skip("python-can udp_multicast does not work on this host (no multicast loopback)")
     cfg = _config(tmp_path, velocity=False, noise_m=0.0, K1=0.5, K2=2.0, bus=spec)
     assert cfg.use_processes
     check_equivalence(cfg)

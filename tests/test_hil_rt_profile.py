@@ -13,7 +13,7 @@ import pytest
 
 from bridge.cli import main
 from controller.config import RtOptions
-from plant_sim.hil.rt_profile import CONTROLLER_FIFO_PRIORITY, merge_rt, realtime_profile
+from rig.rt_profile import CONTROLLER_FIFO_PRIORITY, merge_rt, realtime_profile
 
 
 def test_profile_settings() -> None:

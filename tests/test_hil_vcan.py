@@ -13,7 +13,9 @@
 All tests are marked ``vcan`` (skipped where vcan0 is absent, failed under MRHIL_REQUIRE_VCAN=1). The
 same suite runs on another inter-process bus by setting ``MRHIL_HIL_BUS`` (e.g.
 ``udp_multicast:239.74.1.2,port=45000``) and calling the tests directly (that is how it was checked
-on a host without kernel CAN).
+on a host without kernel CAN); a ``udp_multicast`` bus is refused outside a private network namespace
+where only loopback exists, so run that as ``python tests/netns.py env MRHIL_HIL_BUS=... python -m
+pytest tests/test_hil_vcan.py``.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import netns
 import pytest
 from conftest import vcan_channel
 
@@ -34,9 +37,9 @@ from bridge.codec import Decoder, Encoder, Reject, StatusFrame
 from bridge.contract import load_contract
 from controller.config import ControllerConfig
 from plant_sim.actuator import ActuatorConfig
-from plant_sim.hil.procs import ControllerProcess, PlantProcess
 from plant_sim.model import SuspensionParams
 from plant_sim.node import FAULT_CMD_TIMEOUT, STATE_FAIL_SAFE, PlantConfig
+from rig.procs import ControllerProcess, PlantProcess
 
 pytestmark = pytest.mark.vcan
 
@@ -47,7 +50,10 @@ ACTIVE, FAIL_SAFE = 2, 4  # NodeState
 
 
 def bus_spec() -> str:
-    return os.environ.get("MRHIL_HIL_BUS") or f"socketcan:{vcan_channel()}"
+    spec = os.environ.get("MRHIL_HIL_BUS") or f"socketcan:{vcan_channel()}"
+    if spec.startswith("udp_multicast"):
+        netns.require_inside(f"MRHIL_HIL_BUS={spec}")
+    return spec
 
 
 class StatusListener:
@@ -243,7 +249,8 @@ def test_controller_sigkill_plant_actuator_falls_to_fail_safe_within_timeout(rig
 # ----------------------------------------------------------------------------- replay
 def test_vcan_replay_mode_2_reproduces_commands(tmp_path: Path) -> None:
     from controller.replay import replay_through_controller
-    from plant_sim.hil.rig import HilConfig, run_hil
+    from rig.config import HilConfig
+    from rig.run import run_hil
 
     mcap = tmp_path / "vcan.mcap"
     cfg = HilConfig(plant=_plant_cfg(), controller=ControllerConfig(K1=0.0, K2=2.0), bus=bus_spec(),

@@ -23,7 +23,7 @@ import pytest
 
 from bridge.cli import main
 from plant_sim.analysis.classify import classify_series
-from plant_sim.hil.summary import read_plant_series
+from rig.summary import read_plant_series
 
 PERIODIC = "period-1"
 APERIODIC = ("chaotic", "quasi-periodic")
@@ -127,8 +127,9 @@ def test_vehicle_mode_controller_and_recorder_only(tmp_path: Path) -> None:
     from bridge.contract import load_contract
     from bridge.mcap_log import LogReader
     from controller.config import ControllerConfig
-    from plant_sim.hil.rig import HilConfig, run_hil
     from plant_sim.node import PlantConfig
+    from rig.config import HilConfig
+    from rig.run import run_hil
 
     contract = load_contract()
     spec = f"virtual:{uuid.uuid4().hex}"

@@ -1,4 +1,5 @@
-"""The rig's bus monitor: lazy (idle-hinted) and blocking modes record the same frames, in order."""
+"""The bus tap (``bridge.tap.BusTap``, the rig's bus monitor): lazy (idle-hinted) and blocking modes
+record the same frames, in order."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 from bridge.bus import open_bus
 from bridge.codec import Encoder
 from bridge.contract import load_contract
-from plant_sim.hil.rig import BusMonitor
+from bridge.tap import BusTap
 
 
 class _Sink:
@@ -45,7 +46,7 @@ def test_monitor_records_every_frame_in_order(lazy: bool) -> None:
     tx = open_bus(channel, contract=contract, kinds=())
     mon_bus = open_bus(channel, contract=contract, kinds=None)
     sink = _Sink()
-    monitor = BusMonitor(mon_bus, contract, sink, lazy=lazy, poll_s=0.5)
+    monitor = BusTap(mon_bus, contract, sink, lazy=lazy, poll_s=0.5)
     monitor.start()
     enc = Encoder(contract, corner=0)
     sent = []

@@ -1,6 +1,6 @@
 """The offline reference of the HIL loop: the same discrete loop as a lockstep run, with no bus.
 
-Per sensor period ``k`` (see ``plant_sim.node``):
+Per sensor period ``k`` (see ``plant_sim.node`` and ``plant_sim.plant_core``):
 
     SENSOR bytes  = PlantCore.sensor_message()           (plant Encoder: DBC quantisation, E2E)
     (reject, f)   = controller Decoder.decode(SENSOR)     (the bytes a bus would carry)
@@ -19,12 +19,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from plant_sim.node import PlantConfig, PlantCore
+from plant_sim.node import PlantConfig
+from plant_sim.plant_core import PlantCore
+
+if TYPE_CHECKING:
+    from bridge.contract import Contract
+    from controller.config import ControllerConfig
 
 __all__ = ["ReferenceResult", "run_reference"]
 
@@ -52,8 +57,8 @@ class ReferenceResult:
         return {k: np.asarray(getattr(self, k), dtype=np.float64) for k in names}
 
 
-def run_reference(plant_config: PlantConfig, segments: Sequence[tuple[int, Any]],
-                  contract: Any) -> ReferenceResult:
+def run_reference(plant_config: PlantConfig, segments: Sequence[tuple[int, ControllerConfig]],
+                  contract: Contract) -> ReferenceResult:
     """Run the discrete loop offline: ``segments`` is ``[(periods, ControllerConfig), ...]``.
 
     Raises whatever PlantCore / Controller raise on a bad configuration.

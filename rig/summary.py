@@ -10,15 +10,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+if TYPE_CHECKING:
+    from rig.config import HilConfig, Segment
+
 FloatArray = NDArray[np.float64]
 
-__all__ = ["PlantSeries", "build_summary", "classify_segment", "format_summary", "read_plant_series",
-           "segment_stats"]
+__all__ = ["PlantSeries", "build_summary", "classify_segment", "format_summary", "jsonable",
+           "read_plant_series", "segment_stats"]
 
 
 @dataclass
@@ -161,17 +164,17 @@ def _jsonable_classification(result: Any) -> dict[str, Any]:
     cls = d.get("cls", d.get("label", d.get("class")))
     if hasattr(cls, "value"):
         cls = cls.value
-    return {"class": None if cls is None else str(cls), "evidence": _clean(d)}
+    return {"class": None if cls is None else str(cls), "evidence": jsonable(d)}
 
 
-def _clean(v: Any) -> Any:
+def jsonable(v: Any) -> Any:
     """Make a value JSON-friendly (numpy scalars/arrays, enums, non-finite floats -> None)."""
     if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
+        return {str(k): jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
+        return [jsonable(x) for x in v]
     if isinstance(v, np.ndarray):
-        return _clean(v.tolist()) if v.size <= 64 else f"array(shape={v.shape})"
+        return jsonable(v.tolist()) if v.size <= 64 else f"array(shape={v.shape})"
     if isinstance(v, (np.floating, float)):
         f = float(v)
         return f if math.isfinite(f) else None
@@ -259,9 +262,13 @@ def _find_latency(metrics: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: Path,
+def build_summary(cfg: HilConfig, segments: list[Segment], result: dict[str, Any], mcap: Path,
                   wall_s: float) -> dict[str, Any]:
-    """The run summary (JSON-friendly): classification and figures per segment from the MCAP."""
+    """The run summary (JSON-friendly): classification and figures per segment from the MCAP.
+
+    ``result`` is what the topology returned (``controllers``, ``segments``, ``plant``, ``monitor``,
+    ``recorder``); ``wall_s`` the run's wall-clock time in seconds.
+    """
     p = cfg.plant
     params = p.params
     omega = float(getattr(params, "omega", 8.0)) if params is not None else 8.0
@@ -276,30 +283,11 @@ def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: P
         "segments": [],
     }
     ctrls = result.get("controllers", [])
-    seg_times = result.get("segments", [])
-    series = None
     if not cfg.no_plant:
         series = read_plant_series(mcap, p.h)
         s["sim_time_s"] = float(series.t_s[-1]) if series.t_s.size else 0.0
-    for i, seg in enumerate(segments):
-        times = seg_times[i] if i < len(seg_times) else {"t_start_s": 0.0, "t_stop_s": 0.0}
-        entry: dict[str, Any] = {"name": seg.name, "K1": float(seg.controller.K1),
-                                 "K2": float(seg.controller.K2),
-                                 "t_start_s": float(times["t_start_s"]), "t_stop_s": float(times["t_stop_s"])}
-        if series is not None:
-            part = series.window(entry["t_start_s"], entry["t_stop_s"])
-            # steady-state figures: the segment's transient (the switch-on response) is left out
-            steady = part.window(entry["t_start_s"] + cfg.transient_s, entry["t_stop_s"])
-            entry["stats"] = segment_stats(steady if steady.t_s.size >= 4 else part)
-            entry["stats_window_s"] = [float(steady.t_s[0]) if steady.t_s.size >= 4 else entry["t_start_s"],
-                                       entry["t_stop_s"]]
-            seg_params = None
-            if params is not None and getattr(p, "road", None) is None:  # exponent needs the sine road
-                seg_params = params.replace(K1=entry["K1"], K2=entry["K2"])
-            entry["classification"] = classify_segment(part, omega, cfg.transient_s, seg_params)
-        if i < len(ctrls):
-            entry["controller"] = ctrls[i]
-        s["segments"].append(entry)
+        s["segments"].extend(_segment_entries(cfg, segments, result.get("segments", []), ctrls, series,
+                                              omega))
     by_name = {e["name"]: e for e in s["segments"]}
     s["before"] = (by_name.get("before", {}).get("classification") or {}).get("class")
     s["after"] = (by_name.get("after", {}).get("classification") or {}).get("class")
@@ -311,24 +299,67 @@ def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: P
     s["round_trip_ns"] = plant.get("round_trip_ns", {})
     s["plant_deadline_misses"] = plant.get("deadline_misses")
     if cfg.no_plant:  # vehicle mode: the controller alone, y from the vehicle's sensor frames
-        t_y, y = read_sensor_y(mcap)
-        veh: dict[str, Any] = {"name": "vehicle", "K1": float(cfg.controller.K1),
-                               "K2": float(cfg.controller.K2), "t_start_s": 0.0,
-                               "t_stop_s": float(t_y[-1]) if t_y.size else 0.0,
-                               "stats": ({"n": int(y.size), "y_rms_m": float(np.sqrt(np.mean(y**2))),
-                                          "y_peak_m": float(np.max(np.abs(y)))} if y.size else {"n": 0}),
-                               "classification": {"class": None,
-                                                  "error": "vehicle mode: no plant state (road unknown)"}}
-        if ctrls:
-            veh["controller"] = ctrls[0]
-        s["segments"].append(veh)
-    names = [seg.name for seg in segments] or ["vehicle"]
+        s["segments"].append(_vehicle_entry(cfg, mcap, ctrls))
+    s["controller_final_state"] = [c.get("final_state") for c in ctrls]
+    s["faults"] = _faults([seg.name for seg in segments] or ["vehicle"], result)
+    s["rt"] = {"applied": list(last.get("rt_applied") or []),
+               "warnings": list(last.get("rt_warnings") or [])}
+    s["monitor"] = result.get("monitor") or {}
+    s["recorder"] = result.get("recorder") or {}
+    return jsonable(s)
+
+
+def _segment_entries(cfg: HilConfig, segments: list[Segment], seg_times: list[dict[str, Any]],
+                     ctrls: list[dict[str, Any]], series: PlantSeries, omega: float) -> list[dict[str, Any]]:
+    """One summary entry per segment: gains, time span (s), steady-state stats, motion class."""
+    p = cfg.plant
+    params = p.params
+    entries: list[dict[str, Any]] = []
+    for i, seg in enumerate(segments):
+        times = seg_times[i] if i < len(seg_times) else {"t_start_s": 0.0, "t_stop_s": 0.0}
+        entry: dict[str, Any] = {"name": seg.name, "K1": float(seg.controller.K1),
+                                 "K2": float(seg.controller.K2),
+                                 "t_start_s": float(times["t_start_s"]), "t_stop_s": float(times["t_stop_s"])}
+        part = series.window(entry["t_start_s"], entry["t_stop_s"])
+        # steady-state figures: the segment's transient (the switch-on response) is left out
+        steady = part.window(entry["t_start_s"] + cfg.transient_s, entry["t_stop_s"])
+        entry["stats"] = segment_stats(steady if steady.t_s.size >= 4 else part)
+        entry["stats_window_s"] = [float(steady.t_s[0]) if steady.t_s.size >= 4 else entry["t_start_s"],
+                                   entry["t_stop_s"]]
+        seg_params = None
+        if params is not None and getattr(p, "road", None) is None:  # exponent needs the sine road
+            # the offline model of Eq. 12 takes the segment's gains as its continuous feedback inputs
+            seg_params = params.replace(K1=entry["K1"], K2=entry["K2"])
+        entry["classification"] = classify_segment(part, omega, cfg.transient_s, seg_params)
+        if i < len(ctrls):
+            entry["controller"] = ctrls[i]
+        entries.append(entry)
+    return entries
+
+
+def _vehicle_entry(cfg: HilConfig, mcap: Path, ctrls: list[dict[str, Any]]) -> dict[str, Any]:
+    """The one entry of vehicle mode: y (m) RMS and peak from the recorded SENSOR frames."""
+    t_y, y = read_sensor_y(mcap)
+    veh: dict[str, Any] = {"name": "vehicle", "K1": float(cfg.controller.K1),
+                           "K2": float(cfg.controller.K2), "t_start_s": 0.0,
+                           "t_stop_s": float(t_y[-1]) if t_y.size else 0.0,
+                           "stats": ({"n": int(y.size), "y_rms_m": float(np.sqrt(np.mean(y**2))),
+                                      "y_peak_m": float(np.max(np.abs(y)))} if y.size else {"n": 0}),
+                           "classification": {"class": None,
+                                              "error": "vehicle mode: no plant state (road unknown)"}}
+    if ctrls:
+        veh["controller"] = ctrls[0]
+    return veh
+
+
+def _faults(names: list[str], result: dict[str, Any]) -> dict[str, Any]:
+    """Every non-zero fault counter of the controllers (per segment), the plant, the tap and the recorder."""
     faults: dict[str, Any] = {}
-    for name, c in zip(names, ctrls, strict=False):
+    for name, c in zip(names, result.get("controllers", []), strict=False):
         for k in ("faults", "rejected", "bad_events", "bus_events", "timeouts", "tx_failures", "superseded"):
             if c.get(k):
                 faults[f"controller_{name}_{k}"] = c[k]
-    s["controller_final_state"] = [c.get("final_state") for c in ctrls]
+    plant = result.get("plant") or {}
     if plant.get("rejected"):
         faults["plant_rejected_commands"] = plant["rejected"]
     if plant.get("actuator_timeouts"):
@@ -341,10 +372,4 @@ def build_summary(cfg: Any, segments: list[Any], result: dict[str, Any], mcap: P
     rec = result.get("recorder") or {}
     if rec.get("dropped"):
         faults["recorder_dropped"] = rec["dropped"]
-    s["faults"] = faults
-    last_ctl = ctrls[-1] if ctrls else {}
-    s["rt"] = {"applied": list(last_ctl.get("rt_applied") or []),
-               "warnings": list(last_ctl.get("rt_warnings") or [])}
-    s["monitor"] = mon
-    s["recorder"] = rec
-    return _clean(s)
+    return faults

@@ -17,15 +17,18 @@ import argparse
 import json
 import math
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from plant_sim.hil.options import (
+from plant_sim.cli.options import (
     DEFAULT_BUS,
     add_actuator_args,
     add_model_args,
     add_sensor_args,
     plant_config_from_args,
 )
+
+if TYPE_CHECKING:
+    from controller.config import ControllerConfig
 
 # Defaults of the main job: the chaos-control case of the paper's Section 5 (q = 0.98, omega = 7.78)
 # and gains that bring it to period-1 through the bus (see tests/test_hil_virtual.py for how found).
@@ -78,7 +81,11 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _controller_config(args: argparse.Namespace) -> Any:
+def _controller_config(args: argparse.Namespace) -> ControllerConfig:
+    """The controller's configuration: ``--config`` (else the defaults) with ``--K1/--K2`` on top.
+
+    The feedback gains live here only (the plant model carries none). Raises UsageError.
+    """
     from bridge.cli import UsageError
     from controller.config import ControllerConfig, load_config
     from controller.errors import ConfigError
@@ -96,8 +103,10 @@ def _controller_config(args: argparse.Namespace) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from bridge.cli import CommandError, UsageError
-    from plant_sim.hil.rig import HilConfig, HilError, run_hil
-    from plant_sim.hil.summary import format_summary
+    from rig.config import HilConfig
+    from rig.errors import RigError
+    from rig.run import run_hil
+    from rig.summary import format_summary
 
     for name in ("duration", "before", "transient"):
         v = getattr(args, name)
@@ -122,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     plant = plant_config_from_args(args)
     controller = _controller_config(args)
     if args.rt:
-        from plant_sim.hil.rt_profile import merge_rt, realtime_profile
+        from rig.rt_profile import merge_rt, realtime_profile
 
         controller = controller.replace(rt=merge_rt(controller.rt, realtime_profile()))
     try:
@@ -132,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             transient_s=args.transient, record=args.record, rerun=args.rerun, no_plant=args.no_plant,
             processes=args.processes,
         )
-    except HilError as err:
+    except RigError as err:
         raise UsageError(str(err)) from err
 
     def say(text: str) -> None:
@@ -140,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         summary = run_hil(cfg, log=say)
-    except HilError as err:
+    except RigError as err:
         raise CommandError(str(err)) from err
     if args.json:
         json.dump(summary, sys.stdout, indent=2, allow_nan=False)

@@ -11,116 +11,44 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import queue
 import signal
-import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from plant_sim.hil.rig import BusMonitor, HilError, Segment, enlarge_rx_buffer
+from bridge.tap import BusTap, enlarge_rx_buffer
+from rig.config import HilConfig, Segment
+from rig.errors import RigInitializationError, RigOperationError, RigTimeoutError
+from rig.sinks import QueueRecorder, RecorderDrain
 
-__all__ = ["ControllerProcess", "PlantProcess", "QueueRecorder", "RecorderDrain", "run_processes"]
+if TYPE_CHECKING:
+    import multiprocessing.connection
+    import multiprocessing.context
+    import multiprocessing.queues
+    import multiprocessing.synchronize
+
+    from bridge.contract import Contract
+    from bridge.mcap_log import RecordSink
+    from controller.config import ControllerConfig
+    from plant_sim.node import PlantConfig
+
+    Connection = multiprocessing.connection.Connection
+    SpawnContext = multiprocessing.context.SpawnContext
+    RecordQueue = multiprocessing.queues.Queue[Any]
+    MpEvent = multiprocessing.synchronize.Event
+
+__all__ = ["ControllerProcess", "PlantProcess", "run_processes"]
 
 _START_TIMEOUT_S = 180.0  # spawn + imports + JIT load on a loaded 2-core CI machine
 
 
-class QueueRecorder:
-    """Stands in for a Recorder in a child process: calls are batched onto ``q`` (non-blocking).
-
-    A batch (a list of ``(method, args, kwargs)``) goes out every ``batch`` calls or ``max_age_s``
-    seconds, whichever first (one pickling and pipe write per batch, not per sample); ``flush()``
-    sends the rest. A full queue drops the batch and counts its items in ``dropped``.
-    """
-
-    def __init__(self, q: Any, batch: int = 64, max_age_s: float = 0.05) -> None:
-        self.q = q
-        self.dropped = 0
-        self._batch = int(batch)
-        self._max_age_s = float(max_age_s)
-        self._buf: list[tuple[Any, ...]] = []
-        self._t_first = 0.0
-
-    def _put(self, item: tuple[Any, ...]) -> None:
-        buf = self._buf
-        now = time.monotonic()
-        if not buf:
-            self._t_first = now
-        buf.append(item)
-        if len(buf) >= self._batch or now - self._t_first >= self._max_age_s:
-            self.flush()
-
-    def flush(self) -> None:
-        """Send the buffered calls now."""
-        buf = self._buf
-        if not buf:
-            return
-        self._buf = []
-        try:
-            self.q.put_nowait(buf)
-        except (queue.Full, ValueError, OSError):
-            self.dropped += len(buf)
-
-    def plant_state(self, t_ns: int, **fields: Any) -> None:
-        self._put(("plant_state", (t_ns,), fields))
-
-    def controller_state(self, t_ns: int, **fields: Any) -> None:
-        self._put(("controller_state", (t_ns,), fields))
-
-    def event(self, t_ns: int, level: Any, source: str, text: str) -> None:
-        self._put(("event", (t_ns, level, source, text), {}))
-
-    def sensor(self, t_ns: int, frame: Any) -> None:
-        self._put(("sensor", (t_ns, frame), {}))
-
-    def command(self, t_ns: int, frame: Any) -> None:
-        self._put(("command", (t_ns, frame), {}))
-
-    def status(self, t_ns: int, frame: Any) -> None:
-        self._put(("status", (t_ns, frame), {}))
-
-    def frame(self, msg: Any, direction: str = "rx") -> None:
-        self._put(("frame", (msg, direction), {}))
-
-
-class RecorderDrain:
-    """Moves QueueRecorder items into the real Recorder, from a thread of the rig."""
-
-    _ALLOWED = frozenset({"plant_state", "controller_state", "event", "sensor", "command", "status", "frame"})
-
-    def __init__(self, q: Any, recorder: Any) -> None:
-        self.q = q
-        self.recorder = recorder
-        self.items = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="hil-recorder-drain", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            try:
-                item = self.q.get(timeout=0.05)
-            except queue.Empty:
-                if self._stop.is_set():
-                    return
-                continue
-            except (EOFError, OSError):
-                return
-            for name, args, kwargs in item:
-                if name in self._ALLOWED:
-                    getattr(self.recorder, name)(*args, **kwargs)
-                    self.items += 1
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=30.0)
-
-
 # ----------------------------------------------------------------------------- child entry points
-def _plant_main(plant_cfg: Any, spec: str, mode: str, conn: Any, rec_q: Any) -> None:
+def _plant_main(plant_cfg: PlantConfig, spec: str, mode: str, conn: Connection, rec_q: RecordQueue) -> None:
+    """The plant process: a PlantNode obeying ``("run", periods, first_wait_s)`` / ``("stop",)``."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
-    from plant_sim.node import PlantCore, PlantNode
+    from plant_sim.node import PlantNode
+    from plant_sim.plant_core import PlantCore
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -129,7 +57,7 @@ def _plant_main(plant_cfg: Any, spec: str, mode: str, conn: Any, rec_q: Any) -> 
         bus = open_bus(spec, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
         enlarge_rx_buffer(bus)
         rec = QueueRecorder(rec_q)
-        node = PlantNode(plant_cfg, contract, bus, mode=mode, recorder=rec, core=core)  # type: ignore[arg-type]
+        node = PlantNode(plant_cfg, contract, bus, mode=mode, recorder=rec, core=core)
     except Exception as err:
         conn.send(("error", f"{type(err).__name__}: {err}"))
         return
@@ -155,11 +83,13 @@ def _plant_main(plant_cfg: Any, spec: str, mode: str, conn: Any, rec_q: Any) -> 
         bus.shutdown()
 
 
-def _controller_main(ccfg: Any, spec: str, ready: Any, stop: Any, rec_q: Any, conn: Any) -> None:
+def _controller_main(ccfg: ControllerConfig, spec: str, ready: MpEvent, stop: MpEvent, rec_q: RecordQueue,
+                     conn: Connection) -> None:
+    """A controller process: one loop until ``stop``; sends ``("done", metrics)`` or ``("error", text)``."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
     from controller.core import warm_up
-    from plant_sim.hil.rig import make_control_loop, metrics_dict, run_control_loop
+    from rig.control import make_control_loop, metrics_dict, run_control_loop
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -189,18 +119,19 @@ def _controller_main(ccfg: Any, spec: str, ready: Any, stop: Any, rec_q: Any, co
 class PlantProcess:
     """The plant node in a spawned process."""
 
-    def __init__(self, ctx: Any, plant_cfg: Any, spec: str, mode: str, rec_q: Any) -> None:
+    def __init__(self, ctx: SpawnContext, plant_cfg: PlantConfig, spec: str, mode: str,
+                 rec_q: RecordQueue) -> None:
         self._conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_plant_main, args=(plant_cfg, spec, mode, child, rec_q),
                                 name="mrhil-plant", daemon=True)
         self.proc.start()
         reply = self._recv(_START_TIMEOUT_S, "start")
         if reply[0] != "ready":
-            raise HilError(f"plant process failed to start: {reply[1]}")
+            raise RigInitializationError(f"plant process failed to start: {reply[1]}")
 
     def _recv(self, timeout_s: float, what: str) -> Any:
         if not self._conn.poll(timeout_s):
-            raise HilError(f"plant process: no reply to {what} within {timeout_s:g} s")
+            raise RigTimeoutError(f"plant process: no reply to {what} within {timeout_s:g} s")
         return self._conn.recv()
 
     def start_segment(self, periods: int, first_wait_s: float) -> None:
@@ -209,7 +140,7 @@ class PlantProcess:
     def wait_segment(self, timeout_s: float) -> tuple[float, float, dict[str, Any]]:
         reply = self._recv(timeout_s, "run")
         if reply[0] != "done":
-            raise HilError(f"plant: {reply[1]}")
+            raise RigOperationError(f"plant: {reply[1]}")
         return float(reply[1]), float(reply[2]), reply[3]
 
     def stop(self) -> None:
@@ -226,7 +157,7 @@ class PlantProcess:
 class ControllerProcess:
     """One controller loop in a spawned process."""
 
-    def __init__(self, ctx: Any, ccfg: Any, spec: str, rec_q: Any) -> None:
+    def __init__(self, ctx: SpawnContext, ccfg: ControllerConfig, spec: str, rec_q: RecordQueue) -> None:
         self.ready = ctx.Event()
         self.stop_event = ctx.Event()
         self._conn, child = ctx.Pipe()
@@ -237,11 +168,11 @@ class ControllerProcess:
 
     def wait_ready(self, timeout_s: float = _START_TIMEOUT_S) -> None:
         if not self.ready.wait(timeout_s):
-            raise HilError(f"controller process not ready within {timeout_s:g} s")
+            raise RigTimeoutError(f"controller process not ready within {timeout_s:g} s")
         if self._conn.poll(0):
             reply = self._conn.recv()
             if reply[0] == "error":
-                raise HilError(f"controller process failed to start: {reply[1]}")
+                raise RigInitializationError(f"controller process failed to start: {reply[1]}")
 
     def kill(self) -> None:
         """SIGKILL the controller (fault injection)."""
@@ -259,7 +190,7 @@ class ControllerProcess:
                 reply = ("error", "controller process exited without a result")
             if reply[0] == "error":
                 self.proc.join(timeout=5.0)
-                raise HilError(f"controller: {reply[1]}")
+                raise RigOperationError(f"controller: {reply[1]}")
             metrics = reply[1]
         self.proc.join(timeout=10.0)
         if self.proc.is_alive():
@@ -267,18 +198,21 @@ class ControllerProcess:
         return metrics
 
 
-def run_processes(cfg: Any, contract: Any, segments: list[Segment], rec: Any,
+def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], rec: RecordSink,
                   say: Callable[[str], None]) -> dict[str, Any]:
-    """The rig with separate processes (see the module docstring)."""
+    """The rig with separate processes (see the module docstring); returns the run's result dict.
+
+    Raises RigInitializationError / RigOperationError / RigTimeoutError naming the failing process.
+    """
     from bridge.bus import open_bus
 
     ctx = mp.get_context("spawn")
     rec_q = ctx.Queue(maxsize=1 << 16)
     drain = RecorderDrain(rec_q, rec)
     drains = [drain]
-    monitor_bus = open_bus(cfg.bus, contract=contract, kinds=None)
-    monitor = BusMonitor(monitor_bus, contract, rec)
-    monitor.start()
+    tap_bus = open_bus(cfg.bus, contract=contract, kinds=None)
+    tap = BusTap(tap_bus, contract, rec)
+    tap.start()
     out: dict[str, Any] = {"controllers": [], "segments": [], "plant": None}
     plant: PlantProcess | None = None
     try:
@@ -292,26 +226,26 @@ def run_processes(cfg: Any, contract: Any, segments: list[Segment], rec: Any,
             ctl = ControllerProcess(ctx, seg.controller, cfg.bus, ctl_q)
             try:
                 ctl.wait_ready()
-                monitor.resync()
+                tap.resync()
                 plant.start_segment(seg.periods, cfg.first_wait_s)
                 per_period = cfg.plant.lockstep_wait_s + 2 * cfg.plant.period_s
                 budget = cfg.first_wait_s + seg.periods * per_period + 60
                 t0, t1, pm = plant.wait_segment(budget)
             finally:
                 metrics = ctl.stop()
-                monitor.drain()
+                tap.drain()
             out["controllers"].append(metrics)
             out["segments"].append({"name": seg.name, "t_start_s": t0, "t_stop_s": t1})
             out["plant"] = pm
     finally:
         if plant is not None:
             plant.stop()
-        monitor.drain()
-        monitor.stop()
-        monitor_bus.shutdown()
+        tap.drain()
+        tap.stop()
+        tap_bus.shutdown()
         time.sleep(0.1)
         for d in drains:
             d.stop()
-    out["monitor"] = {"frames": monitor.frames, "rejected": monitor.rejected}
+    out["monitor"] = {"frames": tap.frames, "rejected": tap.rejected}
     out["drained"] = sum(d.items for d in drains)
     return out

@@ -1,0 +1,157 @@
+"""A bus tap: every frame on a bus, raw and decoded, into a :class:`~bridge.mcap_log.RecordSink`.
+
+The tap listens on its own bus handle (``bridge.bus.open_bus(spec, kinds=None)``) from its own
+thread and records each frame it sees as ``rx`` (its point of view), then the decoded SENSOR,
+DAMPER_CMD and CTRL_STATUS signals stamped ``round(msg.timestamp * 1e9)`` ns. Frames the decoder
+rejects are counted by reason in :attr:`BusTap.rejected`, never raised.
+
+:func:`enlarge_rx_buffer` raises a SocketCAN socket's receive buffer so that a reader starved of
+CPU does not lose frames silently; the tap applies it to its own bus, and any reader may.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from typing import TYPE_CHECKING
+
+import can
+
+from bridge.codec import DamperCommandFrame, Decoder, Reject, SensorFrame, StatusFrame
+
+if TYPE_CHECKING:
+    from bridge.contract import Contract
+    from bridge.mcap_log.sink import RecordSink
+
+__all__ = ["RX_BUFFER_BYTES", "BusTap", "enlarge_rx_buffer"]
+
+RX_BUFFER_BYTES = 8 << 20  # bytes (8 MiB) asked of the kernel for a reader's socket
+
+
+def enlarge_rx_buffer(bus: can.BusABC, size: int = RX_BUFFER_BYTES) -> int | None:
+    """Raise a SocketCAN socket's receive buffer to ``size`` bytes (SO_RCVBUFFORCE, else SO_RCVBUF).
+
+    SO_RCVBUF is capped by the kernel at ``net.core.rmem_max``; SO_RCVBUFFORCE (root) is not. A
+    reader starved of CPU (a loaded host, a 1-CPU VM) would otherwise lose frames silently when the
+    kernel's default ~200 KiB buffer fills. Returns the resulting size in bytes (as the kernel
+    reports it), None for buses without a socket (virtual, udp_multicast, ...). Never raises.
+    """
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    force = getattr(socket, "SO_RCVBUFFORCE", 33)
+    for opt in (force, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            break
+        except OSError:
+            continue
+    try:
+        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+    except OSError:
+        return None
+
+
+class BusTap:
+    """Records every frame on ``bus`` (raw + decoded) into ``recorder``, from its own thread.
+
+    ``lazy=False``: the thread blocks on the bus (``recv`` timeout 0.05 s) and records each frame as
+    it arrives. ``lazy=True``: the thread sleeps until :meth:`wake` (e.g. the controller's idle
+    hint, given right after it sent a command) or at most ``poll_s`` seconds, then drains every frame
+    queued on its bus and wakes the recorder's writer. Same frames, same timestamps
+    (``msg.timestamp``), but the tap is not woken by - and does not compete for the GIL with the
+    reader of - every sensor frame.
+
+    Counters: :attr:`frames` (frames seen), :attr:`rejected` (decoder rejections by reason name),
+    :attr:`rx_buffer_bytes` (the socket's receive buffer, None off SocketCAN).
+    """
+
+    def __init__(self, bus: can.BusABC, contract: Contract, recorder: RecordSink, *, lazy: bool = False,
+                 poll_s: float = 0.02) -> None:
+        self.lazy = lazy
+        self.poll_s = poll_s
+        self._wake = threading.Event()
+        self.bus = bus
+        self.rx_buffer_bytes = enlarge_rx_buffer(bus)
+        self.contract = contract
+        self.recorder = recorder
+        self._decoder = Decoder(contract)
+        self._resync = False
+        self._stop = threading.Event()
+        self.frames = 0
+        self.rejected: dict[str, int] = {}
+        self._thread = threading.Thread(target=self._run, name="bus-tap", daemon=True)
+
+    def start(self) -> None:
+        """Start the tap's thread."""
+        self._thread.start()
+
+    def resync(self) -> None:
+        """Forget alive-counter history (a new sender instance starts its counters afresh)."""
+        self._resync = True
+
+    def wake(self) -> None:
+        """The reader is idle (it just sent its command): record what is queued now (lazy mode)."""
+        self._wake.set()
+
+    def _run(self) -> None:
+        if not self.lazy:
+            while not self._stop.is_set():
+                msg = self.bus.recv(timeout=0.05)
+                if msg is not None:
+                    self._record(msg)
+            return
+        wake = self._wake
+        rec_wake = self.recorder.wake
+        recv = self.bus.recv
+        while True:
+            stopping = self._stop.is_set()  # one last drain after stop()
+            wake.wait(0.0 if stopping else self.poll_s)
+            wake.clear()
+            n = 0
+            while True:
+                msg = recv(timeout=0.0)
+                if msg is None:
+                    break
+                self._record(msg)
+                n += 1
+            if n:
+                rec_wake()
+            if stopping:
+                return
+
+    def _record(self, msg: can.Message) -> None:
+        rec = self.recorder
+        if self._resync:
+            self._decoder.reset()
+            self._resync = False
+        self.frames += 1
+        rec.frame(msg, direction="rx")
+        reject, frame = self._decoder.decode(msg)
+        t_ns = round(msg.timestamp * 1e9)
+        if reject is not Reject.OK:
+            self.rejected[reject.name] = self.rejected.get(reject.name, 0) + 1
+            return
+        if isinstance(frame, SensorFrame):
+            rec.sensor(t_ns, frame)
+        elif isinstance(frame, DamperCommandFrame):
+            rec.command(t_ns, frame)
+        elif isinstance(frame, StatusFrame):
+            rec.status(t_ns, frame)
+
+    def drain(self, quiet_s: float = 0.05, max_s: float = 2.0) -> None:
+        """Wait until no frame has arrived for ``quiet_s`` seconds (at most ``max_s`` seconds)."""
+        t_end = time.monotonic() + max_s
+        last = -1
+        while time.monotonic() < t_end:
+            if self.frames == last:
+                return
+            last = self.frames
+            time.sleep(quiet_s)
+
+    def stop(self) -> None:
+        """Stop the thread (lazy mode drains what is still queued first); waits at most 5 s."""
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5.0)

@@ -1,0 +1,1 @@
+"""``mrhil`` subcommands owned by rig (one module each, exposing ``add_subparser``)."""

@@ -1,0 +1,52 @@
+"""The MCAP metadata of a rig run: the one place where the rig writes q and the feedback gains.
+
+Keys (record ``mrhil``; non-string values are stored as JSON by the Recorder, which also stamps
+``software``, ``software_version`` and ``created_unix_ns`` on every log it writes, the rig's included):
+
+* the controller that ran (the last segment's; vehicle mode: the only one), as
+  ``controller.replay.config_metadata`` writes it for a mode-2 replay: ``controller`` (its whole
+  ``ControllerConfig``), ``K1``, ``K2`` (feedback gains, 1/s^q) and ``q`` (its estimator order);
+* ``segments``: name, sensor periods, K1 and K2 of each segment (the only per-segment gains);
+* the plant model's physical parameters, SI: ``q1``, ``q2``, ``omega`` (rad/s), ``A0`` (m), ``m`` (kg),
+  ``k1``, ``k2``, ``c1``, ``c2``; no gains (the plant model carries none);
+* the run and plant-node settings: ``command``, ``bus``, ``mode``, ``no_plant``, ``sensor_rate_hz``,
+  ``h_s``, ``sensor_divisor``, ``actuator``, ``publish_velocity``, ``noise_m``, ``noise_mps``, ``seed``,
+  ``delay_samples``;
+* then ``HilConfig.metadata`` (the caller's own keys, which win).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Any
+
+from controller.replay import config_metadata
+from rig.config import HilConfig, Segment, controller_config_for
+
+__all__ = ["MODEL_KEYS", "run_metadata"]
+
+# the plant model's physical parameters recorded (SuspensionParams fields; its K1/K2 are not among them)
+MODEL_KEYS = ("q1", "q2", "omega", "A0", "m", "k1", "k2", "c1", "c2")
+
+
+def run_metadata(cfg: HilConfig, segments: list[Segment]) -> dict[str, Any]:
+    """The metadata record of the run's MCAP (see the module docstring for the keys)."""
+    p = cfg.plant
+    params = p.params
+    meta: dict[str, Any] = {
+        "command": "mrhil hil", "bus": cfg.bus, "mode": cfg.mode, "no_plant": cfg.no_plant,
+        "sensor_rate_hz": p.sensor_rate_hz, "h_s": p.h, "sensor_divisor": p.sensor_divisor,
+        "actuator": asdict(p.actuator), "publish_velocity": p.publish_velocity,
+        "noise_m": p.noise_m, "noise_mps": p.noise_mps, "seed": p.seed, "delay_samples": p.delay_samples,
+        "segments": [{"name": s.name, "periods": s.periods, "K1": s.controller.K1, "K2": s.controller.K2}
+                     for s in segments],
+    }
+    # what controller.replay (mode 2) reads: the configuration of the (last) controller that ran
+    ran = segments[-1].controller if segments else controller_config_for(cfg, cfg.controller)
+    meta.update(config_metadata(ran))
+    if params is not None:
+        for k in MODEL_KEYS:
+            if hasattr(params, k):
+                meta[k] = getattr(params, k)
+    meta.update(cfg.metadata)
+    return meta

@@ -1,0 +1,122 @@
+"""The HIL rig (``mrhil hil``): plant node, controller and recorder together for a duration.
+
+A run is a list of *segments* on one continuing plant (see :mod:`rig.config`): by default an
+uncontrolled segment (the controller runs with K1 = K2 = 0, so its zero commands still cross the
+bus) and then the controlled one with the configured gains - "before" and "after" control, like the
+paper's control-switched-on figures. Each segment gets a fresh controller (``controller.loop``
+around ``controller.core.Controller``).
+
+Topologies:
+
+* embedded (``virtual:NAME``, the default): plant, controller and bus tap in one process, threads
+  (:mod:`rig.embedded`);
+* processes (any other bus, e.g. ``socketcan:vcan0``): plant and controller are spawned processes
+  (:mod:`rig.procs`); their plant/controller state reaches the one recorder through queues;
+* vehicle (``no_plant``): the controller and the recorder only, for ``duration_s`` of wall time.
+
+The bus tap (``bridge.tap.BusTap``) records every frame it sees (raw, ``rx`` from its point of
+view) and the decoded signals. The summary is computed afterwards from the MCAP (:mod:`rig.summary`).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from rig.config import HilConfig, Segment, plan_segments
+from rig.errors import RigError, RigInitializationError
+from rig.live import close_live_view, open_live_view, rerun_output
+from rig.metadata import run_metadata
+from rig.sinks import TeeRecorder
+from rig.summary import build_summary
+
+if TYPE_CHECKING:
+    from bridge.contract import Contract
+    from bridge.mcap_log import Recorder, RecordSink
+
+__all__ = ["run_hil"]
+
+
+def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the rig; returns the summary dict (printed by the CLI, JSON-friendly).
+
+    ``log`` receives progress lines. Raises RigError (a child class naming the failing part); the
+    MCAP written so far is closed (and renamed) first. A malformed bus spec raises
+    ``bridge.errors.BusSpecError`` before any log is replaced.
+    """
+    from bridge.bus import parse_bus_spec
+    from bridge.contract import load_contract
+
+    say = log or (lambda _s: None)
+    parse_bus_spec(cfg.bus)  # a malformed spec fails here (BusSpecError), before any log is replaced
+    contract = load_contract()
+    mcap = Path(cfg.record)
+    mcap.parent.mkdir(parents=True, exist_ok=True)
+    segments = [] if cfg.no_plant else plan_segments(cfg)
+    meta = run_metadata(cfg, segments)
+    t_wall0 = time.perf_counter()
+    rec = _open_recorder(mcap, contract, meta)
+    live, live_note = open_live_view(cfg, say)
+    sink: RecordSink = rec if live is None else TeeRecorder(rec, live)
+    try:
+        with _switch_interval(cfg.switch_interval_s):
+            result = _run_topology(cfg, contract, segments, sink, say)
+    except RigError as err:
+        raise type(err)(f"{err} (the MCAP up to the failure is {str(mcap)!r})") from err
+    finally:
+        rec.close()
+        if live is not None:
+            close_live_view(live, say)
+    result["recorder"] = recorder_stats(rec)
+    wall = time.perf_counter() - t_wall0
+    summary = build_summary(cfg, segments, result, mcap, wall)
+    summary["rerun"] = live_note if live_note is not None else rerun_output(cfg, mcap, say)
+    return summary
+
+
+def _open_recorder(mcap: Path, contract: Contract, meta: dict[str, Any]) -> Recorder:
+    """The run's Recorder on ``mcap``. Raises RigInitializationError naming the path."""
+    from bridge.mcap_log import Recorder
+
+    try:
+        return Recorder(mcap, contract, metadata=meta)
+    except Exception as err:
+        raise RigInitializationError(f"recorder: cannot write {str(mcap)!r}: {err}") from err
+
+
+@contextmanager
+def _switch_interval(interval_s: float | None) -> Iterator[None]:
+    """``sys.setswitchinterval(interval_s)`` for the block (None: unchanged); restored afterwards."""
+    old = sys.getswitchinterval()
+    if interval_s is not None:
+        sys.setswitchinterval(interval_s)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old)
+
+
+def _run_topology(cfg: HilConfig, contract: Contract, segments: list[Segment], sink: RecordSink,
+                  say: Callable[[str], None]) -> dict[str, Any]:
+    """Run the topology ``cfg`` asks for (vehicle, processes or embedded); returns its result dict."""
+    if cfg.no_plant:
+        from rig.embedded import run_vehicle
+
+        return run_vehicle(cfg, contract, sink, say)
+    if cfg.use_processes:
+        from rig.procs import run_processes
+
+        return run_processes(cfg, contract, segments, sink, say)
+    from rig.embedded import run_embedded
+
+    return run_embedded(cfg, contract, segments, sink, say)
+
+
+def recorder_stats(rec: Recorder) -> dict[str, Any]:
+    """The recorder's counters for the summary: dropped, written, rejected messages and its error."""
+    return {"dropped": rec.dropped, "written": rec.written, "rejected": rec.rejected,
+            "error": None if rec.error is None else str(rec.error)}
