@@ -10,14 +10,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from controller.config import ControllerConfig
 from plant_sim.cli.options import DEFAULT_BUS
 from plant_sim.node import PlantConfig
 from rig.errors import RigInitializationError
 
-__all__ = ["HilConfig", "Segment", "controller_config_for", "plan_segments"]
+__all__ = ["HilConfig", "RigMode", "Segment", "controller_config_for", "plan_segments"]
+
+# plant pacing: lockstep (deterministic, as fast as the loop) or realtime (the wall clock)
+RigMode = Literal["lockstep", "realtime"]
 
 
 @dataclass(frozen=True)
@@ -50,7 +53,7 @@ class HilConfig:
     plant: PlantConfig
     controller: ControllerConfig
     bus: str = DEFAULT_BUS
-    mode: str = "lockstep"
+    mode: RigMode = "lockstep"
     before_s: float = 60.0
     duration_s: float = 60.0
     transient_s: float = 20.0

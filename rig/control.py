@@ -8,12 +8,14 @@ rig's process (embedded and vehicle topologies); ``rig.procs`` runs one in a spa
 from __future__ import annotations
 
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from rig.errors import RigOperationError
 from rig.summary import jsonable
 
 if TYPE_CHECKING:
+    from multiprocessing.synchronize import Event as MpEvent
+
     import can
 
     from bridge.contract import Contract
@@ -35,9 +37,10 @@ def make_control_loop(config: ControllerConfig, contract: Contract, bus: can.Bus
     return ControlLoop(config, contract, bus, recorder=recorder, record_frames=False)
 
 
-def run_control_loop(loop: ControlLoop, stop_event: threading.Event) -> LoopMetrics:
-    """Run the loop until ``stop_event``; returns its metrics."""
-    return loop.run(stop_event=stop_event)
+def run_control_loop(loop: ControlLoop, stop_event: threading.Event | MpEvent) -> LoopMetrics:
+    """Run the loop until ``stop_event`` (a thread's or a process's Event); returns its metrics."""
+    # a multiprocessing Event offers what the loop uses of threading.Event (is_set, wait)
+    return loop.run(stop_event=cast("threading.Event", stop_event))
 
 
 def metrics_dict(metrics: LoopMetrics | None) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from bridge.tap import BusTap, enlarge_rx_buffer
-from rig.config import HilConfig, Segment
+from rig.config import HilConfig, RigMode, Segment
 from rig.errors import RigInitializationError, RigOperationError, RigTimeoutError
 from rig.sinks import QueueRecorder, RecorderDrain
 
@@ -43,7 +43,8 @@ _START_TIMEOUT_S = 180.0  # spawn + imports + JIT load on a loaded 2-core CI mac
 
 
 # ----------------------------------------------------------------------------- child entry points
-def _plant_main(plant_cfg: PlantConfig, spec: str, mode: str, conn: Connection, rec_q: RecordQueue) -> None:
+def _plant_main(plant_cfg: PlantConfig, spec: str, mode: RigMode, conn: Connection,
+                rec_q: RecordQueue) -> None:
     """The plant process: a PlantNode obeying ``("run", periods, first_wait_s)`` / ``("stop",)``."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
@@ -119,7 +120,7 @@ def _controller_main(ccfg: ControllerConfig, spec: str, ready: MpEvent, stop: Mp
 class PlantProcess:
     """The plant node in a spawned process."""
 
-    def __init__(self, ctx: SpawnContext, plant_cfg: PlantConfig, spec: str, mode: str,
+    def __init__(self, ctx: SpawnContext, plant_cfg: PlantConfig, spec: str, mode: RigMode,
                  rec_q: RecordQueue) -> None:
         self._conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_plant_main, args=(plant_cfg, spec, mode, child, rec_q),

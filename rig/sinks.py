@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 import time
@@ -105,7 +106,7 @@ class TeeRecorder:
 
     def event(self, t_ns: int, level: str | int, source: str, text: str) -> None:
         self.recorder.event(t_ns, level, source, text)
-        self.live.event(t_ns, level, source, text)
+        self.live.event(t_ns, level if isinstance(level, str) else logging.getLevelName(level), source, text)
 
     def controller_event(self, t_ns: int, kind: ControllerEventKind, counter: int, text: str) -> None:
         self.recorder.controller_event(t_ns, kind, counter, text)

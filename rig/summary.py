@@ -117,7 +117,7 @@ def model_lyapunov(params: Any, y0: float = 0.0, z0: float = 0.0) -> tuple[float
         res = largest_lyapunov(params, y0, z0, 0.01, 600.0, 200.0)
     except Exception as err:  # evidence is optional; the summary says why it is missing
         return None, f"model exponent unavailable: {type(err).__name__}: {err}"
-    return float(res.exponent), (
+    return (None if res.exponent is None else float(res.exponent)), (
         f"model (Eq. 12, K1={float(params.K1):g}, K2={float(params.K2):g} as continuous feedback, "
         f"h=0.01 s, 600 s, transient 200 s, {res.to_dict().get('method')})"
     )
