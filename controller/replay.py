@@ -213,126 +213,147 @@ def _superseded_events(reader: LogReader) -> list[tuple[int, int]]:
     return sorted((ev.t_ns, ev.counter) for ev in events)
 
 
-def _replay_segment(sensors: list[can.Message], recorded: list[can.Message], config: ControllerConfig,
-                    contract: Contract,
-                    cmd_offset: int, sensor_offset: int, timeouts_from: str = "recorded",
-                    superseded: list[tuple[int, int]] | None = None) -> _SegmentResult:
+class _SegmentReplay:
     """One fresh Controller/Encoder/Decoder over one segment's frames (what the live rig restarted).
 
     Timeouts: ``"recorded"`` - in the window after each accepted frame k, as many as the log holds
     commands echoing k beyond those the frames of the window produce (the order of bad events inside
     a window does not change a command's bytes); windows the log does not explain, and
-    ``"deadline"``, fall back to the live loop's deadline rule on the recorded timestamps.
+    ``"deadline"``, fall back to the live loop's deadline rule on the recorded timestamps
+    (``t_rx + timeout_periods * period_s``, then every period; seconds).
     """
-    from bridge.codec import Decoder, Encoder
 
-    timeout_s = config.timeout_periods * config.period_s
-    t_last = recorded[-1].timestamp if recorded else sensors[-1].timestamp
-    groups = _echo_groups(recorded, contract) if timeouts_from == "recorded" else None
-    starts = _window_starts(sensors, config, contract) if groups is not None else None
-    ctl = Controller(config, contract)
-    dec = Decoder(contract)
-    enc = Encoder(contract, corner=config.corner)
-    check = Decoder(contract)
-    check_rec = Decoder(contract)
-    res = _SegmentResult()
+    def __init__(self, sensors: list[can.Message], recorded: list[can.Message], config: ControllerConfig,
+                 contract: Contract, cmd_offset: int, sensor_offset: int, timeouts_from: str,
+                 superseded: list[tuple[int, int]]) -> None:
+        from bridge.codec import Decoder, Encoder
 
-    def compare(out: ControlOutput, sensor_index: int) -> None:
-        got = ctl.encode(out, enc)
+        self.sensors = sensors
+        self.recorded = recorded
+        self.period_s = config.period_s
+        self.cmd_offset = cmd_offset
+        self.sensor_offset = sensor_offset
+        self.timeout_s = config.timeout_periods * config.period_s
+        self.t_last = recorded[-1].timestamp if recorded else sensors[-1].timestamp
+        self.groups = _echo_groups(recorded, contract) if timeouts_from == "recorded" else None
+        self.starts = _window_starts(sensors, config, contract) if self.groups is not None else None
+        self.ctl = Controller(config, contract)
+        self.dec = Decoder(contract)
+        self.enc = Encoder(contract, corner=config.corner)
+        self.check = Decoder(contract)
+        self.check_rec = Decoder(contract)
+        self.res = _SegmentResult()
+        self.skips = superseded
+        self.next_skip = 0
+        self.deadline = math.inf
+        self.g = -1  # index into groups of the last matched window
+        self.window: int | None = None  # the current window's index, None when the log does not explain it
+        self.window_outputs = 0
+
+    def compare(self, out: ControlOutput, sensor_index: int) -> None:
+        """Encode ``out`` and compare it with the recorded command of the same index."""
+        res = self.res
+        got = self.ctl.encode(out, self.enc)
         i = res.n_out
         res.n_out += 1
         if res.divergence is not None:
             return
-        exp = recorded[i] if i < len(recorded) else None
+        exp = self.recorded[i] if i < len(self.recorded) else None
         if exp is not None and bytes(exp.data) == bytes(got.data):
             res.matched += 1
-            _fields(check_rec, exp)  # keep both checkers' alive counters in step
-            _fields(check, got)
+            _fields(self.check_rec, exp)  # keep both checkers' alive counters in step
+            _fields(self.check, got)
             return
         res.divergence = Divergence(
-            index=cmd_offset + i, t_ns=out.t_ns, expected=None if exp is None else bytes(exp.data).hex(),
-            got=bytes(got.data).hex(), expected_fields=None if exp is None else _fields(check_rec, exp),
-            got_fields=_fields(check, got), sensor_index=sensor_offset + sensor_index, cause=out.cause)
+            index=self.cmd_offset + i, t_ns=out.t_ns, expected=None if exp is None else bytes(exp.data).hex(),
+            got=bytes(got.data).hex(), expected_fields=None if exp is None else _fields(self.check_rec, exp),
+            got_fields=_fields(self.check, got), sensor_index=self.sensor_offset + sensor_index,
+            cause=out.cause)
 
-    def timeout(t_s: float, sensor_index: int) -> None:
-        res.timeouts += 1
-        out = ctl.on_timeout(int(t_s * 1e9))
+    def timeout(self, t_s: float, sensor_index: int) -> None:
+        self.res.timeouts += 1
+        out = self.ctl.on_timeout(int(t_s * 1e9))
         if out is not None:
-            compare(out, sensor_index)
+            self.compare(out, sensor_index)
 
-    skips = superseded or []
-    next_skip = 0
-
-    def was_superseded(out: ControlOutput) -> bool:
+    def was_superseded(self, out: ControlOutput) -> bool:
         """Consume the next superseded-output event if it is this output's."""
-        nonlocal next_skip
-        while next_skip < len(skips) and skips[next_skip][0] < out.t_ns - _SUPERSEDED_MATCH_NS:
-            next_skip += 1  # an event of an earlier segment or corner
-        if next_skip < len(skips):
-            t_ev, counter = skips[next_skip]
+        skips = self.skips
+        while self.next_skip < len(skips) and skips[self.next_skip][0] < out.t_ns - _SUPERSEDED_MATCH_NS:
+            self.next_skip += 1  # an event of an earlier segment or corner
+        if self.next_skip < len(skips):
+            t_ev, counter = skips[self.next_skip]
             if counter == out.counter_echo and abs(t_ev - out.t_ns) <= _SUPERSEDED_MATCH_NS:
-                next_skip += 1
+                self.next_skip += 1
                 return True
         return False
 
-    deadline = math.inf
-    g = -1  # index into groups of the current window, or None when the log does not explain it
-    window: int | None = None
-    window_outputs = 0
-
-    def close_window(t_until: float, sensor_index: int) -> None:
+    def close_window(self, t_until: float, sensor_index: int) -> None:
         """Inject the timeouts of the current window (recorded count, else the deadline rule)."""
-        nonlocal deadline
-        if window is not None and groups is not None:
-            t = deadline
-            for _ in range(groups[window][1] - window_outputs):
-                timeout(t, sensor_index)
-                t += config.period_s
+        if self.window is not None and self.groups is not None:
+            t = self.deadline
+            for _ in range(self.groups[self.window][1] - self.window_outputs):
+                self.timeout(t, sensor_index)
+                t += self.period_s
             return
-        while deadline < t_until:
-            timeout(deadline, sensor_index)
-            deadline += config.period_s
+        while self.deadline < t_until:
+            self.timeout(self.deadline, sensor_index)
+            self.deadline += self.period_s
 
-    for k, msg in enumerate(sensors):
-        ts = msg.timestamp
-        new_window = starts is not None and starts[k]
-        if starts is None or new_window:
-            close_window(ts, k - 1)
-        elif window is None:
-            close_window(ts, k - 1)  # unexplained window: deadline rule between frames
-        reject, frame = dec.decode(msg)
-        out = ctl.on_sensor(reject, frame, int(ts * 1e9))
-        if out is not None and skips and was_superseded(out):
-            deadline = ts + timeout_s
-            res.superseded += 1
-            window = None  # nothing was commanded for it: the next frame follows at once
-            continue
-        if out is not None:
-            deadline = ts + timeout_s
-            if new_window and groups is not None:
-                window = None
-                for j in range(g + 1, min(g + 6, len(groups))):
-                    if groups[j][0] == out.counter_echo:
-                        window = g = j
-                        break
-                window_outputs = 0
-            window_outputs += 1
-            compare(out, k)
-    if window is not None and groups is not None:
-        close_window(math.inf, len(sensors) - 1)
-    else:
-        while deadline <= t_last:
-            timeout(deadline, len(sensors) - 1)
-            deadline += config.period_s
-    if res.divergence is None and res.n_out < len(recorded):
-        exp = recorded[res.n_out]
-        res.divergence = Divergence(
-            index=cmd_offset + res.n_out, t_ns=int(exp.timestamp * 1e9), expected=bytes(exp.data).hex(),
-            got=None, expected_fields=_fields(check_rec, exp), got_fields=None,
-            sensor_index=sensor_offset + len(sensors) - 1, cause="missing")
-    ctl.finish(int(t_last * 1e9))
-    res.final_state = ctl.state.name
-    return res
+    def _open_window(self, echo: int) -> None:
+        """An accepted frame starts a window: find its run of recorded commands (a few groups ahead)."""
+        groups = self.groups
+        assert groups is not None
+        self.window = None
+        for j in range(self.g + 1, min(self.g + 6, len(groups))):
+            if groups[j][0] == echo:
+                self.window = self.g = j
+                break
+        self.window_outputs = 0
+
+    def run(self) -> _SegmentResult:
+        sensors, starts, res = self.sensors, self.starts, self.res
+        for k, msg in enumerate(sensors):
+            ts = msg.timestamp
+            new_window = starts is not None and starts[k]
+            if starts is None or new_window or self.window is None:
+                self.close_window(ts, k - 1)  # an unexplained window: deadline rule between frames
+            reject, frame = self.dec.decode(msg)
+            out = self.ctl.on_sensor(reject, frame, int(ts * 1e9))
+            if out is None:
+                continue
+            self.deadline = ts + self.timeout_s
+            if self.skips and self.was_superseded(out):
+                res.superseded += 1
+                self.window = None  # nothing was commanded for it: the next frame follows at once
+                continue
+            if new_window and self.groups is not None:
+                self._open_window(out.counter_echo)
+            self.window_outputs += 1
+            self.compare(out, k)
+        if self.window is not None and self.groups is not None:
+            self.close_window(math.inf, len(sensors) - 1)
+        else:
+            while self.deadline <= self.t_last:
+                self.timeout(self.deadline, len(sensors) - 1)
+                self.deadline += self.period_s
+        if res.divergence is None and res.n_out < len(self.recorded):
+            exp = self.recorded[res.n_out]
+            res.divergence = Divergence(
+                index=self.cmd_offset + res.n_out, t_ns=int(exp.timestamp * 1e9),
+                expected=bytes(exp.data).hex(), got=None, expected_fields=_fields(self.check_rec, exp),
+                got_fields=None, sensor_index=self.sensor_offset + len(sensors) - 1, cause="missing")
+        self.ctl.finish(int(self.t_last * 1e9))
+        res.final_state = self.ctl.state.name
+        return res
+
+
+def _replay_segment(sensors: list[can.Message], recorded: list[can.Message], config: ControllerConfig,
+                    contract: Contract, cmd_offset: int, sensor_offset: int, timeouts_from: str = "recorded",
+                    superseded: list[tuple[int, int]] | None = None) -> _SegmentResult:
+    """Replay one segment (see :class:`_SegmentReplay`)."""
+    return _SegmentReplay(sensors, recorded, config, contract, cmd_offset, sensor_offset, timeouts_from,
+                          superseded or []).run()
 
 
 def _segments(reader: LogReader, n_sensors: int) -> list[tuple[str, int, dict[str, Any]]]:
@@ -352,6 +373,50 @@ def _segments(reader: LogReader, n_sensors: int) -> list[tuple[str, int, dict[st
         gains = {k: float(seg[k]) for k in ("K1", "K2") if k in seg}
         out.append((str(seg.get("name", i)), int(seg["periods"]), gains))
     return out
+
+
+def _corner_frames(reader: LogReader, contract: Contract,
+                   corner: int) -> tuple[list[can.Message], list[can.Message]]:
+    """``(sensors, commands)`` of ``corner`` in log order, duplicates removed: the frames the
+    controller received (``/can/rx``) and sent (``/can/tx``), else those seen in either direction."""
+    sensor_id = contract.frame_id("SENSOR", corner=corner)
+    command_id = contract.frame_id("DAMPER_CMD", corner=corner)
+    sensors_rx: list[can.Message] = []
+    sensors_any: list[can.Message] = []
+    cmds_tx: list[can.Message] = []
+    cmds_any: list[can.Message] = []
+    for direction, msg in reader.frames():
+        if msg.arbitration_id == sensor_id and not msg.is_error_frame:
+            sensors_any.append(msg)
+            if direction == "rx":
+                sensors_rx.append(msg)
+        elif msg.arbitration_id == command_id and not msg.is_error_frame:
+            cmds_any.append(msg)
+            if direction == "tx":
+                cmds_tx.append(msg)
+    return _dedupe(sensors_rx or sensors_any), _dedupe(cmds_tx or cmds_any)
+
+
+def _segment_bounds(lengths: list[int], sensors: list[can.Message], recorded: list[can.Message]
+                    ) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """Split the sensor frames by segment length (``lengths``, in frames; the last segment takes the
+    rest), the recorded commands by the segments' start times: ``([(a, b)], [(a, b)])`` slices."""
+    bounds: list[tuple[int, int]] = []
+    start = 0
+    for i, n in enumerate(lengths):
+        stop = len(sensors) if i == len(lengths) - 1 else min(len(sensors), start + n)
+        bounds.append((start, stop))
+        start = stop
+    t_starts = [sensors[a].timestamp if a < len(sensors) else math.inf for a, _ in bounds]
+    cmd_bounds: list[tuple[int, int]] = []
+    j = 0
+    for i in range(len(lengths)):
+        t_next = t_starts[i + 1] if i + 1 < len(lengths) else math.inf
+        a = j
+        while j < len(recorded) and recorded[j].timestamp < t_next:
+            j += 1
+        cmd_bounds.append((a, j))
+    return bounds, cmd_bounds
 
 
 def replay_through_controller(path: str | os.PathLike[str], *, config: ControllerConfig | None = None,
@@ -386,23 +451,7 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
             config.replace(**changed)  # validate early
         if contract is None:
             contract = _contract_from_log(reader)
-        sensor_id = contract.frame_id("SENSOR", corner=config.corner)
-        command_id = contract.frame_id("DAMPER_CMD", corner=config.corner)
-        sensors_rx: list[can.Message] = []
-        sensors_any: list[can.Message] = []
-        cmds_tx: list[can.Message] = []
-        cmds_any: list[can.Message] = []
-        for direction, msg in reader.frames():
-            if msg.arbitration_id == sensor_id and not msg.is_error_frame:
-                sensors_any.append(msg)
-                if direction == "rx":
-                    sensors_rx.append(msg)
-            elif msg.arbitration_id == command_id and not msg.is_error_frame:
-                cmds_any.append(msg)
-                if direction == "tx":
-                    cmds_tx.append(msg)
-        sensors = _dedupe(sensors_rx or sensors_any)
-        recorded = _dedupe(cmds_tx or cmds_any)
+        sensors, recorded = _corner_frames(reader, contract, config.corner)
         plan = _segments(reader, len(sensors))
         superseded = _superseded_events(reader)
     if not sensors:
@@ -412,23 +461,7 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
         raise ControllerOperationError(
             f"{os.fspath(path)!r} has no segment {segment!r} (segments: {', '.join(n for n, _, _ in plan)})")
 
-    # split the sensor frames by segment length, the commands by the segments' start times
-    bounds: list[tuple[int, int]] = []
-    start = 0
-    for i, (_, n, _) in enumerate(plan):
-        stop = len(sensors) if i == len(plan) - 1 else min(len(sensors), start + n)
-        bounds.append((start, stop))
-        start = stop
-    t_starts = [sensors[a].timestamp if a < len(sensors) else math.inf for a, _ in bounds]
-    cmd_bounds: list[tuple[int, int]] = []
-    j = 0
-    for i in range(len(plan)):
-        t_next = t_starts[i + 1] if i + 1 < len(plan) else math.inf
-        a = j
-        while j < len(recorded) and recorded[j].timestamp < t_next:
-            j += 1
-        cmd_bounds.append((a, j))
-
+    bounds, cmd_bounds = _segment_bounds([n for _, n, _ in plan], sensors, recorded)
     total = _SegmentResult()
     used = config
     for (name, _, gains), (sa, sb), (ca, cb) in zip(plan, bounds, cmd_bounds, strict=True):
