@@ -16,6 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
+
+    from bridge.mcap_log import LogReader
+    from plant_sim.model import SuspensionParams
     from rig.config import HilConfig, Segment
 
 FloatArray = NDArray[np.float64]
@@ -79,7 +83,7 @@ def read_sensor_y(mcap_path: str | Path) -> tuple[FloatArray, FloatArray]:
     return ta.astype(np.float64), np.asarray(y, dtype=np.float64)
 
 
-def _plant_messages(reader: Any) -> Any:
+def _plant_messages(reader: LogReader) -> Iterator[Any]:
     """Decoded ``PlantState`` protobuf messages from a LogReader (topic ``/plant/state``)."""
     for item in reader.messages(topics=["/plant/state"]):
         yield item.message
@@ -103,7 +107,7 @@ def segment_stats(series: PlantSeries) -> dict[str, float]:
     }
 
 
-def model_lyapunov(params: Any, y0: float = 0.0, z0: float = 0.0) -> tuple[float | None, str]:
+def model_lyapunov(params: SuspensionParams, y0: float = 0.0, z0: float = 0.0) -> tuple[float | None, str]:
     """Largest Lyapunov exponent (1/s) of Eq. 12 with ``params`` (its K1, K2 as continuous feedback).
 
     Offline evidence for a segment's class: a recorded series is too short and too quantised for a
@@ -124,7 +128,7 @@ def model_lyapunov(params: Any, y0: float = 0.0, z0: float = 0.0) -> tuple[float
 
 
 def classify_segment(series: PlantSeries, omega: float, transient_s: float,
-                     params: Any = None) -> dict[str, Any]:
+                     params: SuspensionParams | None = None) -> dict[str, Any]:
     """Motion class of a segment by ``plant_sim.analysis.classify.classify_series`` with its evidence.
 
     The segment's own start is its time origin for the transient. With ``params`` (sine road, the
