@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from plant_sim.analysis.sweep import (
+    SweepError,
     SweepSettings,
     check_param,
     make_tasks,
@@ -61,8 +62,6 @@ class BifurcationResult:
 def linspace_values(start: float, stop: float, num: int) -> list[float]:
     """``num`` evenly spaced values from start to stop inclusive (rounded to 12 significant digits)."""
     if num < 1:
-        from plant_sim.analysis.sweep import SweepError
-
         raise SweepError(f"num must be >= 1, got {num}")
     return [float(f"{v:.12g}") for v in np.linspace(start, stop, num)]
 

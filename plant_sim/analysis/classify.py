@@ -38,6 +38,7 @@ from plant_sim.analysis.indicators import (
     zero_one_test,
 )
 from plant_sim.analysis.poincare import PoincareSection, poincare_section
+from plant_sim.errors import PlantSimInitializationError
 
 FloatArray = NDArray[np.float64]
 
@@ -176,7 +177,7 @@ def classify_series(
     lyap_note = None
     if isinstance(lyapunov, str):
         if lyapunov != "data":
-            raise ValueError(f"lyapunov must be a number, None or 'data', got {lyapunov!r}")
+            raise PlantSimInitializationError(f"lyapunov must be a number, None or 'data', got {lyapunov!r}")
         lyapunov = None
         escaping = status != "ok" or not finite or float(np.max(np.abs(y), initial=0.0)) > cfg.escape_bound_m
         if not escaping and t.size >= 16:

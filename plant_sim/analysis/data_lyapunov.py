@@ -23,6 +23,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from plant_sim.errors import PlantSimInitializationError
+
 FloatArray = NDArray[np.float64]
 
 
@@ -43,7 +45,7 @@ def lyapunov_from_data(
     ``horizon_s = 2·fit_s``; at most the last ``max_points`` resampled points are used.
 
     Returns ``{"exponent_per_s", "dt", "fit_s", "n_points"}`` (exponent None if too few points).
-    Raises ValueError for inconsistent arrays or a non-positive ``dt``.
+    Raises PlantSimInitializationError (a ValueError) for inconsistent arrays or a non-positive ``dt``.
     """
     from scipy.spatial import cKDTree
 
@@ -51,13 +53,14 @@ def lyapunov_from_data(
     y = np.asarray(y, dtype=np.float64)
     z = np.asarray(z, dtype=np.float64)
     if t.shape != y.shape or t.shape != z.shape or t.ndim != 1:
-        raise ValueError(f"t, y, z must be 1-D of one length, got {t.shape}, {y.shape}, {z.shape}")
+        raise PlantSimInitializationError(
+            f"t, y, z must be 1-D of one length, got {t.shape}, {y.shape}, {z.shape}")
     period = 2.0 * math.pi / omega
     dt = period / 16 if dt is None else dt
     fit_s = 2 * period if fit_s is None else fit_s
     horizon_s = 2 * fit_s if horizon_s is None else horizon_s
     if not dt > 0:
-        raise ValueError(f"dt must be > 0, got {dt!r}")
+        raise PlantSimInitializationError(f"dt must be > 0, got {dt!r}")
     t0 = max(float(t[0]), transient_s)
     tu = np.arange(t0, float(t[-1]), dt)
     if tu.size > max_points:

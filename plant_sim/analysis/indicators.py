@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from plant_sim.errors import PlantSimInitializationError
+
 FloatArray = NDArray[np.float64]
 
 
@@ -78,11 +80,12 @@ def zero_one_test(
 
     φ has its mean removed first, which removes the oscillatory term V_osc of the paper. K ≈ 0 for
     regular (periodic or quasi-periodic) motion, K ≈ 1 for chaos. A constant φ (a section fixed point)
-    gives K = 0 by definition. Returns (K, the K_c values). Raises ValueError for fewer than 20 samples.
+    gives K = 0 by definition. Returns (K, the K_c values). Raises PlantSimInitializationError (a
+    ValueError) for fewer than 20 samples.
     """
     phi = np.asarray(phi, dtype=np.float64)
     if phi.size < 20:
-        raise ValueError(f"the 0-1 test needs at least 20 samples, got {phi.size}")
+        raise PlantSimInitializationError(f"the 0-1 test needs at least 20 samples, got {phi.size}")
     phi = phi - phi.mean()
     scale = float(np.max(np.abs(phi)))
     rng = np.random.default_rng(seed)
@@ -133,12 +136,12 @@ def spectrum_fractions(
 
     ``t`` is resampled to a uniform grid (linear) if it is not uniform. Lines are counted within ±``bins``
     FFT bins (a Hann window spreads a pure line over about ±2 bins), up to ``max_harmonic``·f0.
-    Raises ValueError for < 16 samples.
+    Raises PlantSimInitializationError (a ValueError) for < 16 samples.
     """
     t = np.asarray(t, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
     if t.size < 16:
-        raise ValueError(f"the spectrum needs at least 16 samples, got {t.size}")
+        raise PlantSimInitializationError(f"the spectrum needs at least 16 samples, got {t.size}")
     h = (t[-1] - t[0]) / (t.size - 1)
     if np.max(np.abs(np.diff(t) - h)) > 1e-6 * h:
         tu = t[0] + h * np.arange(t.size)

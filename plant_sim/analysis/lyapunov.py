@@ -47,12 +47,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant_sim.analysis._kernels import benettin_rk4, pack_params, variational_rhs
+from plant_sim.errors import PlantSimInitializationError
 
 FloatArray = NDArray[np.float64]
 
 
-class LyapunovError(ValueError):
-    """Bad settings for the Lyapunov computation (names the value)."""
+class LyapunovError(PlantSimInitializationError):
+    """Bad settings for the Lyapunov computation (names the value); a ``ValueError``."""
 
 
 @dataclass(frozen=True)

@@ -28,11 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from plant_sim.errors import PlantSimInitializationError
+
 FloatArray = NDArray[np.float64]
 
 
-class PoincareError(ValueError):
-    """Bad input to the section (shape mismatch, non-increasing time, non-positive ω)."""
+class PoincareError(PlantSimInitializationError):
+    """Bad input to the section (shape mismatch, non-increasing time, non-positive ω); a ``ValueError``."""
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from typing import Any
 
 from plant_sim.analysis.bifurcation import bifurcation, linspace_values
 from plant_sim.analysis.sweep import SweepSettings
+from plant_sim.errors import PlantSimInitializationError
 
 
 @dataclass(frozen=True)
@@ -39,9 +40,12 @@ def group_class(cls: str) -> str:
 
 
 def class_intervals(values: Sequence[float], classes: Sequence[str], group: bool = False) -> list[Interval]:
-    """Runs of equal class along ``values`` (sorted ascending). Raises ValueError on length mismatch."""
+    """Runs of equal class along ``values`` (sorted ascending).
+
+    Raises PlantSimInitializationError (a ValueError) on length mismatch."""
     if len(values) != len(classes):
-        raise ValueError(f"values ({len(values)}) and classes ({len(classes)}) differ in length")
+        raise PlantSimInitializationError(
+            f"values ({len(values)}) and classes ({len(classes)}) differ in length")
     out: list[Interval] = []
     order = sorted(range(len(values)), key=lambda i: values[i])
     for i in order:

@@ -1,7 +1,8 @@
 """The claim-by-claim analyses of the paper report (called by :func:`report.generate_report`).
 
-Each ``_..._claim(s)`` function runs its sweeps/cases through the report's runner, draws its figures and
-appends one :class:`report.Row` per claim (paper says / we computed / verdict, with details).
+Each ``..._claim(s)`` function runs its sweeps/cases through the report's
+:class:`~plant_sim.analysis.report_runner.ReportRunner`, draws its figures and appends one
+:class:`~plant_sim.analysis.report_runner.Row` per claim (paper says / we computed / verdict, with details).
 """
 
 from __future__ import annotations
@@ -11,14 +12,20 @@ from typing import Any
 
 from plant_sim.analysis import report_claims as rc
 from plant_sim.analysis.bifurcation import BifurcationResult, linspace_values, plot_bifurcation
-from plant_sim.analysis.report import Row, _checkpoint_lines, _fmt_range_classes, _Runner, _sep, describe
 from plant_sim.analysis.report_figs import plot_case, plot_cases, plot_threshold_sensitivity
+from plant_sim.analysis.report_runner import (
+    ReportRunner,
+    Row,
+    checkpoint_lines,
+    describe,
+    format_range_classes,
+    separation_rate,
+)
 from plant_sim.analysis.sweep import SweepSettings
+from plant_sim.model.params import SuspensionParams
 
 
-def _claim_integer(run: _Runner, rows: list[Row]) -> None:
-    from plant_sim.model import SuspensionParams
-
+def claim_integer(run: ReportRunner, rows: list[Row]) -> None:
     c = run.cfg
     p = SuspensionParams(q1=1.0, q2=1.0, omega=8.0)
     r, case = run.case(p, "q = 1, ω = 8", h=c.h_integer)
@@ -26,7 +33,7 @@ def _claim_integer(run: _Runner, rows: list[Row]) -> None:
     det = [
         f"- y0 = {c.y0}, z0 = {c.z0}, h = {c.h_integer}, t_end = {c.t_end:g} s, transient "
         f"{c.transient_s:g} s: "
-        f"{describe(r)}; separation growth {_sep(r)}; broadband power "
+        f"{describe(r)}; separation growth {separation_rate(r)}; broadband power "
         f"{(r.spectrum or {}).get('broadband_fraction', float('nan')):.3f}"
     ]
     classes = [r.cls]
@@ -55,9 +62,7 @@ def _claim_integer(run: _Runner, rows: list[Row]) -> None:
     )
 
 
-def _q_claims(run: _Runner, rows: list[Row]) -> None:
-    from plant_sim.model import SuspensionParams
-
+def q_claims(run: ReportRunner, rows: list[Row]) -> None:
     c = run.cfg
     base = SuspensionParams(omega=8.0)
     coarse = run.sweep(
@@ -95,7 +100,7 @@ def _q_claims(run: _Runner, rows: list[Row]) -> None:
     det = [
         f"- coarse sweep {c.q_sweep[0]:g}–{c.q_sweep[1]:g}, {c.q_sweep[2]} values (step "
         f"{(c.q_sweep[1] - c.q_sweep[0]) / max(1, c.q_sweep[2] - 1):.4g}): "
-        f"{_fmt_range_classes(coarse.values, coarse.classes())}",
+        f"{format_range_classes(coarse.values, coarse.classes())}",
         f"- agreement with the paper over the coarse sweep: strict {_pct(agree['strict'])}, "
         f"criterion {_pct(agree['criterion'])}, escapes {agree['escapes']} ({_parts(agree)})",
         "- threshold = smallest swept q above which every swept q is non-periodic (criterion) / "
@@ -126,7 +131,7 @@ def _q_claims(run: _Runner, rows: list[Row]) -> None:
         paper = rc.PAPER_FIG4.get(q, "?")
         ok = (paper == "periodic" and rc.is_periodic(r.cls)) or (paper == "chaotic" and r.cls == "chaotic")
         n_ok += ok
-        det4.append(f"- q = {q:g}: paper {paper}; we {describe(r)}, separation growth {_sep(r)}")
+        det4.append(f"- q = {q:g}: paper {paper}; we {describe(r)}, separation growth {separation_rate(r)}")
     plot_cases(
         cases, run.fig_dir / "fig04_q_cases.png", "Phase trajectory, time response, section (cf. Fig. 4)"
     )
@@ -141,7 +146,7 @@ def _q_claims(run: _Runner, rows: list[Row]) -> None:
     )
 
 
-def _variant_settings(run: _Runner) -> list[tuple[str, SweepSettings]]:
+def _variant_settings(run: ReportRunner) -> list[tuple[str, SweepSettings]]:
     c = run.cfg
     return [
         (f"h={c.h / 2:g}", run.settings(h=c.h / 2)),
@@ -175,13 +180,11 @@ def _onset(v: float | None) -> str:
     return _num(v, "none in the sweep")
 
 
-def _section5_base() -> Any:
-    from plant_sim.model import SuspensionParams
-
+def _section5_base() -> SuspensionParams:
     return SuspensionParams()
 
 
-def _omega_claim(run: _Runner, rows: list[Row]) -> None:
+def omega_claim(run: ReportRunner, rows: list[Row]) -> None:
     c = run.cfg
     base = _section5_base().replace(q1=c.section5_q, q2=c.section5_q)
     res = run.sweep(
@@ -207,7 +210,7 @@ def _omega_claim(run: _Runner, rows: list[Row]) -> None:
     step = (c.omega_sweep[1] - c.omega_sweep[0]) / max(1, c.omega_sweep[2] - 1)
     det = [
         f"- sweep {c.omega_sweep[0]:g}–{c.omega_sweep[1]:g} rad/s, step {step:.3g}: "
-        f"{_fmt_range_classes(res.values, res.classes())}"
+        f"{format_range_classes(res.values, res.classes())}"
     ]
     for lab, v in variants:
         det.append(
@@ -232,7 +235,7 @@ def _omega_claim(run: _Runner, rows: list[Row]) -> None:
     )
 
 
-def _range_claims(run: _Runner, rows: list[Row]) -> dict[str, BifurcationResult]:
+def range_claims(run: ReportRunner, rows: list[Row]) -> dict[str, BifurcationResult]:
     c = run.cfg
     base = _section5_base().replace(q1=c.section5_q, q2=c.section5_q, omega=c.section5_omega)
     out = {}
@@ -268,7 +271,7 @@ def _range_claims(run: _Runner, rows: list[Row]) -> dict[str, BifurcationResult]
         ag = rc.agreement(claim, res.values, res.classes())
         step = (rng[1] - rng[0]) / max(1, rng[2] - 1)
         det = [
-            f"- sweep step {step:.4g}: {_fmt_range_classes(res.values, res.classes())}",
+            f"- sweep step {step:.4g}: {format_range_classes(res.values, res.classes())}",
             f"- {_parts(ag)}",
             "- sensitivity (coarser sweeps):",
         ]
@@ -276,7 +279,7 @@ def _range_claims(run: _Runner, rows: list[Row]) -> dict[str, BifurcationResult]
             a = rc.agreement(claim, v.values, v.classes())
             det.append(
                 f"  - {lab}: agreement strict {_pct(a['strict'])}, criterion {_pct(a['criterion'])}; "
-                f"{_fmt_range_classes(v.values, v.classes())}"
+                f"{format_range_classes(v.values, v.classes())}"
             )
         lam = [r["lyapunov"] for r in res.results if r["lyapunov"] is not None]
         rows.append(
@@ -292,13 +295,13 @@ def _range_claims(run: _Runner, rows: list[Row]) -> dict[str, BifurcationResult]
     return out
 
 
-def _control_claims(run: _Runner, rows: list[Row]) -> None:
+def control_claims(run: ReportRunner, rows: list[Row]) -> None:
     from plant_sim.analysis.gains import gain_map
 
     c = run.cfg
     base = _section5_base().replace(q1=c.section5_q, q2=c.section5_q, omega=c.section5_omega)
     r0, _ = run.case(base, "uncontrolled")
-    det0 = [f"- y0=z0=0: {describe(r0)}, separation growth {_sep(r0)}"]
+    det0 = [f"- y0=z0=0: {describe(r0)}, separation growth {separation_rate(r0)}"]
     for ic in c.ics[1:]:
         rr, _ = run.case(base, f"ic {ic}", ic=ic, separation=False)
         det0.append(f"- (y0, z0) = {ic}: {describe(rr)}")
@@ -319,7 +322,8 @@ def _control_claims(run: _Runner, rows: list[Row]) -> None:
         case1, run.fig_dir / "fig10_controlled.png", "k1=13000, k2=-25000, c1=260, c2=-20 (cf. Fig. 10)"
     )
     det1 = [
-        f"- y0=z0=0: {describe(r1)}, separation growth {_sep(r1)}, amplitude {r1.amplitude_m:.4g} m"
+        f"- y0=z0=0: {describe(r1)}, separation growth {separation_rate(r1)}, "
+        f"amplitude {r1.amplitude_m:.4g} m"
         if r1.amplitude_m is not None
         else f"- {describe(r1)}"
     ]
@@ -339,7 +343,7 @@ def _control_claims(run: _Runner, rows: list[Row]) -> None:
     )
 
     t0 = time.perf_counter()
-    run.resumed += _checkpoint_lines(run.data_dir / "gains" / "checkpoint.jsonl")
+    run.resumed += checkpoint_lines(run.data_dir / "gains" / "checkpoint.jsonl")
     gm = gain_map(
         base,
         linspace_values(*c.gains_K1),

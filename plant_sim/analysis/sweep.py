@@ -24,17 +24,20 @@ from pathlib import Path
 from typing import Any
 
 from plant_sim.analysis.classify import ClassifyConfig
+from plant_sim.errors import PlantSimInitializationError, PlantSimOperationError
 
 PARAM_NAMES = ("q", "q1", "q2", "omega", "k1", "k2", "c1", "c2", "K1", "K2", "A0", "m")
 """Sweepable parameters (SuspensionParams fields; ``q`` sets q1 = q2)."""
 
 
-class SweepError(ValueError):
-    """A bad sweep setting (unknown parameter, empty grid, bad scheduler address); names the value."""
+class SweepError(PlantSimInitializationError):
+    """A bad sweep setting (unknown parameter, empty grid, bad scheduler address); names the value.
+
+    A ``ValueError``."""
 
 
-class SchedulerError(RuntimeError):
-    """The Dask scheduler could not be reached (names the address)."""
+class SchedulerError(PlantSimOperationError):
+    """The Dask scheduler could not be reached (names the address); a ``RuntimeError``."""
 
 
 @dataclass(frozen=True)
