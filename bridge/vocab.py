@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import enum
 import re
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping
 from typing import TYPE_CHECKING
 
 from bridge.errors import ContractError
@@ -125,7 +125,7 @@ def _check_fault_comment(where: str, comment: str | None) -> None:
 
 
 def _signals(
-    db: cantools.database.can.Database, kinds: Iterable[str], name: str
+    db: cantools.database.can.Database, kinds: Collection[str], name: str
 ) -> Iterator[tuple[str, cantools.database.can.Signal]]:
     for msg in db.messages:
         if _kind_of(msg) in kinds:

@@ -37,7 +37,7 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from bridge.vocab import ControllerEventKind
 from controller.config import ControllerConfig, config_from_mapping
@@ -47,7 +47,7 @@ from controller.errors import ControllerOperationError
 if TYPE_CHECKING:  # bridge.contract / bridge.codec / bridge.mcap_log load cantools and mcap
     import can
 
-    from bridge.codec import Decoder
+    from bridge.codec import DamperCommandFrame, Decoder
     from bridge.contract import Contract
     from bridge.mcap_log import LogReader
 
@@ -114,9 +114,11 @@ class ControllerReplayReport:
 
 
 def _fields(decoder: Decoder, msg: can.Message) -> dict[str, Any] | None:
-    reject, frame = decoder.decode(msg)
-    if frame is None:
+    """The decoded fields of a DAMPER_CMD frame (for a divergence report), or its rejection."""
+    reject, decoded = decoder.decode(msg)
+    if decoded is None:
         return {"reject": reject.name}
+    frame = cast("DamperCommandFrame", decoded)  # only DAMPER_CMD frames are compared
     return {"counter_echo": frame.counter_echo, "current1_a": frame.current1_a,
             "current2_a": frame.current2_a, "mode": frame.mode.name, "alive": frame.alive}
 

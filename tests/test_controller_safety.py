@@ -136,3 +136,12 @@ def test_fail_safe_iff_enough_bad_since_last_full_good_run(events: list[Reason |
             assert s.state is State.FAIL_SAFE
         if bad == 0:
             assert s.state is State.ACTIVE and s.faults & SENSOR_BITS == 0
+
+
+def test_states_report_the_dbc_node_states() -> None:
+    from bridge.vocab import NodeState
+
+    assert {s.name: int(s) for s in State if s is not State.LISTEN_ONLY} == {
+        n.name: int(n) for n in NodeState if n.name in State.__members__
+    }
+    assert State.LISTEN_ONLY == NodeState.READY  # the DBC has no listen-only node state
