@@ -21,9 +21,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 from controller.errors import ConfigError
+
+if TYPE_CHECKING:
+    from bridge.contract import Contract
 
 # bits of LawOutput.clip_flags
 CLIP_SEMI_ACTIVE_1 = 1 << 0
@@ -79,7 +82,7 @@ class LawParams:
             raise ConfigError(f"rate limit step must be > 0 A, got {self.max_step_a!r}")
 
     @classmethod
-    def from_contract(cls, contract: Any, K1: float, K2: float, rate_limit_a_per_s: float,
+    def from_contract(cls, contract: Contract, K1: float, K2: float, rate_limit_a_per_s: float,
                       period_s: float, semi_active: bool) -> LawParams:
         """Take gains and ranges from ``bridge.contract`` (``actuator_gain(i)``, ``current_range(i)``)."""
         lo1, hi1 = contract.current_range(1)
