@@ -42,10 +42,9 @@ bit and the scheme is the plain DFF one. ``solve_soe``/``run`` (constant params)
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -62,6 +61,7 @@ from plant_sim.fde.problem import (
     check_problem,
 )
 from plant_sim.fde.soe_kernels import (
+    STATUS_DIVERGED,
     STATUS_OK,
     local_weights,
     mode_coefficients,
@@ -78,8 +78,20 @@ DEFAULT_HORIZON_STEPS = 1.0e9
 #: Default relative tolerance of the kernel's sum of exponentials.
 DEFAULT_TOL = 1e-10
 
-__all__ = ["DEFAULT_BOUND", "DEFAULT_HORIZON_STEPS", "DEFAULT_TOL", "DEFAULT_WINDOW", "STATUS_OK",
-           "SoeSolver", "SoeStepper", "solve_soe"]
+__all__ = ["DEFAULT_BOUND", "DEFAULT_HORIZON_STEPS", "DEFAULT_TOL", "DEFAULT_WINDOW", "STATUS_DIVERGED",
+           "STATUS_OK", "RawStep", "SoeSolver", "SoeStepper", "solve_soe"]
+
+
+class RawStep(NamedTuple):
+    """The compiled one-step kernel of a :class:`SoeStepper` and the arguments bound to its arrays.
+
+    ``kernel(*args)`` advances that stepper by one step in place (the meaning of
+    :meth:`SoeStepper.raw_step`) and returns :data:`STATUS_OK` or :data:`STATUS_DIVERGED`. It checks
+    nothing, raises nothing and allocates nothing; the tuple is passed as is (no per-call packing).
+    """
+
+    kernel: Callable[..., int]
+    args: tuple[Any, ...]
 
 
 class SoeStepper:
@@ -151,7 +163,7 @@ class SoeStepper:
                       self._ring_m, self._work, self._ymem, self._coef, self._lw, self._nmodes)
         self._run = _entry_point(soe_run)
         self._step_args: tuple[Any, ...] = (rhs, *self._args[1:])
-        self._raw: Callable[[], int] | None = None  # the raw step, compiled on first use (prepare_step)
+        self._raw: RawStep | None = None  # the compiled step kernel, on first use (prepare_step)
 
     # -- state ---------------------------------------------------------------------------------------
     @property
@@ -176,20 +188,19 @@ class SoeStepper:
         return int(sum(a.nbytes for a in arrays))
 
     # -- stepping ------------------------------------------------------------------------------------
-    def prepare_step(self) -> Callable[[], int]:
-        """Compile (once per rhs and process, ~1 s) the kernel behind ``step``; return the raw step.
+    def prepare_step(self) -> RawStep:
+        """Compile (once per rhs and process, ~1 s) the kernel behind ``step``; return it as a RawStep.
 
-        The raw step is a zero-argument callable with the meaning of :meth:`raw_step` (advance one step
-        in place, return :data:`STATUS_OK` or ``STATUS_DIVERGED``), bound to this stepper's arrays; it
-        skips a Python frame, for hot loops such as ``SuspensionPlant.step``. ``step`` calls this
-        itself; call it up front to keep the JIT out of a real-time loop.
+        ``kernel(*args)`` of the result is :meth:`raw_step` without its Python frame, for hot loops such
+        as ``SuspensionPlant.step``. ``step`` calls this itself; call it up front to keep the JIT out of
+        a real-time loop.
         """
         if self._raw is None:
             args = self._step_args
             ep = _specialised_entry_point(args)
             if ep is None:  # pragma: no cover - numba internals changed: slower, same numbers
                 ep, args = soe_advance, self._args
-            self._raw = functools.partial(ep, *args)
+            self._raw = RawStep(ep, args)
         return self._raw
 
     def raw_step(self) -> int:
@@ -198,12 +209,12 @@ class SoeStepper:
         The new state is written into the array behind :attr:`state`; ``n`` and ``t`` advance.
 
         Returns:
-            :data:`STATUS_OK` (0), or ``STATUS_DIVERGED`` (1) when the new state would be non-finite or
-            beyond ``divergence_bound``: the state, the memory and ``n`` are then left at step ``n``.
+            :data:`STATUS_OK` (0), or :data:`STATUS_DIVERGED` (1) when the new state would be non-finite
+            or beyond ``divergence_bound``: the state, the memory and ``n`` are then left at step ``n``.
             Nothing is raised (a caller raises its own error, as ``step`` and ``SuspensionPlant.step`` do).
         """
-        raw = self._raw if self._raw is not None else self.prepare_step()
-        return raw()
+        kernel, args = self._raw if self._raw is not None else self.prepare_step()
+        return kernel(*args)
 
     def step(self) -> FloatArray:
         """Advance one step with the current ``params`` held over it; return the read-only state view.
@@ -212,8 +223,8 @@ class SoeStepper:
             FdeOperationError: the new state is not finite or beyond ``divergence_bound`` (the state
                 is left at step ``n``). ``solve_soe`` reports divergence as a status instead.
         """
-        raw = self._raw if self._raw is not None else self.prepare_step()
-        if raw() != STATUS_OK:
+        kernel, args = self._raw if self._raw is not None else self.prepare_step()
+        if kernel(*args) != STATUS_OK:
             raise FdeOperationError(f"solution not finite at t = {self.t0 + (self.n + 1) * self.h:.6g} s "
                                     f"(step {self.n + 1})")
         return self._view

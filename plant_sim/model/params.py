@@ -22,7 +22,10 @@ class SuspensionParams:
         k1: linear stiffness [N/m]; k2: cubic stiffness [N/m³] (negative: softening).
         c1: linear damping [N s/m]; c2: cubic damping [N s³/m³].
         A0: sine road amplitude [m]; omega: sine road angular frequency [rad/s].
-        K1: feedback gain on y [1/s^q1]; K2: feedback gain on z [1/s^q2].
+        K1: offline feedback gain of Eq. 12 on y [1/s^q1]; K2: on z [1/s^q2]. Model inputs of the
+            offline ``simulate``/``analyze`` only: the online plant (``SuspensionPlant``, the HIL path)
+            never reads them; its feedback comes per step from the controller, whose config owns the
+            HIL gains. Default 0 (open loop).
         q1, q2: Caputo orders of the two equations, each in (0, 1].
 
     Raises:

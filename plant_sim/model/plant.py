@@ -6,9 +6,11 @@
     D^q1 y = z - u1,      D^q2 z = -f''(t) - A y - B y^3 - C z - D z^3 - u2
 
 The feedback terms ``u1``, ``u2`` are written into the ``P_U1``/``P_U2`` slots of the packed parameters
-and held (zero-order hold) over the step; the packed gains ``K1``/``K2`` are 0, whatever ``params``
-says, because the controller closes the loop (offline the same model uses ``u1 = K1 y``,
-``u2 = K2 z``). Memory convention (see ``plant_sim.fde.soe``): interval ``[t_n, t_{n+1}]`` is
+and held (zero-order hold) over the step. The plant has no feedback gains of its own: it packs with
+``feedback_gains=False`` (``P_K1 = P_K2 = 0``) and never reads ``params.K1``/``params.K2``, which are
+the *offline* feedback gains of Eq. 12 (model inputs of ``simulate``/``analyze``, where
+``u1 = K1 y``, ``u2 = K2 z`` are built in). Online, the controller closes the loop, and its config
+owns the gains. Memory convention (see ``plant_sim.fde.soe``): interval ``[t_n, t_{n+1}]`` is
 remembered with the force evaluated with the command held over it, at both ends; a new command takes
 effect from the predictor of the step it is passed to and never rewrites the past.
 
@@ -27,8 +29,8 @@ import math
 
 import numpy as np
 
-from plant_sim.fde.errors import FdeError
-from plant_sim.fde.soe import SoeStepper
+from plant_sim.fde.errors import FdeInitializationError
+from plant_sim.fde.soe import STATUS_OK, SoeStepper
 from plant_sim.model.errors import ModelInitializationError, ModelOperationError
 from plant_sim.model.params import SuspensionParams
 from plant_sim.model.roads import Road, SineRoad
@@ -42,7 +44,8 @@ class SuspensionPlant:
     """Eq. 12 stepped online with feedback terms supplied per step (see the module docstring).
 
     Args:
-        params: the suspension (orders ``q1``, ``q2`` included); its ``K1``/``K2`` are not used.
+        params: the suspension (orders ``q1``, ``q2`` included). Its offline feedback gains ``K1``/``K2``
+            are not read: the plant's feedback is ``u1``/``u2`` per step.
         road: ``None`` (the paper's sine from ``params.A0``, ``params.omega``) or any ``Road``.
         h: step [s] (> 0).
         y0: initial relative displacement [m]; z0: initial velocity state [m/s].
@@ -68,18 +71,17 @@ class SuspensionPlant:
         self.h = float(h)
         self._sine = isinstance(self.road, SineRoad)
         ring = 1 if self._sine else 2 * ROAD_BLOCK
-        packed = pack_params(params.replace(K1=0.0, K2=0.0), self.road, self.h, ring - 1,
-                             table_len=None if self._sine else ring)
+        packed = pack_params(params, self.road, self.h, ring - 1, table_len=None if self._sine else ring,
+                             feedback_gains=False)
         self._table_end = ring  # nodes [table_end - ring, table_end) are in the ring
         try:
             self._stepper = SoeStepper(suspension_rhs, np.array([params.q1, params.q2]), [y0, z0], self.h,
                                        packed, tol)
-        except FdeError as err:
+        except FdeInitializationError as err:
             raise ModelInitializationError(str(err)) from err
         self.packed = self._stepper.params
-        self._state = self._stepper._u
-        self._advance = self._stepper.prepare_step()  # JIT now, not in the first step
-        self._args = self._stepper._step_args
+        self._state = self._stepper.state  # read-only view of the stepper's (y, z)
+        self._kernel, self._kernel_args = self._stepper.prepare_step()  # JIT now, not in the first step
         self._n = 0
 
     # -- state ---------------------------------------------------------------------------------------
@@ -128,7 +130,7 @@ class SuspensionPlant:
         packed[P_U2] = u2
         if not self._sine and self._n + 1 >= self._table_end:
             self._refill()
-        if self._advance(*self._args) != 0:
+        if self._kernel(*self._kernel_args) != STATUS_OK:
             raise ModelOperationError(
                 f"plant state diverged at t={(self._n + 1) * self.h:.6g} s (step {self._n + 1}) "
                 f"from y={self._state[0]:.6g} m, z={self._state[1]:.6g} m/s")

@@ -8,8 +8,15 @@ Model (relative coordinate ``y = x - f(t)``, road displacement ``f``):
     D^{q_2} z = F_{road}(t) - A y - B y^3 - C z - D z^3 - K_2 z - U_2,
 
 ``A = k1/m``, ``B = k2/m``, ``C = c1/m``, ``D = c2/m`` and ``F_road(t) = -f''(t)`` (for the paper's
-sine ``f = A0 sin ωt`` this is ``A0 ω² sin ωt``). ``U1``, ``U2`` are extra feedback terms held over
-a step; they are 0 offline, and the online plant writes them before each step.
+sine ``f = A0 sin ωt`` this is ``A0 ω² sin ωt``).
+
+Two ways to close the loop, one owner each:
+
+- ``K1``, ``K2``: the *offline* feedback gains of Eq. 12, model inputs of ``simulate``/``analyze``
+  (``SuspensionParams.K1``/``K2``, packed into ``P_K1``/``P_K2``).
+- ``U1``, ``U2``: feedback terms held over a step, 0 offline. The online plant (HIL) packs with
+  ``feedback_gains=False`` (``P_K1 = P_K2 = 0``, the gains not read) and writes ``U1``/``U2`` before
+  each step from the commands it receives; the HIL gains belong to the controller's config only.
 
 Parameter vector layout (``float64``, built by :func:`pack_params`)
 --------------------------------------------------------------------
@@ -21,8 +28,8 @@ slot constant              index  content
 ``P_B``                    1      k2/m [1/(m² s²)]
 ``P_C``                    2      c1/m [1/s]
 ``P_D``                    3      c2/m [s/m²]
-``P_K1``                   4      feedback gain K1 (on y)
-``P_K2``                   5      feedback gain K2 (on z)
+``P_K1``                   4      offline feedback gain K1 (on y; 0 online)
+``P_K2``                   5      offline feedback gain K2 (on z; 0 online)
 ``P_U1``                   6      extra feedback term U1 in the y equation (0 offline)
 ``P_U2``                   7      extra feedback term U2 in the z equation (0 offline)
 ``P_ROAD_MODE``            8      ``ROAD_SINE`` (0) or ``ROAD_TABLE`` (1)
@@ -116,12 +123,16 @@ def pack_params(
     *,
     t0: float = 0.0,
     table_len: int | None = None,
+    feedback_gains: bool = True,
 ) -> np.ndarray:
     """Pack ``params`` and ``road`` into the float64 vector read by :func:`suspension_rhs`.
 
     ``road=None`` is the paper's sine with ``params.A0`` and ``params.omega``; a :class:`SineRoad`
     is evaluated analytically with its own amplitude and frequency (mode 0). Any other road is
     tabulated at ``t0 + j h`` for ``j = 0 .. table_len-1`` (default ``n_steps + 1``) in mode 1.
+    ``feedback_gains``: pack Eq. 12's offline feedback gains ``params.K1``/``params.K2`` (the offline
+    model inputs); False leaves ``P_K1 = P_K2 = 0`` without reading them (the online plant, fed
+    ``U1``/``U2`` per step).
 
     Raises:
         ModelInitializationError: ``h`` not finite and > 0, ``n_steps < 0``, ``table_len < 1``, or the
@@ -159,8 +170,9 @@ def pack_params(
     out[P_B] = params.B
     out[P_C] = params.C
     out[P_D] = params.D
-    out[P_K1] = params.K1
-    out[P_K2] = params.K2
+    if feedback_gains:
+        out[P_K1] = params.K1
+        out[P_K2] = params.K2
     out[P_U1] = 0.0
     out[P_U2] = 0.0
     return out
