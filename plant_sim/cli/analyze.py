@@ -6,6 +6,10 @@
     mrhil analyze gains       --K1-range A B N --K2-range A B N --out DIR
     mrhil analyze paper       --out DIR [--quick]
 
+``--K1``/``--K2`` and ``gains``' K1 x K2 grid are Eq. 12's offline feedback gains (``D^q1 y = z - K1 y``,
+``... - K2 z``): model inputs of these offline analyses. The HIL path never uses them; its gains come from
+the controller's config only.
+
 Heavy imports (numba kernels, matplotlib, dask) happen inside the handlers.
 """
 
@@ -16,7 +20,10 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from plant_sim.model.params import SuspensionParams
 
 MODEL_FIELDS = ("m", "k1", "k2", "c1", "c2", "A0", "omega", "K1", "K2", "q1", "q2")
 
@@ -48,7 +55,8 @@ def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: 
     g = p.add_argument_group("model (SI units; defaults are the paper's)")
     g.add_argument("--q", type=_finite_float, help="both orders q1 = q2 (--q1/--q2 override it)")
     for name in MODEL_FIELDS:
-        g.add_argument(f"--{name}", type=_finite_float, default=None)
+        hint = f"offline feedback gain {name} of Eq. 12 (model input)" if name in ("K1", "K2") else None
+        g.add_argument(f"--{name}", type=_finite_float, default=None, help=hint)
     r = p.add_argument_group("run")
     r.add_argument("--y0", type=_finite_float, default=0.0, help="initial y (m) [0]")
     r.add_argument("--z0", type=_finite_float, default=0.0, help="initial z [0]")
@@ -59,7 +67,7 @@ def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: 
     r.add_argument("--method", choices=("direct", "fft", "soe"), default=method, help=f"solver [{method}]")
 
 
-def params_from_args(args: argparse.Namespace) -> Any:
+def params_from_args(args: argparse.Namespace) -> SuspensionParams:
     """SuspensionParams from the options; raises UsageError naming a bad value."""
     from bridge.cli import UsageError
     from plant_sim.model import SuspensionParams
@@ -108,7 +116,7 @@ def add_subparser(subparsers: Any) -> None:
         "analyze", help="classify motion, bifurcation sweeps, ranges, gains, paper report"
     )
     sub = top.add_subparsers(dest="analyze_cmd", metavar="ANALYSIS")
-    top.set_defaults(func=_no_analysis, _parser=top)
+    top.set_defaults(func=_no_analysis, analyze_parser=top)
 
     p = sub.add_parser("classify", help="classify the motion of one parameter set (with its evidence)")
     add_model_args(p)
@@ -134,7 +142,7 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_ranges)
 
-    p = sub.add_parser("gains", help="K1 x K2 feedback gain map and the smallest period-1 gains")
+    p = sub.add_parser("gains", help="K1 x K2 map of Eq. 12's offline feedback gains, smallest period-1")
     p.add_argument("--K1-range", nargs=3, metavar=("START", "STOP", "NUM"), required=True)
     p.add_argument("--K2-range", nargs=3, metavar=("START", "STOP", "NUM"), required=True)
     p.add_argument("--margin", type=int, default=1, help="grid cells of period-1 required around [1]")
@@ -153,7 +161,7 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _no_analysis(args: argparse.Namespace) -> int:
-    args._parser.print_help()
+    args.analyze_parser.print_help()
     return 2
 
 

@@ -9,6 +9,9 @@ Road grammar of ``--road`` (see :func:`plant_sim.model.roads.parse_road`)::
     chirp:A,F0,F1,DURATION                 linear sweep: amplitude [m], F0 -> F1 [Hz] over DURATION [s]
     csv:PATH                               time,displacement table [s, m] (natural cubic spline)
 
+--K1/--K2 are Eq. 12's offline feedback gains (``D^q1 y = z - K1 y``, ``... - K2 z``): model inputs of
+this offline run. The HIL path never uses them; its gains come from the controller's config only.
+
 Exit codes: 0 done, 1 diverged (partial result still saved) or a runtime failure, 2 bad value.
 """
 
@@ -16,7 +19,10 @@ from __future__ import annotations
 
 import argparse
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from plant_sim.model.params import SuspensionParams
 
 PROGRESS_MIN_STEPS = 200_000
 """Runs with at least this many steps show a progress bar (on a terminal)."""
@@ -43,8 +49,10 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     g.add_argument("--k2", type=float, default=None, help="cubic stiffness, N/m^3 (-30000)")
     g.add_argument("--c1", type=float, default=None, help="linear damping, N s/m (250)")
     g.add_argument("--c2", type=float, default=None, help="cubic damping, N s^3/m^3 (-25)")
-    g.add_argument("--K1", type=float, default=None, help="feedback gain on y (0)")
-    g.add_argument("--K2", type=float, default=None, help="feedback gain on z (0)")
+    g.add_argument("--K1", type=float, default=None,
+                   help="offline feedback gain of Eq. 12 on y, 1/s^q1 (model input; 0)")
+    g.add_argument("--K2", type=float, default=None,
+                   help="offline feedback gain of Eq. 12 on z, 1/s^q2 (model input; 0)")
     g.add_argument("--road", default="sine", help="road excitation (grammar above; default: sine)")
     s = p.add_argument_group("solver")
     s.add_argument("--y0", type=float, default=0.0, help="initial relative displacement y(0), m")
@@ -60,7 +68,7 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _params(args: argparse.Namespace) -> Any:
+def _params(args: argparse.Namespace) -> SuspensionParams:
     from bridge.cli import UsageError
     from plant_sim.model import ParameterError, SuspensionParams
 
@@ -83,8 +91,8 @@ def _params(args: argparse.Namespace) -> Any:
 def run(args: argparse.Namespace) -> int:
     """Run the simulation; print a one-line summary; return the exit code."""
     from bridge.cli import CommandError, UsageError
-    from plant_sim.fde import FdeInitializationError, FdeOperationError
-    from plant_sim.model import ModelInitializationError, ResultIOError, RoadError, parse_road, simulate
+    from plant_sim.errors import PlantSimInitializationError, PlantSimOperationError
+    from plant_sim.model import ResultIOError, RoadError, parse_road, simulate
 
     params = _params(args)
     for name, value in (
@@ -126,9 +134,9 @@ def run(args: argparse.Namespace) -> int:
         res = simulate(params, road, args.y0, args.z0, args.h, args.t_end, args.method,
                        corrector_iterations=args.corrector_iterations, soe_tol=args.tol,
                        progress=progress)  # fmt: skip
-    except (ModelInitializationError, FdeInitializationError) as err:
+    except PlantSimInitializationError as err:
         raise UsageError(str(err)) from err
-    except FdeOperationError as err:
+    except PlantSimOperationError as err:
         raise CommandError(str(err)) from err
     finally:
         if bar is not None:

@@ -166,7 +166,10 @@ def simulate(
 
     Raises:
         ModelInitializationError: invalid ``h``, ``t_end``, ``y0``/``z0`` (named).
-        plant_sim.fde.FdeError: a solver input the solver rejects, or an unavailable method.
+        plant_sim.fde.FdeInitializationError: a solver input the solver rejects (an unknown method).
+        plant_sim.fde.FdeOperationError: the method's backend is unavailable.
+
+    ``params.K1``/``params.K2`` are Eq. 12's offline feedback gains, model inputs of this run.
     """
     from plant_sim.fde import solve
     from plant_sim.model.suspension import pack_params, suspension_rhs
