@@ -1,12 +1,14 @@
 """The suspension model of Eq. 12: parameters, rhs, roads, offline ``simulate`` and the online plant.
 
-``SuspensionPlant`` (the constant-memory online plant, :mod:`plant_sim.model.plant`) is imported on
-first use.
+``SuspensionPlant`` (the constant-memory online plant, :mod:`plant_sim.model.plant`), ``pack_params`` and
+``suspension_rhs`` are imported on first use. Errors: the ``ModelError`` family, under
+:class:`plant_sim.errors.PlantSimError`.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import importlib
+from typing import TYPE_CHECKING
 
 from plant_sim.model.errors import (
     ModelError,
@@ -19,6 +21,10 @@ from plant_sim.model.errors import (
 from plant_sim.model.params import SuspensionParams
 from plant_sim.model.roads import BumpRoad, ChirpRoad, CsvRoad, Iso8608Road, Road, SineRoad, parse_road
 from plant_sim.model.simulate import SimulationResult, simulate
+
+if TYPE_CHECKING:
+    from plant_sim.model.plant import SuspensionPlant
+    from plant_sim.model.suspension import pack_params, suspension_rhs
 
 __all__ = [
     "BumpRoad",
@@ -43,13 +49,19 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name == "SuspensionPlant":
-        from plant_sim.model.plant import SuspensionPlant
+#: Names served from a module that loads numba kernels, on first use (PEP 562), so this package stays light.
+_LAZY = {
+    "SuspensionPlant": "plant_sim.model.plant",
+    "pack_params": "plant_sim.model.suspension",
+    "suspension_rhs": "plant_sim.model.suspension",
+}
 
-        return SuspensionPlant
-    if name in ("pack_params", "suspension_rhs"):
-        from plant_sim.model import suspension
 
-        return getattr(suspension, name)
-    raise AttributeError(f"module 'plant_sim.model' has no attribute {name!r}")
+def __getattr__(name: str) -> object:
+    """Import a kernel-backed name on first use (PEP 562 lazy module attribute; no object forwarding)."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'plant_sim.model' has no attribute {name!r}")
+    value: object = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
