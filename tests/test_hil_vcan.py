@@ -38,7 +38,8 @@ from bridge.contract import load_contract
 from controller.config import ControllerConfig
 from plant_sim.actuator import ActuatorConfig
 from plant_sim.model import SuspensionParams
-from plant_sim.node import FAULT_CMD_TIMEOUT, STATE_FAIL_SAFE, PlantConfig
+from plant_sim.node import PlantConfig
+from plant_sim.plant_core import FAULT_CMD_TIMEOUT, STATE_FAIL_SAFE
 from rig.procs import ControllerProcess, PlantProcess
 
 pytestmark = pytest.mark.vcan
