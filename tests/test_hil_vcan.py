@@ -13,9 +13,8 @@
 All tests are marked ``vcan`` (skipped where vcan0 is absent, failed under MRHIL_REQUIRE_VCAN=1). The
 same suite runs on another inter-process bus by setting ``MRHIL_HIL_BUS`` (e.g.
 ``udp_multicast:239.74.1.2,port=45000``) and calling the tests directly (that is how it was checked
-on a host without kernel CAN); a ``udp_multicast`` bus is refused outside a private network namespace
-where only loopback exists, so run that as ``python tests/netns.py env MRHIL_HIL_BUS=... python -m
-pytest tests/test_hil_vcan.py``.
+on a host without kernel CAN). A ``udp_multicast`` bus is refused outside a private network namespace
+where only loopback exists: run such a check under ``python tests/netns.py CMD ...``.
 """
 
 from __future__ import annotations
