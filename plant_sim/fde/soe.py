@@ -164,6 +164,8 @@ class SoeStepper:
         self._run = _entry_point(soe_run)
         self._step_args: tuple[Any, ...] = (rhs, *self._args[1:])
         self._raw: RawStep | None = None  # the compiled step kernel, on first use (prepare_step)
+        self._kernel: Callable[..., int] | None = None  # self._raw unpacked (a tuple subclass unpacks slowly)
+        self._kernel_args: tuple[Any, ...] = self._step_args
 
     # -- state ---------------------------------------------------------------------------------------
     @property
@@ -201,6 +203,7 @@ class SoeStepper:
             if ep is None:  # pragma: no cover - numba internals changed: slower, same numbers
                 ep, args = soe_advance, self._args
             self._raw = RawStep(ep, args)
+            self._kernel, self._kernel_args = ep, args
         return self._raw
 
     def raw_step(self) -> int:
@@ -213,8 +216,8 @@ class SoeStepper:
             or beyond ``divergence_bound``: the state, the memory and ``n`` are then left at step ``n``.
             Nothing is raised (a caller raises its own error, as ``step`` and ``SuspensionPlant.step`` do).
         """
-        kernel, args = self._raw if self._raw is not None else self.prepare_step()
-        return kernel(*args)
+        kernel = self._kernel if self._kernel is not None else self.prepare_step().kernel
+        return kernel(*self._kernel_args)
 
     def step(self) -> FloatArray:
         """Advance one step with the current ``params`` held over it; return the read-only state view.
@@ -223,8 +226,8 @@ class SoeStepper:
             FdeOperationError: the new state is not finite or beyond ``divergence_bound`` (the state
                 is left at step ``n``). ``solve_soe`` reports divergence as a status instead.
         """
-        kernel, args = self._raw if self._raw is not None else self.prepare_step()
-        if kernel(*args) != STATUS_OK:
+        kernel = self._kernel if self._kernel is not None else self.prepare_step().kernel
+        if kernel(*self._kernel_args) != STATUS_OK:
             raise FdeOperationError(f"solution not finite at t = {self.t0 + (self.n + 1) * self.h:.6g} s "
                                     f"(step {self.n + 1})")
         return self._view
