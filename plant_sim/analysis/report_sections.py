@@ -12,6 +12,7 @@ from typing import Any
 
 from plant_sim.analysis import report_claims as rc
 from plant_sim.analysis.bifurcation import BifurcationResult, linspace_values, plot_bifurcation
+from plant_sim.analysis.classify import ClassifyResult
 from plant_sim.analysis.report_figs import plot_case, plot_cases, plot_threshold_sensitivity
 from plant_sim.analysis.report_runner import (
     ReportRunner,
@@ -296,10 +297,17 @@ def range_claims(run: ReportRunner, rows: list[Row]) -> dict[str, BifurcationRes
 
 
 def control_claims(run: ReportRunner, rows: list[Row]) -> None:
-    from plant_sim.analysis.gains import gain_map
-
+    """Section 5: the uncontrolled case is chaotic; the controlled parameters and the feedback (Eq. 12's
+    offline gains K1, K2) make it periodic."""
     c = run.cfg
     base = _section5_base().replace(q1=c.section5_q, q2=c.section5_q, omega=c.section5_omega)
+    r0 = _uncontrolled_claim(run, rows, base)
+    _controlled_claim(run, rows, base)
+    _feedback_claim(run, rows, base, r0)
+
+
+def _uncontrolled_claim(run: ReportRunner, rows: list[Row], base: SuspensionParams) -> ClassifyResult:
+    c = run.cfg
     r0, _ = run.case(base, "uncontrolled")
     det0 = [f"- y0=z0=0: {describe(r0)}, separation growth {separation_rate(r0)}"]
     for ic in c.ics[1:]:
@@ -316,6 +324,11 @@ def control_claims(run: ReportRunner, rows: list[Row]) -> None:
             det0,
         )
     )
+    return r0
+
+
+def _controlled_claim(run: ReportRunner, rows: list[Row], base: SuspensionParams) -> None:
+    c = run.cfg
     ctrl = base.replace(**rc.CONTROLLED)
     r1, case1 = run.case(ctrl, "controlled parameters")
     plot_case(
@@ -342,6 +355,11 @@ def control_claims(run: ReportRunner, rows: list[Row]) -> None:
         )
     )
 
+
+def _feedback_claim(run: ReportRunner, rows: list[Row], base: SuspensionParams, r0: ClassifyResult) -> None:
+    from plant_sim.analysis.gains import gain_map, plot_gain_map
+
+    c = run.cfg
     t0 = time.perf_counter()
     run.resumed += checkpoint_lines(run.data_dir / "gains" / "checkpoint.jsonl")
     gm = gain_map(
@@ -356,8 +374,6 @@ def control_claims(run: ReportRunner, rows: list[Row]) -> None:
         run.progress,
         figure=False,
     )
-    from plant_sim.analysis.gains import plot_gain_map
-
     plot_gain_map(
         gm, run.fig_dir / "fig11b_gain_map.png", f"K1 × K2 map, q = {c.section5_q}, ω = {c.section5_omega}"
     )
