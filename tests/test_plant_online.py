@@ -122,3 +122,14 @@ def test_divergence_raises_with_the_time() -> None:
 def test_bad_arguments_name_the_value(kwargs: dict[str, float], word: str) -> None:
     with pytest.raises(ModelInitializationError, match=word):
         SuspensionPlant(P, None, **kwargs)
+
+
+def test_the_online_plant_packs_no_feedback_gains() -> None:
+    """K1/K2 are the offline gains of Eq. 12; the online plant's feedback is u1/u2 only (issue #10)."""
+    from plant_sim.model.suspension import P_K1, P_K2
+
+    gains = P.replace(K1=5.0, K2=50.0)
+    assert pack_params(gains, None, H, 1)[[P_K1, P_K2]].tolist() == [5.0, 50.0]
+    assert pack_params(gains, None, H, 1, feedback_gains=False)[[P_K1, P_K2]].tolist() == [0.0, 0.0]
+    plant = SuspensionPlant(gains, None, h=H)
+    assert plant.packed[[P_K1, P_K2]].tolist() == [0.0, 0.0]
