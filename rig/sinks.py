@@ -27,21 +27,19 @@ if TYPE_CHECKING:
     from bridge.views import LiveView
     from bridge.vocab import ControllerEventKind
 
-__all__ = ["IdleHint", "QueueRecorder", "RecorderDrain", "TeeRecorder"]
+__all__ = ["ForwardingSink", "IdleHint", "QueueRecorder", "RecorderDrain", "TeeRecorder"]
 
 # the RecordSink methods that carry data (every one but ``wake`` and the ``dropped`` counter)
 SINK_METHODS = ("frame", "sensor", "command", "status", "plant_state", "controller_state", "event",
                 "controller_event")
 
 
-class IdleHint:
-    """The recorder as the embedded controller sees it: its ``wake()`` hint (given right after each
-    command) goes to the lazy bus tap, which records the frames queued so far and then wakes the
-    recorder's writer; every other call goes to the recorder."""
+class ForwardingSink:
+    """A :class:`RecordSink` that passes every call to ``recorder``: the base of the stand-ins that
+    change one or two calls (explicit methods, so the Protocol is checked, not ``__getattr__``)."""
 
-    def __init__(self, recorder: RecordSink, tap: BusTap) -> None:
+    def __init__(self, recorder: RecordSink) -> None:
         self.recorder = recorder
-        self.tap = tap
 
     def frame(self, msg: can.Message, direction: str = "rx") -> None:
         self.recorder.frame(msg, direction)
@@ -68,33 +66,34 @@ class IdleHint:
         self.recorder.controller_event(t_ns, kind, counter, text)
 
     def wake(self) -> None:
-        """The controller is idle: the tap records what is queued, then wakes the recorder's writer."""
-        self.tap.wake()
+        self.recorder.wake()
 
     @property
     def dropped(self) -> int:
         return self.recorder.dropped
 
 
-class TeeRecorder:
+class IdleHint(ForwardingSink):
+    """The recorder as the embedded controller sees it: its ``wake()`` hint (given right after each
+    command) goes to the lazy bus tap, which records the frames queued so far and then wakes the
+    recorder's writer; every other call goes to the recorder."""
+
+    def __init__(self, recorder: RecordSink, tap: BusTap) -> None:
+        super().__init__(recorder)
+        self.tap = tap
+
+    def wake(self) -> None:
+        """The controller is idle: the tap records what is queued, then wakes the recorder's writer."""
+        self.tap.wake()
+
+
+class TeeRecorder(ForwardingSink):
     """The recorder, plus a live Rerun view (``bridge.views.LiveView``) of the plant/controller state
     and the events; everything goes to the recorder, the state and events to the view as well."""
 
     def __init__(self, recorder: RecordSink, live: LiveView) -> None:
-        self.recorder = recorder
+        super().__init__(recorder)
         self.live = live
-
-    def frame(self, msg: can.Message, direction: str = "rx") -> None:
-        self.recorder.frame(msg, direction)
-
-    def sensor(self, t_ns: int, frame: SensorFrame) -> None:
-        self.recorder.sensor(t_ns, frame)
-
-    def command(self, t_ns: int, frame: DamperCommandFrame) -> None:
-        self.recorder.command(t_ns, frame)
-
-    def status(self, t_ns: int, frame: StatusFrame) -> None:
-        self.recorder.status(t_ns, frame)
 
     def plant_state(self, t_ns: int, **fields: Any) -> None:
         self.recorder.plant_state(t_ns, **fields)
@@ -107,16 +106,6 @@ class TeeRecorder:
     def event(self, t_ns: int, level: str | int, source: str, text: str) -> None:
         self.recorder.event(t_ns, level, source, text)
         self.live.event(t_ns, level if isinstance(level, str) else logging.getLevelName(level), source, text)
-
-    def controller_event(self, t_ns: int, kind: ControllerEventKind, counter: int, text: str) -> None:
-        self.recorder.controller_event(t_ns, kind, counter, text)
-
-    def wake(self) -> None:
-        self.recorder.wake()
-
-    @property
-    def dropped(self) -> int:
-        return self.recorder.dropped
 
 
 class QueueRecorder:
