@@ -25,7 +25,10 @@ def installed_commands() -> dict[str, str]:
 
 
 def declared_commands() -> dict[str, str]:
-    tomllib = pytest.importorskip("tomllib", reason="tomllib needs Python 3.11+")
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # as controller.config does: the backport on 3.10
+        import tomli as tomllib
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
     return dict(pyproject["project"]["entry-points"][GROUP])
 

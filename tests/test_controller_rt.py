@@ -1,4 +1,13 @@
-"""Real-time options: applied where permitted, a warning (never an exception) where not, undone after."""
+"""Real-time options: applied where permitted, a warning (never an exception) where not, undone after.
+
+Each test asserts what actually took effect, read back from the kernel or the interpreter: the
+thread's scheduling policy and priority (by its native thread id), its CPU affinity, ``VmLck`` in
+``/proc/self/status`` (mlockall), ``gc.get_freeze_count()``, and the PM QoS target read from
+``/dev/cpu_dma_latency`` while the request is held. What is permitted comes from
+:func:`conftest.rt_caps`: a permitted setting must be applied, a refused one must be reported (one
+warning naming it) and must not have taken effect. ``MRHIL_REQUIRE_RT=1`` turns "not privileged" into
+a failure (CI runs as root).
+"""
 
 from __future__ import annotations
 
@@ -7,59 +16,109 @@ import os
 import sys
 import threading
 import warnings
+from collections.abc import Iterator
 
 import pytest
+from conftest import cpu_latency_target_us, munlockall, rt_caps, vm_locked_kib
 
 from controller.config import RtOptions
 from controller.rt import RtGuard, RtWarning
+
+FIFO_PRIORITY = 10
+
+
+@pytest.fixture
+def unlocked() -> Iterator[None]:
+    """No mlockall in force before the test (a baseline of VmLck = 0) nor after it."""
+    munlockall()
+    assert vm_locked_kib() == 0
+    yield
+    munlockall()
 
 
 def test_gc_and_switch_interval_applied_and_restored() -> None:
     old = sys.getswitchinterval()
     was = gc.isenabled()
+    frozen_before = gc.get_freeze_count()
     g = RtGuard(RtOptions(gc_freeze=True, switch_interval_s=1e-4)).apply()
     try:
         assert not gc.isenabled() and sys.getswitchinterval() == pytest.approx(1e-4)
-        assert "gc frozen+disabled" in g.applied
+        assert "gc frozen+disabled" in g.applied and not g.warnings
+        assert gc.get_freeze_count() > 0  # the objects alive at apply() sit in the permanent generation
     finally:
         g.restore()
     assert gc.isenabled() == was and sys.getswitchinterval() == pytest.approx(old)
+    assert gc.get_freeze_count() == frozen_before  # unfrozen again
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux scheduling API")
-def test_sched_fifo_affinity_mlockall_fall_back_with_a_warning() -> None:
+def _one(g: RtGuard, needle: str) -> tuple[bool, bool]:
+    """(applied, warned) for the setting named ``needle``; exactly one of them must hold."""
+    applied = any(needle.lower() in a.lower() for a in g.applied)
+    warned = [w for w in g.warnings if needle.lower() in w.lower()]
+    assert applied != bool(warned), (needle, g.applied, g.warnings)
+    assert len(warned) <= 1, warned
+    return applied, bool(warned)
+
+
+def test_sched_fifo_affinity_mlockall_applied_when_permitted_reported_when_not(unlocked: None) -> None:
+    caps = rt_caps(FIFO_PRIORITY)
+    cpu = min(os.sched_getaffinity(0))
+    applied_evt, checked_evt = threading.Event(), threading.Event()
     result: dict[str, object] = {}
 
-    def body() -> None:
+    def body() -> None:  # in its own thread, as the loop does: policy/affinity are per thread
         try:
-            check()
-        except BaseException as exc:  # an assertion in a thread must reach the test
-            result["error"] = exc
-
-    def check() -> None:  # in its own thread, as the loop does: policy/affinity are per thread
-        cpu = min(os.sched_getaffinity(0))
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            g = RtGuard(RtOptions(sched_fifo_priority=10, cpu_affinity=(cpu,), mlockall=True)).apply()
-        try:
-            # each setting either took effect or produced exactly one warning naming it
-            for needle in ("SCHED_FIFO", "affinity", "mlockall"):
-                applied = any(needle.lower() in a.lower() for a in g.applied)
-                warned = any(needle.lower() in w.lower() for w in g.warnings)
-                assert applied != warned, (needle, g.applied, g.warnings)
-            assert len([c for c in caught if issubclass(c.category, RtWarning)]) == len(g.warnings)
-            if any("SCHED_FIFO" in a for a in g.applied):
-                assert os.sched_getscheduler(0) == os.SCHED_FIFO
-        finally:
+            result["tid"] = threading.get_native_id()
+            result["before"] = (os.sched_getscheduler(0), os.sched_getaffinity(0))
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                g = RtGuard(RtOptions(sched_fifo_priority=FIFO_PRIORITY, cpu_affinity=(cpu,),
+                                      mlockall=True)).apply()
+            result["g"], result["caught"] = g, caught
+            applied_evt.set()
+            checked_evt.wait(30.0)  # the main thread reads this thread's settings by its native id
             g.restore()
-            result["g"] = g
+            result["after"] = (os.sched_getscheduler(0), os.sched_getaffinity(0))
+        except BaseException as exc:  # an error in a thread must reach the test
+            result["error"] = exc
+            applied_evt.set()
 
     th = threading.Thread(target=body)
     th.start()
-    th.join()
+    try:
+        assert applied_evt.wait(30.0)
+        if "error" in result:
+            raise result["error"]  # type: ignore[misc]
+        g, tid = result["g"], result["tid"]
+        assert isinstance(g, RtGuard) and isinstance(tid, int)
+        seen = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority, os.sched_getaffinity(tid))
+        locked_kib = vm_locked_kib()
+    finally:
+        checked_evt.set()
+        th.join(30.0)
+    assert not th.is_alive()
     if "error" in result:
         raise result["error"]  # type: ignore[misc]
-    assert "g" in result
+    caught = result["caught"]
+    assert isinstance(caught, list)
+    assert len([c for c in caught if issubclass(c.category, RtWarning)]) == len(g.warnings)
+
+    fifo_applied, _ = _one(g, "SCHED_FIFO")
+    assert fifo_applied == caps.fifo, (caps, g.applied, g.warnings)
+    if fifo_applied:
+        assert f"SCHED_FIFO:{FIFO_PRIORITY}" in g.applied
+        assert seen[:2] == (os.SCHED_FIFO, FIFO_PRIORITY)  # the loop thread really runs FIFO 10
+    else:
+        assert seen[0] != os.SCHED_FIFO
+    affinity_applied, _ = _one(g, "affinity")
+    assert affinity_applied  # a thread may always narrow itself to a CPU it is allowed on
+    assert seen[2] == {cpu}
+    mlock_applied, _ = _one(g, "mlockall")
+    if caps.mlock:
+        assert mlock_applied, (caps, g.warnings)
+    assert (locked_kib > 0) == mlock_applied, (locked_kib, g.applied, g.warnings)
+
+    assert result["after"] == result["before"]  # restore() put policy and affinity back
     assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the test's own thread is untouched
 
 
@@ -74,37 +133,25 @@ def test_bad_rt_options_named() -> None:
         RtOptions(switch_interval_s=5.0)
 
 
-def _current_cpu_latency_us() -> int | None:
-    """The kernel's aggregate PM QoS CPU latency target, or None if it cannot be read here."""
-    import struct
-
-    from controller.rt import CPU_DMA_LATENCY_PATH
-
-    try:
-        fd = os.open(CPU_DMA_LATENCY_PATH, os.O_RDONLY)
-    except OSError:
-        return None
-    try:
-        return struct.unpack("=i", os.read(fd, 4))[0]
-    finally:
-        os.close(fd)
-
-
 def test_cpu_latency_request_is_held_for_the_run_then_withdrawn() -> None:
-    before = _current_cpu_latency_us()
+    caps = rt_caps(FIFO_PRIORITY)
+    before = cpu_latency_target_us()
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
         g = RtGuard(RtOptions(cpu_dma_latency_us=1234)).apply()
     try:
-        applied = "cpu_dma_latency=1234us" in g.applied
-        warned = any("cpu_dma_latency" in w or "CPU latency" in w for w in g.warnings)
-        assert applied != warned, (g.applied, g.warnings)
-        if applied and before is not None:
-            assert _current_cpu_latency_us() == min(before, 1234)  # in force while held
+        applied, _ = _one(g, "CPU latency") if g.warnings else _one(g, "cpu_dma_latency")
+        assert applied == caps.qos, (caps, g.applied, g.warnings)
+        if applied:
+            assert g.applied == ["cpu_dma_latency=1234us"]
+            assert before is not None
+            assert cpu_latency_target_us() == min(before, 1234)  # in force while held
+        else:
+            assert "/dev/cpu_dma_latency" in g.warnings[0]  # refused, naming the device
     finally:
         g.restore()
-    if applied and before is not None:
-        assert _current_cpu_latency_us() == before  # withdrawn by restore()
+    if applied:
+        assert cpu_latency_target_us() == before  # withdrawn by restore()
 
 
 def test_cpu_latency_request_unavailable_is_a_warning_naming_the_file(tmp_path, monkeypatch) -> None:

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import gc
 import io
 import json
 import os
+import threading
 import uuid
 from contextlib import redirect_stdout
 from pathlib import Path
+from typing import Any
 
 import pytest
+from conftest import cpu_latency_target_us, munlockall, rt_caps, vm_locked_kib
 
 from bridge.cli import main
 from controller.config import RtOptions
@@ -31,18 +35,89 @@ def test_explicit_settings_win_over_the_profile() -> None:
     assert merge_rt(RtOptions(), p) == p
 
 
+class Sampler:
+    """Reads, every 10 ms while a run lasts, what the real-time profile put into effect in this process:
+    the scheduling policy and priority of each thread (``/proc/self/task``, by native thread id),
+    ``VmLck``, ``gc.get_freeze_count()`` and the PM QoS CPU latency target."""
+
+    def __init__(self) -> None:
+        self.fifo_priorities: set[int] = set()
+        self.locked_kib = 0
+        self.freeze_count = 0
+        self.qos_targets: set[int | None] = set()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> Sampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(10.0)
+        assert not self._thread.is_alive()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.01):
+            for entry in Path("/proc/self/task").iterdir():
+                try:
+                    if os.sched_getscheduler(int(entry.name)) == os.SCHED_FIFO:
+                        self.fifo_priorities.add(os.sched_getparam(int(entry.name)).sched_priority)
+                except ProcessLookupError:  # the thread ended between listing and reading
+                    continue
+            self.locked_kib = max(self.locked_kib, vm_locked_kib())
+            self.freeze_count = max(self.freeze_count, gc.get_freeze_count())
+            self.qos_targets.add(cpu_latency_target_us())
+
+
+def _setting(s: dict[str, Any], *needles: str) -> tuple[bool, list[str]]:
+    """(applied, warnings) of the summary's ``rt`` block for the setting named by ``needles``;
+    exactly one of "applied" and "reported as refused" must hold."""
+    applied = any(n in a for a in s["rt"]["applied"] for n in needles)
+    warned = [w for w in s["rt"]["warnings"] if any(n in w for n in needles)]
+    assert applied != bool(warned), (needles, s["rt"])
+    return applied, warned
+
+
 def test_hil_rt_run_applies_or_reports_every_setting_and_leaves_this_thread_alone(tmp_path: Path) -> None:
-    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    caps = rt_caps(CONTROLLER_FIFO_PRIORITY)
+    policy = os.sched_getscheduler(0)
+    munlockall()
+    assert vm_locked_kib() == 0  # baseline: nothing locked before the run
+    frozen_before = gc.get_freeze_count()
+    qos_before = cpu_latency_target_us()
     buf = io.StringIO()
-    with redirect_stdout(buf):
-        rc = main(["hil", "--rt", "--mode", "realtime", "--bus", f"virtual:{uuid.uuid4().hex}",
-                   "--before", "0", "--duration", "2", "--transient", "0.5", "--sensor-rate", "200",
-                   "--record", str(tmp_path / "rt.mcap"), "--rerun", "none", "--json"])
+    try:
+        with Sampler() as seen, redirect_stdout(buf):
+            rc = main(["hil", "--rt", "--mode", "realtime", "--bus", f"virtual:{uuid.uuid4().hex}",
+                       "--before", "0", "--duration", "2", "--transient", "0.5", "--sensor-rate", "200",
+                       "--record", str(tmp_path / "rt.mcap"), "--rerun", "none", "--json"])
+    finally:
+        munlockall()  # the profile's mlockall outlives the run (process-wide); do not keep it
     assert rc == 0
     s = json.loads(buf.getvalue())
-    done = s["rt"]["applied"] + s["rt"]["warnings"]
-    for needles in (("SCHED_FIFO",), ("mlockall",), ("gc frozen",), ("cpu_dma_latency", "CPU latency")):
-        assert [t for t in done if any(n in t for n in needles)], (needles, s["rt"])  # applied, or why not
     assert s["latency"]["samples"] > 0
-    if policy is not None:
-        assert os.sched_getscheduler(0) == policy  # FIFO was the controller thread's only
+
+    fifo, _ = _setting(s, "SCHED_FIFO")
+    assert fifo == caps.fifo, (caps, s["rt"])
+    if fifo:  # the controller's loop thread, and only it, ran at SCHED_FIFO 80
+        assert f"SCHED_FIFO:{CONTROLLER_FIFO_PRIORITY}" in s["rt"]["applied"]
+        assert seen.fifo_priorities == {CONTROLLER_FIFO_PRIORITY}, seen.fifo_priorities
+    else:
+        assert not seen.fifo_priorities
+    mlock, _ = _setting(s, "mlockall")
+    if caps.mlock:
+        assert mlock, (caps, s["rt"])
+    assert (seen.locked_kib > 0) == mlock, (seen.locked_kib, s["rt"])
+    frozen, _ = _setting(s, "gc frozen")
+    assert frozen and seen.freeze_count > frozen_before  # always permitted
+    qos, refused = _setting(s, "cpu_dma_latency", "CPU latency")
+    assert qos == caps.qos, (caps, s["rt"])
+    if qos:  # the 0 us request was in force during the run, and withdrawn after it
+        assert 0 in seen.qos_targets, seen.qos_targets
+        assert cpu_latency_target_us() == qos_before
+    else:  # e.g. in the UML guest: no such device; the summary says so
+        assert "/dev/cpu_dma_latency" in refused[0], refused
+    assert gc.get_freeze_count() == frozen_before and gc.isenabled()
+    assert os.sched_getscheduler(0) == policy  # FIFO was the controller thread's only
+

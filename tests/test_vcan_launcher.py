@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import REQUIRE_GCC_ENV, require
 
 from bridge.vcan import UmlConfig, VcanInitializationError
 from bridge.vcan import shim as shim_mod
@@ -86,8 +87,12 @@ def test_guest_exec_runs_in_the_given_cwd(tmp_path: Path) -> None:
     assert str(tmp_path) in stdout.splitlines()
 
 
-@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
+def require_gcc() -> None:
+    require(REQUIRE_GCC_ENV, shutil.which("gcc") is not None, "gcc is not installed (apt-get install gcc)")
+
+
 def test_shim_builds_once_per_source(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    require_gcc()
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     path = shim_mod.ensure_shim()
     assert path.parent == tmp_path / "mrhil" and path.is_file()
@@ -109,8 +114,7 @@ def test_missing_gcc_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.Monkey
 
 
 def test_shim_compile_errors_are_reported(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc is not installed")
+    require_gcc()
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.setattr(shim_mod, "shim_source", lambda: b"this is not C\n")
     with pytest.raises(VcanInitializationError, match="building the UML ptrace shim"):
