@@ -15,13 +15,53 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
 
 from bridge._version import __version__
 
 GROUP = "mrhil.commands"
 OWN_PACKAGES = ("bridge", "controller", "plant_sim")
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every ``--help`` shows defaults: ``(default: X)`` after each option that takes a value and has one.
+
+    Keeps the description's own line breaks (module docstrings); leaves out flags (``store_true``...),
+    ``None`` defaults and help strings that already say what the default is.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if text is argparse.SUPPRESS or "default" in text.lower() or not action.option_strings:
+            return action.help
+        describe = getattr(action, "default_text", None)
+        if callable(describe):  # a default that lives elsewhere (the model's, the config's): asked for now
+            shown = str(describe()).replace("%", "%%")
+            return f"{text} (default: {shown})" if text else f"(default: {shown})"
+        if action.default is None or action.default is argparse.SUPPRESS or action.nargs == 0:
+            return action.help
+        return f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
+
+
+def show_default(action: argparse.Action, describe: Callable[[], object]) -> argparse.Action:
+    """Show ``describe()`` as ``action``'s default in ``--help``: for an option whose argparse default
+    is None because its real default lives elsewhere (a dataclass field, a config file). ``describe`` is
+    called only when the help is printed, so heavy imports stay out of ``mrhil``'s start-up."""
+    setattr(action, "default_text", describe)  # noqa: B010 - argparse.Action has no slot for it
+    return action
+
+
+def use_help_formatter(parser: argparse.ArgumentParser) -> None:
+    """Give ``parser`` and every sub-parser below it :class:`HelpFormatter` (a plugin that set a plain
+    or raw-description formatter gets the defaults shown as well)."""
+    plain = (argparse.HelpFormatter, argparse.RawDescriptionHelpFormatter)
+    if parser.formatter_class in plain:
+        parser.formatter_class = HelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                use_help_formatter(child)
 
 
 class CommandError(Exception):
@@ -41,6 +81,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str]]:
     parser = argparse.ArgumentParser(
         prog="mrhil",
         description="HIL semi-active MR damper control over CAN with a fractional-order plant.",
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"mrhil {__version__}")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
@@ -54,6 +95,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, str]]:
             broken[name] = f"{type(err).__name__}: {err}"
             stub = sub.add_parser(name, help=f"(unavailable: {broken[name]})")
             stub.set_defaults(func=None, _broken=broken[name])
+    use_help_formatter(parser)
     return parser, broken
 
 

@@ -9,7 +9,12 @@ import threading
 import time
 from typing import Any
 
-from bridge.cli import CommandError, UsageError
+from bridge.cli import CommandError, HelpFormatter, UsageError
+
+# ``--recover`` exit codes (the dispatcher's own: 1 a runtime failure such as an unwritable copy, 2 usage)
+EXIT_RECOVERED = 0  # damaged but messages survived: a repaired copy was written
+EXIT_INTACT = 3  # a complete file: nothing to recover, nothing written
+EXIT_UNRECOVERABLE = 4  # not an MCAP file, or not one message survived: nothing written
 
 HELP = "record a CAN bus to MCAP; --recover a damaged log; --import/--export candump .log, .asc, .blf"
 
@@ -22,6 +27,9 @@ modes:
   mrhil record --recover FILE [--out REPAIRED]
       read a truncated or damaged log (e.g. FILE.mcap.part after a crash) and write a repaired
       copy (default: FILE without .part, or FILE.recovered.mcap); prints how much was lost.
+      Exit status: 0 recovered (a repaired copy written), 3 intact (a complete file: nothing to
+      recover, nothing written), 4 unrecoverable (not an MCAP file, or no message survived:
+      nothing written), 1 the copy could not be written, 2 no such file.
   mrhil record --import X.log|X.asc|X.blf --out Y.mcap
       convert a python-can log (candump, Vector ASC/BLF) to MCAP, decoding contract frames.
   mrhil record --export X.mcap --out Y.log|Y.asc|Y.blf
@@ -37,7 +45,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: igno
         help=HELP,
         description=HELP,
         epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--bus", metavar="SPEC", help="record from this bus (see bus SPEC below)")
@@ -46,8 +54,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: igno
     mode.add_argument(
         "--export", dest="export_path", metavar="FILE.mcap", help="convert MCAP to .log/.asc/.blf"
     )
-    p.add_argument("--out", metavar="FILE", help="output file (required except with --recover)")
-    p.add_argument("--duration", type=float, metavar="S", help="stop recording after S seconds")
+    p.add_argument("--out", metavar="FILE",
+                   help="output file (required except with --recover; default there: FILE without .part, "
+                        "or FILE.recovered.mcap)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop recording after S seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--dbc", metavar="PATH", help="DBC file of the contract (default: the packaged one)")
     p.add_argument("--all-ids", action="store_true", help="record every frame, not only the contract's ids")
     p.add_argument("--no-decode", action="store_true", help="record raw frames only")
@@ -83,16 +94,26 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from bridge.mcap_log import LogError, recover
+    """``--recover FILE``: diagnose first; write a repaired copy only of a damaged file that has
+    messages to save. Returns EXIT_RECOVERED, EXIT_INTACT or EXIT_UNRECOVERABLE."""
+    from bridge.mcap_log import LogError
+    from bridge.mcap_log.recover import Condition, diagnose, recover
 
     if not os.path.isfile(args.recover):
         raise UsageError(f"--recover {args.recover!r} is not a file")
     try:
+        diagnosis = diagnose(args.recover)
+        if diagnosis.condition is Condition.INTACT:
+            print(diagnosis.summary())
+            return EXIT_INTACT
+        if diagnosis.condition is Condition.UNRECOVERABLE:
+            print(diagnosis.summary())
+            return EXIT_UNRECOVERABLE
         report = recover(args.recover, args.out)
     except LogError as err:
         raise CommandError(str(err)) from err
-    print(report.summary())
-    return 0
+    print(f"{diagnosis.summary()}\n{report.summary()}")
+    return EXIT_RECOVERED
 
 
 def _import(args: argparse.Namespace) -> int:

@@ -11,6 +11,15 @@ span (from the chunk headers where readable, else bytes lost / mean byte rate).
 
 What the writer still held in memory when it died never reached the file; it cannot be counted
 from the file. The recorder bounds it by its ``flush_interval_s`` (0.1 s by default).
+
+:func:`diagnose` tells the three cases apart before anything is written (``mrhil record --recover``
+exits with a distinct code for each):
+
+* **intact**: a complete file (data section whole, every chunk's CRC checks, summary and footer
+  readable, the summary's message count that of the data): nothing to recover;
+* **recoverable**: messages survived but something is missing or damaged (no footer: the writer
+  died; a truncated tail; damaged chunks; an unreadable summary): :func:`recover` writes a copy;
+* **unrecoverable**: not an MCAP file (no magic), or not one message survived.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ import tempfile
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from enum import Enum
 from io import BytesIO
 from typing import Any
 
@@ -32,12 +42,14 @@ from mcap.stream_reader import MAGIC_SIZE, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from bridge._version import __version__
+from bridge.files import publish_mode
 from bridge.mcap_log.errors import LogInitializationError, LogOperationError
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 _HEADER = struct.Struct("<BQ")
 _CHUNK_TIMES = struct.Struct("<QQ")
 _MAX_OPCODE = 0x0F
+_FOOTER_BYTES = 9 + 20 + MAGIC_SIZE  # footer record (opcode, length, 8 + 8 + 4 bytes) and closing magic
 
 
 @dataclass
@@ -188,6 +200,107 @@ def _scan_buffer(buf: Any, size: int, st: ScanStats) -> Iterator[Any]:
             yield record
 
 
+class Condition(str, Enum):
+    """What :func:`diagnose` found (see the module docstring)."""
+
+    INTACT = "intact"
+    RECOVERABLE = "recoverable"
+    UNRECOVERABLE = "unrecoverable"
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """The condition of an MCAP file, why, and what the scan counted."""
+
+    path: str
+    condition: Condition
+    reason: str
+    messages: int
+    stats: ScanStats
+
+    def summary(self) -> str:
+        """One line: ``intact: nothing to recover (...)``, ``recoverable: ...`` or ``unrecoverable: ...``."""
+        if self.condition is Condition.INTACT:
+            return f"{self.path}: intact: nothing to recover ({self.reason})"
+        return f"{self.path}: {self.condition.value}: {self.reason}"
+
+
+def _closing_footer(path: str, size: int) -> bool:
+    """True if the file ends in a footer record and the closing magic."""
+    if size < MAGIC_SIZE + _FOOTER_BYTES:
+        return False
+    with open(path, "rb") as fh:
+        fh.seek(size - _FOOTER_BYTES)
+        tail = fh.read(_FOOTER_BYTES)
+    opcode, length = _HEADER.unpack_from(tail, 0)
+    return opcode == Opcode.FOOTER and length == 20 and tail[-MAGIC_SIZE:] == MAGIC
+
+
+def _summary_count(path: str) -> int | None:
+    """The message count of the file's summary, or None if its summary cannot be read."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except Exception:  # any damage in the summary section: not intact
+        return None
+    if summary is None or summary.statistics is None:
+        return None
+    return int(summary.statistics.message_count)
+
+
+def _damage(st: ScanStats) -> list[str]:
+    """What the scan found wrong, in words (empty for an intact data section)."""
+    found = []
+    if not (st.had_summary or st.had_footer):
+        found.append("no footer: the writer died before closing the file")
+    if st.truncated_tail_bytes:
+        found.append(f"a truncated tail of {st.truncated_tail_bytes} bytes")
+    if st.damaged_chunks:
+        found.append(f"{st.damaged_chunks} damaged chunk(s)")
+    if st.skipped_bytes:
+        found.append(f"{st.skipped_bytes} unreadable bytes skipped")
+    return found
+
+
+def diagnose(path: str | os.PathLike[str]) -> Diagnosis:
+    """Tell an intact, a recoverable and an unrecoverable MCAP file apart (reads, never writes).
+
+    Raises LogInitializationError only if ``path`` cannot be opened (a missing file, no permission).
+    """
+    src = os.fspath(path)
+    st = ScanStats()
+    messages = 0
+    try:
+        for rec in scan(src, st):
+            if isinstance(rec, Message):
+                messages += 1
+    except LogInitializationError as err:
+        if not os.path.isfile(src) or not os.access(src, os.R_OK):
+            raise
+        reason = str(err).replace(f"{src!r} is ", "")
+        return Diagnosis(src, Condition.UNRECOVERABLE, reason, 0, st)
+    damage = _damage(st)
+    if not damage:
+        count = _summary_count(src)
+        if not _closing_footer(src, st.file_bytes):
+            damage.append("the summary section is cut off (no closing footer)")
+        elif count is None:
+            damage.append("the summary cannot be read")
+        elif count != messages:
+            damage.append(f"the summary counts {count} messages, the data section holds {messages}")
+        else:
+            return Diagnosis(src, Condition.INTACT,
+                             f"complete: summary and footer present, {messages} messages, every chunk's "
+                             f"CRC checks", messages, st)
+    if messages == 0:
+        return Diagnosis(src, Condition.UNRECOVERABLE,
+                         f"no message survived ({st.file_bytes} bytes; {'; '.join(damage)})", 0, st)
+    return Diagnosis(src, Condition.RECOVERABLE, f"{messages} messages survive; {'; '.join(damage)}",
+                     messages, st)
+
+
 @dataclass(frozen=True)
 class RecoveryReport:
     """How much of a damaged MCAP file survived. Times are integer nanoseconds."""
@@ -209,6 +322,7 @@ class RecoveryReport:
     last_ns: int | None
     metadata_records: int
     attachments: int
+    had_summary: bool = False  # the data section ended in DATA_END (the summary was being written)
 
     @property
     def recovered_span_s(self) -> float:
@@ -220,7 +334,7 @@ class RecoveryReport:
         """A human-readable account of what was recovered and lost."""
         lines = [
             f"read {self.path}: {self.file_bytes} bytes"
-            + ("" if not self.had_footer else " (footer present: file was complete)"),
+            + ("" if not (self.had_footer or self.had_summary) else " (the data section was closed)"),
             f"recovered {self.messages_recovered} messages over {self.recovered_span_s:.3f} s "
             f"({self.recovered_bytes} bytes), {self.metadata_records} metadata record(s), "
             f"{self.attachments} attachment(s)",
@@ -228,7 +342,7 @@ class RecoveryReport:
             f"{self.damaged_chunks} damaged chunk(s); about {self.estimated_lost_messages} messages, "
             f"about {self.estimated_lost_span_s:.3f} s",
         ]
-        if not self.had_footer:
+        if not (self.had_footer or self.had_summary):
             lines.append(
                 "no footer: the writer died; what it had not flushed yet never reached the file "
                 "(at most the recorder's flush interval, 0.1 s by default)"
@@ -310,6 +424,7 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str] | Non
             writer.finish()
             out.flush()
             os.fsync(out.fileno())
+        publish_mode(tmp)  # mkstemp made it 0600: the copy gets the mode the umask allows
         os.replace(tmp, dst)
     except LogInitializationError:
         _unlink(tmp)
@@ -346,6 +461,7 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str] | Non
         last_ns=st.last_ns,
         metadata_records=metadata_records,
         attachments=attachments,
+        had_summary=st.had_summary,
     )
 
 
