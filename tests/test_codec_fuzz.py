@@ -9,7 +9,7 @@ import can
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridge.codec import Decoder, Encoder, Reject
+from bridge.codec import Decoder, Encoder, Reject, SensorFrame
 from bridge.contract import load_contract
 
 CONTRACT = load_contract()
@@ -162,27 +162,77 @@ def test_max_delta_counter_tolerates_losses_and_counts_them() -> None:
     assert dec.lost == 2
 
 
-def test_random_stream_with_drops_duplicates_and_noise() -> None:
-    """A long mixed stream: every decode is counted, and the OK frames are exactly the clean in-order ones."""
-    rng = random.Random(1234)
+def _noise(rng: random.Random) -> can.Message:
+    """A frame with a contract id (11-bit, as the contract's) and a random payload (0..8 bytes) that is
+    never a valid frame: an 8-byte payload is redrawn until its E2E CRC fails (a random one passes
+    with p = 1/256)."""
+    fid = rng.choice(KNOWN_IDS)
+    data = rng.randbytes(rng.randrange(9))
+    while len(data) == 8 and CONTRACT.by_frame_id[fid].e2e.check_crc(data):
+        data = rng.randbytes(8)
+    return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+
+
+def _mixed_stream(seed: int, n_steps: int) -> tuple[list[can.Message], list[int], list[tuple[int, int]]]:
+    """The stream of the test below and, tracked here without a decoder, the clean in-order frames.
+
+    Each step encodes a SENSOR frame for a random corner (payload counter = step) and then, by a
+    random draw: drops it (5 %), delivers it twice with a noise frame between the copies (5 %),
+    delivers a noise frame and then it (5 %), or delivers it (85 %). Each frame id has its own
+    sequence ``s = 0, 1, ...`` of encoded frames (the sender's alive counter follows it); a delivered
+    frame is *clean and in order* iff it is the first delivered of its id or ``s`` is one more than
+    the last delivered frame of that id (a frame after a drop is out of order; a second copy repeats).
+    Returns (stream, indices of the clean frames in the stream, their (corner, counter)).
+    """
+    rng = random.Random(seed)
     encs = [Encoder(CONTRACT, c) for c in range(4)]
-    dec = Decoder(CONTRACT)
-    n = 0
-    for step in range(3000):
-        enc = encs[rng.randrange(4)]
-        msg = enc.sensor(step, rng.uniform(-0.2, 0.2), rng.choice([None, rng.uniform(-2, 2)]))
+    stream: list[can.Message] = []
+    clean: list[int] = []
+    expected: list[tuple[int, int]] = []
+    next_seq: dict[int, int] = {}
+    last_delivered: dict[int, int] = {}
+
+    def deliver(msg: can.Message, seq: int, corner: int, counter: int) -> None:
+        fid = msg.arbitration_id
+        if fid not in last_delivered or seq == last_delivered[fid] + 1:
+            clean.append(len(stream))
+            expected.append((corner, counter))
+        last_delivered[fid] = seq
+        stream.append(msg)
+
+    for step in range(n_steps):
+        corner = rng.randrange(4)
+        msg = encs[corner].sensor(step, rng.uniform(-0.2, 0.2), rng.choice([None, rng.uniform(-2, 2)]))
+        seq = next_seq.get(msg.arbitration_id, 0)
+        next_seq[msg.arbitration_id] = seq + 1
         action = rng.random()
         if action < 0.05:
-            continue  # dropped on the bus: the next frame of that id is COUNTER_SKIPPED
+            continue  # dropped on the bus
         if action < 0.1:
-            dec.decode(msg)
-            n += 1  # duplicated: second copy is COUNTER_REPEATED
+            deliver(msg, seq, corner, step)  # duplicated: the first copy
         if action < 0.15:
-            noise = can.Message(arbitration_id=rng.choice(KNOWN_IDS), data=rng.randbytes(rng.randrange(9)))
-            dec.decode(noise)
-            n += 1
-        dec.decode(msg)
-        n += 1
-    assert sum(dec.counts.values()) == n
+            stream.append(_noise(rng))
+        deliver(msg, seq, corner, step)
+    return stream, clean, expected
+
+
+def test_random_stream_with_drops_duplicates_and_noise() -> None:
+    """A long mixed stream: every decode is counted, and the OK frames are exactly the clean in-order
+    ones, in order (the generator tracks them by sequence number, independently of the decoder)."""
+    stream, clean, expected = _mixed_stream(1234, 3000)
+    dec = Decoder(CONTRACT)
+    accepted: list[int] = []
+    got: list[tuple[int, int]] = []
+    for i, msg in enumerate(stream):
+        reject, frame = dec.decode(msg)
+        if reject is Reject.OK:
+            assert isinstance(frame, SensorFrame)
+            accepted.append(i)
+            got.append((frame.corner, frame.counter))
+    assert accepted == clean
+    assert got == expected
+    assert sum(dec.counts.values()) == len(stream)
+    assert dec.counts[Reject.OK] == len(clean) > 2000
+    # the stream exercises every kind of fault
     assert dec.counts[Reject.COUNTER_SKIPPED] > 0 and dec.counts[Reject.COUNTER_REPEATED] > 0
-    assert dec.counts[Reject.OK] > 2000
+    assert dec.counts[Reject.WRONG_DLC] > 0 and dec.counts[Reject.BAD_CRC] > 0
