@@ -261,6 +261,22 @@ def munlockall() -> None:
         raise OSError(ctypes.get_errno(), "munlockall failed")
 
 
+def qos_fds_open() -> int:
+    """How many file descriptors of this process are open on ``/dev/cpu_dma_latency``.
+
+    A PM QoS request lives exactly as long as its descriptor: this says whether *this* process holds
+    one, which the aggregate target cannot (other processes may hold lower requests at any time).
+    """
+    count = 0
+    for fd in Path("/proc/self/fd").iterdir():
+        try:
+            if os.readlink(fd) == CPU_DMA_LATENCY:
+                count += 1
+        except OSError:  # the descriptor closed while listing (the listing's own fd among them)
+            continue
+    return count
+
+
 def cpu_latency_target_us() -> int | None:
     """The kernel's aggregate PM QoS CPU latency target (int32 us), or None without the device."""
     import struct

@@ -19,7 +19,7 @@ import warnings
 from collections.abc import Iterator
 
 import pytest
-from conftest import cpu_latency_target_us, munlockall, rt_caps, vm_locked_kib
+from conftest import cpu_latency_target_us, munlockall, qos_fds_open, rt_caps, vm_locked_kib
 
 from controller.config import RtOptions
 from controller.rt import RtGuard, RtWarning
@@ -136,6 +136,7 @@ def test_bad_rt_options_named() -> None:
 def test_cpu_latency_request_is_held_for_the_run_then_withdrawn() -> None:
     caps = rt_caps(FIFO_PRIORITY)
     before = cpu_latency_target_us()
+    assert qos_fds_open() == 0
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
         g = RtGuard(RtOptions(cpu_dma_latency_us=1234)).apply()
@@ -144,14 +145,15 @@ def test_cpu_latency_request_is_held_for_the_run_then_withdrawn() -> None:
         assert applied == caps.qos, (caps, g.applied, g.warnings)
         if applied:
             assert g.applied == ["cpu_dma_latency=1234us"]
-            assert before is not None
-            assert cpu_latency_target_us() == min(before, 1234)  # in force while held
+            assert before is not None and qos_fds_open() == 1  # this process holds the request ...
+            target = cpu_latency_target_us()  # ... and it is in force: the aggregate target is the
+            assert target is not None and target <= 1234  # minimum over every process's requests
         else:
             assert "/dev/cpu_dma_latency" in g.warnings[0]  # refused, naming the device
+            assert qos_fds_open() == 0
     finally:
         g.restore()
-    if applied:
-        assert cpu_latency_target_us() == before  # withdrawn by restore()
+    assert qos_fds_open() == 0  # withdrawn by restore() (its descriptor closed)
 
 
 def test_cpu_latency_request_unavailable_is_a_warning_naming_the_file(tmp_path, monkeypatch) -> None:
@@ -179,3 +181,26 @@ def test_cpu_latency_option_validated_and_read_from_toml(tmp_path) -> None:
     path = tmp_path / "c.toml"
     path.write_text("[rt]\ncpu_dma_latency_us = 0\n")
     assert load_config(path).rt.cpu_dma_latency_us == 0
+
+
+def test_rt_probe_fails_loudly_on_an_unexpected_error_and_require_rt_fails_unprivileged(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import errno
+
+    def invalid(*args: object) -> None:
+        raise OSError(errno.EINVAL, "Invalid argument")
+
+    monkeypatch.setattr(os, "sched_setscheduler", invalid)
+    with pytest.raises(RuntimeError, match="unexpected error probing SCHED_FIFO"):
+        rt_caps(FIFO_PRIORITY)
+
+    def refused(*args: object) -> None:
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refused)
+    monkeypatch.delenv("MRHIL_REQUIRE_RT", raising=False)
+    caps = rt_caps(FIFO_PRIORITY)  # an expected refusal: reported, not raised
+    assert not caps.fifo and not caps.privileged and "SCHED_FIFO 10 refused" in caps.why_not
+    monkeypatch.setenv("MRHIL_REQUIRE_RT", "1")
+    with pytest.raises(pytest.fail.Exception, match="MRHIL_REQUIRE_RT=1 but this process is not privileged"):
+        rt_caps(FIFO_PRIORITY)

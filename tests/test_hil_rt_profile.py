@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import cpu_latency_target_us, munlockall, rt_caps, vm_locked_kib
+from conftest import cpu_latency_target_us, munlockall, qos_fds_open, rt_caps, vm_locked_kib
 
 from bridge.cli import main
 from controller.config import RtOptions
@@ -38,13 +38,15 @@ def test_explicit_settings_win_over_the_profile() -> None:
 class Sampler:
     """Reads, every 10 ms while a run lasts, what the real-time profile put into effect in this process:
     the scheduling policy and priority of each thread (``/proc/self/task``, by native thread id),
-    ``VmLck``, ``gc.get_freeze_count()`` and the PM QoS CPU latency target."""
+    ``VmLck``, ``gc.get_freeze_count()``, the descriptors held on ``/dev/cpu_dma_latency`` and the PM QoS
+    CPU latency target."""
 
     def __init__(self) -> None:
         self.fifo_priorities: set[int] = set()
         self.locked_kib = 0
         self.freeze_count = 0
         self.qos_targets: set[int | None] = set()
+        self.qos_fds = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -67,6 +69,7 @@ class Sampler:
                     continue
             self.locked_kib = max(self.locked_kib, vm_locked_kib())
             self.freeze_count = max(self.freeze_count, gc.get_freeze_count())
+            self.qos_fds = max(self.qos_fds, qos_fds_open())  # before our own read opens one
             self.qos_targets.add(cpu_latency_target_us())
 
 
@@ -85,7 +88,7 @@ def test_hil_rt_run_applies_or_reports_every_setting_and_leaves_this_thread_alon
     munlockall()
     assert vm_locked_kib() == 0  # baseline: nothing locked before the run
     frozen_before = gc.get_freeze_count()
-    qos_before = cpu_latency_target_us()
+    assert qos_fds_open() == 0
     buf = io.StringIO()
     try:
         with Sampler() as seen, redirect_stdout(buf):
@@ -113,11 +116,12 @@ def test_hil_rt_run_applies_or_reports_every_setting_and_leaves_this_thread_alon
     assert frozen and seen.freeze_count > frozen_before  # always permitted
     qos, refused = _setting(s, "cpu_dma_latency", "CPU latency")
     assert qos == caps.qos, (caps, s["rt"])
-    if qos:  # the 0 us request was in force during the run, and withdrawn after it
-        assert 0 in seen.qos_targets, seen.qos_targets
-        assert cpu_latency_target_us() == qos_before
+    if qos:  # the 0 us request was held and in force during the run (the aggregate is a minimum)
+        assert seen.qos_fds == 1 and 0 in seen.qos_targets, (seen.qos_fds, seen.qos_targets)
     else:  # e.g. in the UML guest: no such device; the summary says so
         assert "/dev/cpu_dma_latency" in refused[0], refused
+        assert seen.qos_fds == 0
+    assert qos_fds_open() == 0  # withdrawn after the run
     assert gc.get_freeze_count() == frozen_before and gc.isenabled()
     assert os.sched_getscheduler(0) == policy  # FIFO was the controller thread's only
 
