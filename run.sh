@@ -85,8 +85,20 @@ cmd_test() {
     echo "== ruff check ."
     "$VENV/bin/ruff" check . || failed+=("ruff")
 
-    echo "== host lane: pytest -m 'not vcan'"
-    "$PY" -m pytest -m "not vcan" --junitxml=results/junit-host.xml "$@"
+    # Every environment skip has a MRHIL_REQUIRE_* switch (tests/conftest.py): set here, a missing tool,
+    # package or privilege fails its tests instead of skipping them, so CI runs 0 skipped tests.
+    # A caller may opt out of one (e.g. MRHIL_REQUIRE_RT=0 ./run.sh test when not root).
+    local avx512=0 host_env=()
+    grep -qw avx512f /proc/cpuinfo 2>/dev/null && avx512=1   # else the shim's zmm test has no code path
+    require_switch() { host_env+=("$1=$([ "${!1:-$2}" = 1 ] && echo 1)"); }   # "1" or "" (off)
+    require_switch MRHIL_REQUIRE_UML 1       # mrhil vcan run's User-Mode Linux VM (tests/test_vcan_run.py)
+    require_switch MRHIL_REQUIRE_GCC 1       # the UML ptrace shim is compiled with gcc
+    require_switch MRHIL_REQUIRE_AVX512 "$avx512"
+    require_switch MRHIL_REQUIRE_DASK 1      # the analysis extra (Dask sweeps)
+    require_switch MRHIL_REQUIRE_NETNS 1     # unshare -n: a private network namespace (tests/netns.py)
+    require_switch MRHIL_REQUIRE_RT 1        # SCHED_FIFO + mlockall permitted (CI runs as root)
+    echo "== host lane: pytest -m 'not vcan' (${host_env[*]})"
+    env "${host_env[@]}" "$PY" -m pytest -m "not vcan" --junitxml=results/junit-host.xml "$@"
     rc=$?
     lane_result host "$rc" "$filtered" || failed+=("host(exit $rc)")
 
