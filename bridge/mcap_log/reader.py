@@ -18,7 +18,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from bridge.mcap_log import schemas as S
-from bridge.mcap_log.errors import LogInitializationError
+from bridge.mcap_log.errors import LogError, LogInitializationError, LogOperationError
 from bridge.mcap_log.recorder import DBC_ATTACHMENT_NAME, METADATA_NAME
 from bridge.mcap_log.recover import MAGIC, ScanStats, scan
 from bridge.vocab import ControllerEventKind
@@ -73,6 +73,10 @@ class LogReader:
     ------
     LogInitializationError
         ``path`` cannot be opened or is not an MCAP file (the message names it).
+    LogOperationError
+        while iterating: the file is damaged (a corrupt record, chunk or message, an absurd length,
+        a dangling schema/channel id) or a topic carries a schema other than mrhil's; the message
+        names the file and the problem (the MCAP library's own exception is chained as the cause).
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
@@ -102,19 +106,36 @@ class LogReader:
             return False
 
     # ------------------------------------------------------------------ decoding
+    def _damaged(self, err: Exception, what: str = "") -> LogOperationError:
+        """The typed error for a failure of the MCAP/protobuf parsers on this (untrusted) file."""
+        where = f" ({what})" if what else ""
+        return LogOperationError(f"{self.path!r} is damaged{where}: {type(err).__name__}: {err}")
+
     def _decode(self, schema: Schema | None, data: bytes) -> Any:
         if schema is None:
             return bytes(data)
-        dec = self._decoders.get(schema.id)
-        if dec is None:
-            cls = S.CLASSES_BY_NAME.get(schema.name)
-            if cls is not None and schema.encoding == "protobuf":
-                dec = cls.FromString
-            else:
-                factory_dec = self._factory.decoder_for("protobuf", schema)
-                dec = factory_dec if factory_dec is not None else bytes
-            self._decoders[schema.id] = dec
-        return dec(data)
+        try:
+            dec = self._decoders.get(schema.id)
+            if dec is None:
+                cls = S.CLASSES_BY_NAME.get(schema.name)
+                if cls is not None and schema.encoding == "protobuf":
+                    dec = cls.FromString
+                else:
+                    factory_dec = self._factory.decoder_for("protobuf", schema)
+                    dec = factory_dec if factory_dec is not None else bytes
+                self._decoders[schema.id] = dec
+            return dec(data)
+        except Exception as err:  # DecodeError, McapError (a schema missing from its descriptor set)
+            raise self._damaged(err, f"a {schema.name!r} message") from err
+
+    def _typed(self, it: Iterator[Any]) -> Iterator[Any]:
+        """``it`` with any parser failure turned into :class:`LogOperationError`."""
+        try:
+            yield from it
+        except LogError:
+            raise
+        except Exception as err:  # EndOfFile, struct.error, zstd/lz4, KeyError, MemoryError, ...
+            raise self._damaged(err) from err
 
     def _scan_records(self) -> Iterator[Any]:
         self.scan_stats = ScanStats()
@@ -125,16 +146,16 @@ class LogReader:
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         wanted = None if topics is None else set(topics)
         if self.complete:
-            yield from self._reader.iter_messages(
+            yield from self._typed(self._reader.iter_messages(
                 topics=None if wanted is None else list(wanted),
                 start_time=start_ns,
                 end_time=end_ns,
                 log_time_order=True,
-            )
+            ))
             return
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        for rec in self._scan_records():
+        for rec in self._typed(self._scan_records()):
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
@@ -173,6 +194,9 @@ class LogReader:
         """Raw CAN frames as ``(direction, can.Message)`` in log-time order."""
         topics = [S.TOPIC_CAN_RX if d == "rx" else S.TOPIC_CAN_TX for d in directions]
         for m in self.messages(topics, start_ns, end_ns):
+            if not isinstance(m.message, S.CanFrame):
+                raise LogOperationError(f"{self.path!r}: {m.topic} carries {m.schema_name or 'no schema'!r} "
+                                        "messages, not mrhil.CanFrame")
             yield ("tx" if m.topic == S.TOPIC_CAN_TX else "rx"), to_can_message(m.message)
 
     def controller_events(
@@ -186,6 +210,9 @@ class LogReader:
         known = {int(k) for k in ControllerEventKind}
         for m in self.messages([S.TOPIC_CONTROLLER_EVENTS]):
             ev = m.message
+            if not isinstance(ev, S.ControllerEvent):
+                raise LogOperationError(f"{self.path!r}: {m.topic} carries {m.schema_name or 'no schema'!r} "
+                                        "messages, not mrhil.ControllerEvent")
             if ev.kind not in known or (wanted is not None and ev.kind not in wanted):
                 continue
             yield ControllerEventRecord(
@@ -195,9 +222,9 @@ class LogReader:
     def _records(self, kind: type) -> Iterator[Any]:
         if self.complete:
             it = self._reader.iter_metadata() if kind is Metadata else self._reader.iter_attachments()
-            yield from it
+            yield from self._typed(it)
         else:
-            for rec in scan(self.path):
+            for rec in self._typed(scan(self.path)):
                 if isinstance(rec, kind):
                     yield rec
 
