@@ -13,6 +13,10 @@ CTRL_STATUS    0x180 + c    CRC, alive, State, Faults, LoopOverruns
 PLANT_STATUS   0x190 + c    CRC, alive, State, Faults, LoopOverruns
 =============  ===========  ==========================================================
 
+The optional SecOC messages (authenticators and the session handshake, kinds
+:data:`bridge.secoc.layout.SECURITY_KINDS`) are loaded into ``Contract.security``
+(:class:`bridge.secoc.layout.SecurityLayout`; None for a DBC without them); see docs/security.md.
+
 Each message carries the DBC attributes ``MessageKind``, ``Corner``, ``E2E_Profile`` and
 ``E2E_DataIDList`` (AUTOSAR E2E profile 2, see :mod:`bridge.e2e`); the DAMPER_CMD current signals
 carry ``ActuatorGain`` (feedback units per ampere), ``ActuatorGainUnit`` and ``FeedbackTerm``:
@@ -28,7 +32,7 @@ import importlib.resources
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cantools
 import cantools.database
@@ -38,6 +42,9 @@ from cantools.database.can.formats.arxml.message_specifics import AutosarMessage
 from bridge.e2e import Profile2, parse_data_id_list
 from bridge.errors import ContractError
 from bridge.vocab import check_vocabulary
+
+if TYPE_CHECKING:
+    from bridge.secoc.layout import SecurityLayout
 
 __all__ = [
     "KINDS",
@@ -116,7 +123,8 @@ class Contract:
     Attributes: ``db`` (the ``cantools`` database, ids already overridden; for ``bridge`` and its
     tests only -- other packages ask the methods below), ``fd`` (CAN FD framing),
     ``corners`` (number of corners), ``messages`` (``{(kind, corner): MessageSpec}``),
-    ``by_frame_id`` (``{frame_id: MessageSpec}``).
+    ``by_frame_id`` (``{frame_id: MessageSpec}``), ``security`` (the SecOC layout, or None when the
+    DBC has no security messages).
     """
 
     def __init__(
@@ -128,8 +136,10 @@ class Contract:
         dbc_text: str,
         source: str,
         gains: Mapping[int, tuple[float, str]],
+        security: SecurityLayout | None = None,
     ) -> None:
         self.db = db
+        self.security = security
         self.messages: dict[tuple[str, int], MessageSpec] = dict(messages)
         self.by_frame_id: dict[int, MessageSpec] = {m.frame_id: m for m in self.messages.values()}
         self.corners = corners
@@ -341,11 +351,15 @@ def _messages_by_kind(
     db: cantools.database.can.Database, corners: int, source: str
 ) -> dict[tuple[str, int], Any]:
     """``{(kind, corner): cantools message}``: exactly one message per kind and corner."""
+    from bridge.secoc.layout import SECURITY_KINDS  # lazily: bridge.secoc imports this module
+
     raw: dict[tuple[str, int], Any] = {}
     for msg in db.messages:
         where = f"message {msg.name}"
         kind = _attr(msg, "MessageKind", where)
         corner = _attr(msg, "Corner", where)
+        if kind in SECURITY_KINDS:
+            continue  # see _security_messages
         if kind not in KINDS:
             raise ContractError(f"{where}: MessageKind {kind!r} is not one of {_KIND_LIST}")
         if not isinstance(corner, int) or not 0 <= corner < corners:
@@ -359,6 +373,27 @@ def _messages_by_kind(
             if (kind, corner) not in raw:
                 raise ContractError(f"DBC {source!r} lacks a {kind} message for corner {corner}")
     return raw
+
+
+def _security_messages(db: cantools.database.can.Database, corners: int) -> dict[tuple[str, int], Any]:
+    """``{(kind, corner): cantools message}`` of the SecOC kinds (checked complete by
+    :func:`bridge.secoc.layout.security_layout`); no duplicates, corners in range."""
+    from bridge.secoc.layout import SECURITY_KINDS
+
+    sec: dict[tuple[str, int], Any] = {}
+    for msg in db.messages:
+        where = f"message {msg.name}"
+        kind = _attr(msg, "MessageKind", where)
+        if kind not in SECURITY_KINDS:
+            continue
+        corner = _attr(msg, "Corner", where)
+        if not isinstance(corner, int) or not 0 <= corner < corners:
+            raise ContractError(f"{where}: Corner {corner!r} outside 0..{corners - 1}")
+        if (kind, corner) in sec:
+            other = sec[(kind, corner)].name
+            raise ContractError(f"{where}: duplicate {kind} for corner {corner} (also {other})")
+        sec[(kind, corner)] = msg
+    return sec
 
 
 def _apply_overrides(
@@ -480,18 +515,22 @@ def load_contract(
     Raises :class:`bridge.errors.ContractError` naming the file, message, signal, override or
     vocabulary entry at fault.
     """
+    from bridge.secoc.layout import security_layout
+
     text, source = _read_dbc(dbc_path, dbc_text)
     db = _parse_dbc(text, source)
     db_attrs = db.dbc.attributes if db.dbc is not None else {}
     corners = int(db_attrs["CornerCount"].value) if "CornerCount" in db_attrs else 4
     raw = _messages_by_kind(db, corners, source)
+    sec = _security_messages(db, corners)
     check_vocabulary(db)
     overrides = dict(id_overrides or {})
     _apply_overrides(raw, overrides, corners, source)
-    _check_unique_ids(raw, fd)
+    _check_unique_ids({**raw, **sec}, fd)
     if overrides or fd:
         db.refresh()
     messages = _message_specs(raw, corners)
     gains = _actuator_gains(raw, corners)
+    security = security_layout(sec, raw, corners, source)
     dbc_out = db.as_dbc_string() if (overrides or fd) else text
-    return Contract(db, messages, corners, fd, dbc_out, source, gains)
+    return Contract(db, messages, corners, fd, dbc_out, source, gains, security)

@@ -112,7 +112,8 @@ def test_receive_filters(contract) -> None:
 def test_dbc_text_is_the_file_and_parses(contract) -> None:
     assert contract.dbc_text == DBC.read_text()
     db = cantools.database.load_string(contract.dbc_text)
-    assert len(db.messages) == 16
+    assert len(db.messages) == 16 + 20  # 4 data kinds and 5 SecOC kinds (docs/security.md), 4 corners each
+    assert sum(m.dbc.attributes["MessageKind"].value in KINDS for m in db.messages) == 16
 
 
 def test_id_overrides_by_kind_and_by_name() -> None:
@@ -152,7 +153,7 @@ def test_fd_variant() -> None:
     assert c.fd
     assert all(m.is_fd for m in c.db.messages)
     db = cantools.database.load_string(c.dbc_text)
-    assert len(db.messages) == 16
+    assert len(db.messages) == 16 + 20  # 4 data kinds and 5 SecOC kinds, 4 corners each
     assert all(m.is_fd for m in db.messages)  # the attached DBC says FD (VFrameFormat StandardCAN_FD)
     assert not any(m.is_fd for m in load_contract().db.messages)
 
