@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from bridge.errors import BridgeInitializationError, BridgeOperationError
+from bridge.files import publish_mode
 
 if TYPE_CHECKING:
     from bridge.contract import Contract
@@ -83,6 +84,7 @@ def export_frames(
             for _direction, msg in reader.frames(directions=directions):
                 logger.on_message_received(msg)
                 n += 1
+        publish_mode(tmp)  # mkstemp made it 0600: the export gets the mode the umask allows
         os.replace(tmp, dst)
     except LogError as err:
         _unlink(tmp)

@@ -32,6 +32,7 @@ the E2E alive counter; the replay then reports a divergence there.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -55,8 +56,38 @@ METADATA_KEY = "controller"
 
 
 def config_metadata(config: ControllerConfig) -> dict[str, Any]:
-    """Metadata to pass to ``Recorder(..., metadata=...)`` so that a log can be replayed in mode 2."""
-    return {METADATA_KEY: config.to_dict(), "K1": config.K1, "K2": config.K2, "q": config.q}
+    """Metadata to pass to ``Recorder(..., metadata=...)`` so that a log can be replayed in mode 2.
+
+    The configuration is stored as strict JSON: a non-finite number (``rate_limit_a_per_s = inf``,
+    the "off" value) is written as the string ``"inf"`` / ``"-inf"``, which :func:`_recorded_config`
+    reads back as the float; never JSON's invalid ``Infinity``.
+    """
+    return {METADATA_KEY: _finite_json(config.to_dict()), "K1": config.K1, "K2": config.K2, "q": config.q}
+
+
+# the float settings of ControllerConfig (where "inf" is read back as the float)
+_FLOAT_KEYS = frozenset(f.name for f in dataclasses.fields(ControllerConfig) if f.type in ("float", float))
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "Infinity": math.inf, "-Infinity": -math.inf}
+
+
+def _finite_json(value: Any) -> Any:
+    """``value`` with each infinite float as the string "inf"/"-inf" (NaN is not a valid setting)."""
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    if isinstance(value, dict):
+        return {k: _finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(v) for v in value]
+    return value
+
+
+def _from_finite_json(data: Mapping[str, Any]) -> dict[str, Any]:
+    """The inverse of :func:`_finite_json` on a configuration's float settings."""
+    out = dict(data)
+    for key, value in data.items():
+        if isinstance(value, str) and value in _NON_FINITE and key in _FLOAT_KEYS:
+            out[key] = _NON_FINITE[value]
+    return out
 
 
 @dataclass
@@ -64,16 +95,21 @@ class Divergence:
     """The first command that differs (``expected``/``got`` are payload hex, or None if missing)."""
 
     index: int
-    t_ns: int
+    t_ns: int  # the command's time on the log's frame clock (ns; wall time since the epoch, usually)
     expected: str | None
     got: str | None
     expected_fields: dict[str, Any] | None
     got_fields: dict[str, Any] | None
     sensor_index: int
     cause: str
+    t_s: float | None = None  # seconds since the log's first frame
+    sim_time_s: float | None = None  # simulated time of the sensor sample it answers, where the log has it
 
     def describe(self) -> str:
-        return (f"first divergence at command #{self.index} (t = {self.t_ns} ns, after sensor frame "
+        when = "t = ?" if self.t_s is None else f"t = {self.t_s:.6f} s after the log start"
+        if self.sim_time_s is not None:
+            when += f", simulated t = {self.sim_time_s:.6f} s"
+        return (f"first divergence at command #{self.index} ({when}, after sensor frame "
                 f"#{self.sensor_index}, cause {self.cause}): expected {self.expected} "
                 f"{self.expected_fields or ''}, got {self.got} {self.got_fields or ''}")
 
@@ -138,7 +174,7 @@ def _recorded_config(reader: LogReader) -> tuple[ControllerConfig, str]:
         return ControllerConfig(), "defaults (the log has no controller configuration)"
     try:
         data = json.loads(raw) if isinstance(raw, str) else raw
-        return config_from_mapping(data), "log metadata"
+        return config_from_mapping(_from_finite_json(data)), "log metadata"
     except (ValueError, TypeError) as err:
         raise ControllerOperationError(f"the log's controller configuration is unreadable: {err}") from err
 
@@ -377,26 +413,64 @@ def _segments(reader: LogReader, n_sensors: int) -> list[tuple[str, int, dict[st
     return out
 
 
+@dataclass
+class _FrameTimes:
+    """Where a log's frames sit in time: its first frame (s, on the frames' clock) and the simulated
+    time (s) of each SENSOR frame that carries one (``CanFrame.sim_time_ns``), by frame timestamp."""
+
+    first_s: float | None = None
+    sim_s: dict[float, float] = field(default_factory=dict)
+
+    def since_start(self, t_ns: int) -> float | None:
+        return None if self.first_s is None else t_ns / 1e9 - self.first_s
+
+
 def _corner_frames(reader: LogReader, contract: Contract,
-                   corner: int) -> tuple[list[can.Message], list[can.Message]]:
-    """``(sensors, commands)`` of ``corner`` in log order, duplicates removed: the frames the
+                   corner: int) -> tuple[list[can.Message], list[can.Message], _FrameTimes]:
+    """``(sensors, commands, times)`` of ``corner`` in log order, duplicates removed: the frames the
     controller received (``/can/rx``) and sent (``/can/tx``), else those seen in either direction."""
+    from bridge.mcap_log import to_can_message
+
     sensor_id = contract.frame_id("SENSOR", corner=corner)
     command_id = contract.frame_id("DAMPER_CMD", corner=corner)
     sensors_rx: list[can.Message] = []
     sensors_any: list[can.Message] = []
     cmds_tx: list[can.Message] = []
     cmds_any: list[can.Message] = []
-    for direction, msg in reader.frames():
+    times = _FrameTimes()
+    for item in reader.messages(topics=["/can/rx", "/can/tx"]):
+        raw = item.message
+        msg = to_can_message(raw)
+        if times.first_s is None or msg.timestamp < times.first_s:
+            times.first_s = msg.timestamp
         if msg.arbitration_id == sensor_id and not msg.is_error_frame:
             sensors_any.append(msg)
-            if direction == "rx":
+            if item.topic == "/can/rx":
                 sensors_rx.append(msg)
+            if _has_sim_time(raw):
+                times.sim_s[msg.timestamp] = raw.sim_time_ns / 1e9
         elif msg.arbitration_id == command_id and not msg.is_error_frame:
             cmds_any.append(msg)
-            if direction == "tx":
+            if item.topic == "/can/tx":
                 cmds_tx.append(msg)
-    return _dedupe(sensors_rx or sensors_any), _dedupe(cmds_tx or cmds_any)
+    return _dedupe(sensors_rx or sensors_any), _dedupe(cmds_tx or cmds_any), times
+
+
+def _has_sim_time(frame: Any) -> bool:
+    """True if a CanFrame carries its simulated time (schemas before it have no such field)."""
+    try:
+        return bool(frame.HasField("sim_time_ns"))
+    except ValueError:
+        return False
+
+
+def _place(div: Divergence | None, sensors: list[can.Message], times: _FrameTimes) -> None:
+    """Fill the divergence's times: seconds since the log start, and the simulated time if recorded."""
+    if div is None:
+        return
+    div.t_s = times.since_start(div.t_ns)
+    if 0 <= div.sensor_index < len(sensors):
+        div.sim_time_s = times.sim_s.get(sensors[div.sensor_index].timestamp)
 
 
 def _segment_bounds(lengths: list[int], sensors: list[can.Message], recorded: list[can.Message]
@@ -453,7 +527,7 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
             config.replace(**changed)  # validate early
         if contract is None:
             contract = _contract_from_log(reader)
-        sensors, recorded = _corner_frames(reader, contract, config.corner)
+        sensors, recorded, times = _corner_frames(reader, contract, config.corner)
         plan = _segments(reader, len(sensors))
         superseded = _superseded_events(reader)
     if not sensors:
@@ -482,6 +556,7 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
         total.final_state = res.final_state
         if total.divergence is None and res.divergence is not None:
             total.divergence = res.divergence
+    _place(total.divergence, sensors, times)
     if segment is not None:
         i = [n for n, _, _ in plan].index(segment)
         n_sensors = bounds[i][1] - bounds[i][0]

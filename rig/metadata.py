@@ -1,6 +1,7 @@
 """The MCAP metadata of a rig run: the one place where the rig writes q and the feedback gains.
 
-Keys (record ``mrhil``; non-string values are stored as JSON by the Recorder, which also stamps
+Keys (record ``mrhil``; non-string values are stored as strict JSON by the Recorder (non-finite
+numbers as null; never a Python repr), which also stamps
 ``software``, ``software_version`` and ``created_unix_ns`` on every log it writes, the rig's included):
 
 * the controller that ran (the last segment's; vehicle mode: the only one), as
@@ -18,8 +19,9 @@ Keys (record ``mrhil``; non-string values are stored as JSON by the Recorder, wh
 from __future__ import annotations
 
 from dataclasses import asdict
-from typing import Any
+from typing import Any, cast
 
+from bridge.strict_json import finite
 from controller.replay import config_metadata
 from rig.config import HilConfig, Segment, controller_config_for
 
@@ -49,4 +51,6 @@ def run_metadata(cfg: HilConfig, segments: list[Segment]) -> dict[str, Any]:
             if hasattr(params, k):
                 meta[k] = getattr(params, k)
     meta.update(cfg.metadata)
-    return meta
+    # strict JSON in the log: a non-finite number is null (the controller's own "inf" settings are
+    # already strings, see controller.replay.config_metadata)
+    return cast("dict[str, Any]", finite(meta))

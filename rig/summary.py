@@ -24,8 +24,9 @@ if TYPE_CHECKING:
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["PlantSeries", "build_summary", "classify_segment", "format_summary", "jsonable",
-           "read_plant_series", "segment_stats"]
+__all__ = ["MIN_PERIODS", "MODEL_LAMBDA_LABEL", "PlantSeries", "build_summary", "classify_segment",
+           "data_indicators", "forcing_periods", "format_summary", "jsonable", "read_plant_series",
+           "segment_stats"]
 
 
 @dataclass
@@ -107,12 +108,31 @@ def segment_stats(series: PlantSeries) -> dict[str, float]:
     }
 
 
+# A class needs at least this many forcing periods after the transient: the 0-1 test needs 20 section
+# points (plant_sim.analysis.indicators.zero_one_test) and period detection needs 3 repeats of an
+# N-cycle (4N points), so 20 periods decide period-1 to period-5 and support a non-periodic verdict.
+MIN_PERIODS = 20
+
+MODEL_LAMBDA_LABEL = "model \u03bb (offline, not this run)"
+DATA_LAMBDA_LABEL = "data \u03bb (this run, Rosenstein)"
+ZERO_ONE_LABEL = "0-1 K (this run's section)"
+
+
+def forcing_periods(span_s: float, omega: float, transient_s: float) -> int:
+    """Whole forcing periods ``T = 2π/ω`` in a segment of ``span_s`` seconds after ``transient_s`` (>= 0)."""
+    period = 2.0 * math.pi / omega
+    return max(0, math.floor((span_s - transient_s) / period + 1e-9))
+
+
 def model_lyapunov(params: SuspensionParams, y0: float = 0.0, z0: float = 0.0) -> tuple[float | None, str]:
     """Largest Lyapunov exponent (1/s) of Eq. 12 with ``params`` (its K1, K2 as continuous feedback).
 
-    Offline evidence for a segment's class: a recorded series is too short and too quantised for a
-    trustworthy exponent of its own, and the 0-1 test alone misreads quasi-periodic motion on a few
-    hundred section points. Uses the analysis defaults (h = 0.01 s, 600 s, 200 s transient).
+    This is the OFFLINE MODEL's exponent, the same for every run with these parameters (lockstep,
+    realtime, vcan): it says nothing of the recorded closed loop, and the summary labels it so
+    (:data:`MODEL_LAMBDA_LABEL`). It stays the classifier's exponent evidence because a recorded series
+    is short and quantised, and the 0-1 test alone misreads quasi-periodic motion on a few hundred
+    section points; the data-driven indicators are reported beside it (:func:`data_indicators`).
+    Uses the analysis defaults (h = 0.01 s, 600 s, 200 s transient).
     Returns (exponent or None, source description).
     """
     try:
@@ -122,34 +142,114 @@ def model_lyapunov(params: SuspensionParams, y0: float = 0.0, z0: float = 0.0) -
     except Exception as err:  # evidence is optional; the summary says why it is missing
         return None, f"model exponent unavailable: {type(err).__name__}: {err}"
     return (None if res.exponent is None else float(res.exponent)), (
-        f"model (Eq. 12, K1={float(params.K1):g}, K2={float(params.K2):g} as continuous feedback, "
+        f"offline model (Eq. 12, K1={float(params.K1):g}, K2={float(params.K2):g} as continuous feedback, "
         f"h=0.01 s, 600 s, transient 200 s, {res.to_dict().get('method')})"
     )
 
 
+def data_indicators(series: PlantSeries, omega: float, transient_s: float,
+                    zero_one_k: float | None, period: int | None) -> dict[str, Any]:
+    """Indicators of this run computed from the recorded series alone.
+
+    * ``data_lyapunov_per_s``: the largest exponent (1/s) by nearest-neighbour divergence in
+      ``(y, z, cos ωt, sin ωt)`` (Rosenstein; ``plant_sim.analysis.data_lyapunov``), after the transient;
+    * ``zero_one_K``: the 0-1 test on the recorded section's y (K ≈ 0 regular, ≈ 1 chaotic), as the
+      classifier computed it (it is not applied to a section that repeats).
+
+    Each value is None with an ``*_na`` reason when it cannot be computed.
+    """
+    out: dict[str, Any] = {"data_lyapunov_label": DATA_LAMBDA_LABEL, "data_lyapunov_per_s": None,
+                           "data_lyapunov_na": None, "zero_one_label": ZERO_ONE_LABEL,
+                           "zero_one_K": zero_one_k, "zero_one_na": None}
+    if zero_one_k is None:
+        out["zero_one_na"] = (f"the section repeats with period {period}" if period is not None
+                              else "fewer than 20 section points")
+    try:
+        from plant_sim.analysis.data_lyapunov import lyapunov_from_data
+
+        est = lyapunov_from_data(series.t_s - series.t_s[0], series.y_m, series.z_mps, omega, transient_s)
+    except Exception as err:  # an indicator is optional; say why it is missing
+        out["data_lyapunov_na"] = f"{type(err).__name__}: {err}"
+        return out
+    lam = est.get("exponent_per_s")
+    if lam is None or not math.isfinite(lam):
+        out["data_lyapunov_na"] = f"too few points after the transient ({est.get('n_points')} resampled)"
+    else:
+        out["data_lyapunov_per_s"] = float(lam)
+        out["data_lyapunov_settings"] = {k: est.get(k) for k in ("dt", "fit_s", "n_points")}
+    return out
+
+
+def _not_enough(n_periods: int, span_s: float, transient_s: float) -> dict[str, Any]:
+    """The classification entry of a segment too short for a class."""
+    text = f"not enough data ({n_periods} periods; need {MIN_PERIODS})"
+    na = "not enough data"
+    return {"class": None, "status": na, "periods": n_periods, "periods_needed": MIN_PERIODS,
+            "error": text, "reason": f"the {span_s:g} s segment less the {transient_s:g} s transient holds "
+                                     f"{n_periods} forcing periods; a class needs {MIN_PERIODS}",
+            "decided_by": None,
+            "indicators": {"model_lyapunov_label": MODEL_LAMBDA_LABEL, "model_lyapunov_per_s": None,
+                           "model_lyapunov_na": f"no class to support: {na}",
+                           "data_lyapunov_label": DATA_LAMBDA_LABEL, "data_lyapunov_per_s": None,
+                           "data_lyapunov_na": na, "zero_one_label": ZERO_ONE_LABEL, "zero_one_K": None,
+                           "zero_one_na": na}}
+
+
+def _decided_by(result: dict[str, Any]) -> str:
+    """Which indicator decided the class (see ``plant_sim.analysis.classify.verdict``)."""
+    ev = result.get("evidence") or {}
+    cls = result.get("class")
+    if cls == "escape":
+        return "escape (this run: non-finite or beyond the escape bound)"
+    if ev.get("period") is not None:
+        return "section period (this run)"
+    if ev.get("lyapunov") is not None:
+        return MODEL_LAMBDA_LABEL
+    if ev.get("zero_one_K") is not None:
+        return ZERO_ONE_LABEL
+    return "no indicator (default verdict)"
+
+
 def classify_segment(series: PlantSeries, omega: float, transient_s: float,
-                     params: SuspensionParams | None = None) -> dict[str, Any]:
+                     params: SuspensionParams | None = None, span_s: float | None = None) -> dict[str, Any]:
     """Motion class of a segment by ``plant_sim.analysis.classify.classify_series`` with its evidence.
 
-    The segment's own start is its time origin for the transient. With ``params`` (sine road, the
-    segment's gains) the model's largest Lyapunov exponent (:func:`model_lyapunov`) is supplied as the
-    exponent evidence. Returns ``{"class": ..., "evidence": ...}``; ``class`` is None with an ``error``
-    when the analysis is unavailable or the segment is too short.
+    The segment's own start is its time origin for the transient; ``span_s`` (s) is the segment's
+    length (default: the series' own). A segment with fewer than :data:`MIN_PERIODS` forcing periods
+    after the transient gets no class (``status`` "not enough data", ``periods``, ``periods_needed``).
+    With ``params`` (sine road, the segment's gains) the OFFLINE model's largest Lyapunov exponent
+    (:func:`model_lyapunov`) is the classifier's exponent evidence, labelled as such in ``indicators``
+    beside the data-driven ones (:func:`data_indicators`). Returns ``{"class", "status", "evidence",
+    "indicators", "decided_by", ...}``; ``class`` is None with an ``error`` when the analysis is
+    unavailable or the segment is too short.
     """
     try:
         from plant_sim.analysis.classify import classify_series
     except ImportError as err:
-        return {"class": None, "error": f"classification unavailable: {err}"}
-    if series.t_s.size < 4:
-        return {"class": None, "error": f"segment too short ({series.t_s.size} samples)"}
+        return {"class": None, "status": "unavailable", "error": f"classification unavailable: {err}"}
+    if span_s is None:
+        span_s = float(series.t_s[-1] - series.t_s[0]) if series.t_s.size else 0.0
+    n_periods = forcing_periods(span_s, omega, transient_s)
+    if n_periods < MIN_PERIODS or series.t_s.size < 16:
+        return _not_enough(n_periods, span_s, transient_s)
     t = series.t_s - series.t_s[0]
     lam, source = (None, "none (non-sine road or no model)") if params is None else model_lyapunov(params)
     try:
         result = classify_series(t, series.y_m, series.z_mps, omega, transient_s, lyapunov=lam)
     except Exception as err:  # the summary must say why, not crash the rig
-        return {"class": None, "error": f"{type(err).__name__}: {err}"}
+        return {"class": None, "status": "unavailable", "error": f"{type(err).__name__}: {err}"}
     result.settings["lyapunov_source"] = source
-    return _jsonable_classification(result)
+    out = _jsonable_classification(result)
+    out["status"] = "classified"
+    out["periods"] = n_periods
+    out["periods_needed"] = MIN_PERIODS
+    ind = {"model_lyapunov_label": MODEL_LAMBDA_LABEL, "model_lyapunov_per_s": lam,
+           "model_lyapunov_source": source,
+           "model_lyapunov_na": None if lam is not None else source}
+    ind.update(data_indicators(series, omega, transient_s, result.zero_one_K, result.period))
+    out["indicators"] = jsonable(ind)
+    out["decided_by"] = _decided_by(out)
+    return out
 
 
 def _jsonable_classification(result: Any) -> dict[str, Any]:
@@ -203,6 +303,49 @@ def _fmt_ns(d: dict[str, Any] | None, key: str) -> str:
     return f"{d[key] / 1e3:.1f} us"
 
 
+def _fmt_value(v: Any, unit: str = "") -> str:
+    if v is None:
+        return "n/a"
+    return (f"{v:.4g}" if isinstance(v, float) else str(v)) + unit
+
+
+def _indicator_lines(cls: dict[str, Any]) -> list[str]:
+    """The evidence lines of a classified segment: this run's indicators, then the offline model's."""
+    ev = cls.get("evidence") or {}
+    ind = cls.get("indicators") or {}
+    lines: list[str] = []
+    if not ind:
+        return lines
+    brief = {k: ev.get(k) for k in ("period", "n_section", "section_points") if k in ev}
+    if "periods" in cls:
+        brief = {"periods": cls.get("periods"), **brief}
+    k_text = (_fmt_value(ind.get("zero_one_K")) if ind.get("zero_one_K") is not None
+              else f"n/a ({ind.get('zero_one_na')})")
+    d_text = (_fmt_value(ind.get("data_lyapunov_per_s"), " /s") if ind.get("data_lyapunov_per_s") is not None
+              else f"n/a ({ind.get('data_lyapunov_na')})")
+    lines.append("          this run: " + "".join(f"{k}={_fmt_value(v)}, " for k, v in brief.items())
+                 + f"{ind.get('zero_one_label')} = {k_text}; {ind.get('data_lyapunov_label')} = {d_text}")
+    m = ind.get("model_lyapunov_per_s")
+    m_text = _fmt_value(m, " /s") if m is not None else f"n/a ({ind.get('model_lyapunov_na')})"
+    lines.append(f"          {ind.get('model_lyapunov_label')} = {m_text}"
+                 + (f"  [{ind.get('model_lyapunov_source')}]" if m is not None else ""))
+    if cls.get("decided_by"):
+        lines.append(f"          class decided by: {cls.get('decided_by')}")
+    elif cls.get("reason"):
+        lines.append(f"          {cls.get('reason')}")
+    return lines
+
+
+def _stats_note(seg: dict[str, Any], transient_s: float) -> str:
+    """What the RMS/peak figures of a segment were computed over (the transient actually left out)."""
+    used = seg.get("transient_used_s")
+    win = seg.get("stats_window_s") or [seg.get("t_start_s"), seg.get("t_stop_s")]
+    span = f"t=({win[0]:g}, {win[1]:g}] s"
+    if used is None or used <= 0.0 < transient_s:
+        return f"(over the whole segment {span}: shorter than the {transient_s:g} s transient)"
+    return f"(over {span}, after the {used:g} s transient)"
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """The human-readable summary printed by ``mrhil hil``."""
     lines = [f"mrhil hil: {s.get('mode')} on {s.get('bus')}, sensor {s.get('sensor_rate_hz'):g} Hz, "
@@ -210,25 +353,26 @@ def format_summary(s: dict[str, Any]) -> str:
              f"omega = {s.get('omega'):g}"]
     for seg in s.get("segments", []):
         cls = seg.get("classification", {})
-        cls_text = cls.get("class") or f"unclassified ({cls.get('error', 'no result')})"
+        if cls.get("class"):
+            cls_text = cls["class"]
+        elif cls.get("status") == "not enough data":
+            cls_text = cls.get("error", "not enough data")
+        else:
+            cls_text = f"unclassified ({cls.get('error', 'no result')})"
         st = seg.get("stats", {})
         lines.append(
             f"  {seg['name']:<7} K1={seg['K1']:g} K2={seg['K2']:g} "
             f"t=({seg['t_start_s']:g}, {seg['t_stop_s']:g}] s: "
             f"{cls_text}"
         )
+        lines.extend(_indicator_lines(cls))
         ev = cls.get("evidence") or {}
-        brief = {k: ev.get(k) for k in ("period", "zero_one_K", "n_section", "section_points", "lyapunov")
-                 if k in ev}
-        if brief:
-            lines.append("          evidence: " + ", ".join(
-                f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in brief.items()))
         for note in (ev.get("notes") or [])[:3]:
             lines.append(f"          note: {note}")
         lines.append(
             f"          x rms {_fmt_m(st.get('x_rms_m'))}  peak {_fmt_m(st.get('x_peak_m'))}   "
             f"y rms {_fmt_m(st.get('y_rms_m'))}  peak {_fmt_m(st.get('y_peak_m'))}"
-            f"   (after the {s.get('transient_s', 0.0):g} s transient)"
+            f"   {_stats_note(seg, float(s.get('transient_s') or 0.0))}"
         )
     lat = s.get("latency") or {}
     lines.append(
@@ -325,16 +469,20 @@ def _segment_entries(cfg: HilConfig, segments: list[Segment], seg_times: list[di
                                  "K2": float(seg.controller.K2),
                                  "t_start_s": float(times["t_start_s"]), "t_stop_s": float(times["t_stop_s"])}
         part = series.window(entry["t_start_s"], entry["t_stop_s"])
-        # steady-state figures: the segment's transient (the switch-on response) is left out
+        # steady-state figures: the segment's transient (the switch-on response) is left out, unless
+        # the segment is shorter than it (then the whole segment, and the summary says so)
         steady = part.window(entry["t_start_s"] + cfg.transient_s, entry["t_stop_s"])
-        entry["stats"] = segment_stats(steady if steady.t_s.size >= 4 else part)
-        entry["stats_window_s"] = [float(steady.t_s[0]) if steady.t_s.size >= 4 else entry["t_start_s"],
+        use_steady = steady.t_s.size >= 4
+        entry["stats"] = segment_stats(steady if use_steady else part)
+        entry["stats_window_s"] = [entry["t_start_s"] + cfg.transient_s if use_steady else entry["t_start_s"],
                                    entry["t_stop_s"]]
+        entry["transient_used_s"] = cfg.transient_s if use_steady else 0.0
         seg_params = None
         if params is not None and getattr(p, "road", None) is None:  # exponent needs the sine road
             # the offline model of Eq. 12 takes the segment's gains as its continuous feedback inputs
             seg_params = params.replace(K1=entry["K1"], K2=entry["K2"])
-        entry["classification"] = classify_segment(part, omega, cfg.transient_s, seg_params)
+        entry["classification"] = classify_segment(part, omega, cfg.transient_s, seg_params,
+                                                   span_s=entry["t_stop_s"] - entry["t_start_s"])
         if i < len(ctrls):
             entry["controller"] = ctrls[i]
         entries.append(entry)

@@ -39,7 +39,8 @@ def _run_json(argv: list[str]) -> dict:
 
 def test_hil_cli_json_summary_mcap_and_rrd(tmp_path: Path) -> None:
     mcap = tmp_path / "run.mcap"
-    s = _run_json(["hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "4", "--duration", "4",
+    # 20 s segments: 23 forcing periods after the transient, over the summary's minimum of 20 for a class
+    s = _run_json(["hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "20", "--duration", "20",
                    "--transient", "1", "--record", str(mcap), "--json"])
     assert mcap.is_file() and mcap.stat().st_size > 0
     assert s["mcap"] == str(mcap)
@@ -49,8 +50,8 @@ def test_hil_cli_json_summary_mcap_and_rrd(tmp_path: Path) -> None:
     assert [seg["name"] for seg in s["segments"]] == ["before", "after"]
     for seg in s["segments"]:
         st = seg["stats"]
-        assert st["n"] == 300  # steady-state figures: 4 s segment less the 1 s transient, at 100 Hz
-        assert seg["stats_window_s"][1] - seg["stats_window_s"][0] == pytest.approx(3.0, abs=0.011)
+        assert st["n"] == 1900  # steady-state figures: 20 s segment less the 1 s transient, at 100 Hz
+        assert seg["stats_window_s"][1] - seg["stats_window_s"][0] == pytest.approx(19.0, abs=0.011)
         for key in ("x_rms_m", "x_peak_m", "y_rms_m", "y_peak_m"):
             assert np.isfinite(st[key]) and st[key] > 0.0
         assert st["x_peak_m"] >= st["x_rms_m"]
@@ -59,7 +60,7 @@ def test_hil_cli_json_summary_mcap_and_rrd(tmp_path: Path) -> None:
     assert lat["samples"] > 0 and lat["p50_us"] > 0 and lat["max_us"] >= lat["p99_us"] >= lat["p50_us"]
     assert s["plant_deadline_misses"] == 0
     assert s["recorder"]["dropped"] == 0
-    assert s["sim_time_s"] == 8.0
+    assert s["sim_time_s"] == 40.0
 
 
 def test_hil_cli_rejects_bad_values(tmp_path: Path) -> None:

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bridge.cli import CommandError, UsageError
+from bridge.cli import CommandError, HelpFormatter, UsageError
 
 BENCH_DIR = "benchmarks"
 
@@ -26,6 +26,7 @@ def add_subparser(subparsers: Any) -> None:
         "bench",
         help="run benchmark scripts from the checkout's benchmarks/ folder (list them if none named)",
         description="Run benchmark scripts from the checkout's benchmarks/ folder; with no NAME, list them.",
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("names", nargs="*", metavar="NAME",
                         help="benchmark name (file stem), e.g. vcan_pingpong")

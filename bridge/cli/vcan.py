@@ -13,7 +13,7 @@ import re
 import sys
 from typing import Any
 
-from bridge.cli import CommandError, UsageError
+from bridge.cli import CommandError, HelpFormatter, UsageError
 
 TIMEOUT_EXIT_CODE = 124  # as timeout(1); equals bridge.vcan.TIMEOUT_EXIT_CODE
 
@@ -44,14 +44,16 @@ def add_subparser(subparsers: Any) -> None:
             "`ip link add` work, the command runs directly; otherwise inside a User-Mode Linux guest "
             "whose root is the host's / (hostfs), so the host's Python and .venv run unchanged."
         ),
+        formatter_class=HelpFormatter,
     )
     parser.set_defaults(func=_no_action, _vcan_parser=parser)
     sub = parser.add_subparsers(dest="vcan_command", metavar="ACTION")
-    run_p = sub.add_parser("run", help="run CMD with vcan0 available; its exit status passes through")
+    run_p = sub.add_parser("run", help="run CMD with vcan0 available; its exit status passes through",
+                           formatter_class=HelpFormatter)
     run_p.add_argument("--timeout", type=_positive_seconds, default=None, metavar="S",
-                       help="kill the command (and VM) after S seconds and exit 124")
+                       help="kill the command (and VM) after S seconds and exit 124 (default: no timeout)")
     run_p.add_argument("--memory", type=_memory, default="1024M", metavar="M",
-                       help="guest RAM for the VM, e.g. 512M or 2G (default 1024M)")
+                       help="guest RAM for the VM, e.g. 512M or 2G")
     run_p.add_argument("--no-shim", action="store_true",
                        help="do not preload the ptrace xstate shim (only for hosts without AVX-512/AMX)")
     run_p.add_argument("--force-uml", action="store_true",
@@ -60,7 +62,8 @@ def add_subparser(subparsers: Any) -> None:
     run_p.add_argument("cmd_argv", nargs=argparse.REMAINDER, metavar="-- CMD [ARG...]",
                        help="the command to run")
     run_p.set_defaults(func=run)
-    status_p = sub.add_parser("status", help="say which path `run` would take here, and why")
+    status_p = sub.add_parser("status", help="say which path `run` would take here, and why",
+                              formatter_class=HelpFormatter)
     status_p.set_defaults(func=status)
 
 

@@ -10,12 +10,14 @@ given. The loop runs until ``--duration`` elapses or SIGINT/SIGTERM; then the me
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import signal
 import sys
 import threading
 from typing import TYPE_CHECKING, Any, TextIO
+
+from bridge.cli import HelpFormatter, show_default
+from bridge.strict_json import dumps
 
 if TYPE_CHECKING:
     from bridge.mcap_log import Recorder
@@ -45,14 +47,28 @@ _OVERRIDES: tuple[tuple[str, str, Any, str], ...] = (
 )
 
 
-def add_config_args(p: argparse.ArgumentParser) -> None:
-    """The controller settings as flags (shared by ``mrhil control`` and ``mrhil replay --controller``)."""
-    p.add_argument("--config", metavar="FILE.toml", help="controller configuration (TOML)")
+def add_config_args(p: argparse.ArgumentParser, defaults: str = "--config's") -> None:
+    """The controller settings as flags (shared by ``mrhil control`` and ``mrhil replay --controller``).
+
+    ``defaults`` names where an omitted flag's value comes from, in ``--help`` (then ControllerConfig's
+    own default, shown).
+    """
+    p.add_argument("--config", metavar="FILE.toml",
+                   help="controller configuration (TOML) (default: none, ControllerConfig's defaults)")
     for flag, dest, typ, text in _OVERRIDES:
-        p.add_argument(flag, dest=f"cfg_{dest}", type=typ, default=None, help=text,
-                       metavar=typ.__name__.upper())
+        action = p.add_argument(flag, dest=f"cfg_{dest}", type=typ, default=None, help=text,
+                                metavar=typ.__name__.upper())
+        show_default(action, lambda dest=dest: f"{defaults}, else {_config_default(dest)}")
     p.add_argument("--semi-active", dest="cfg_semi_active", action="store_const", const=True, default=None,
                    help="clip energy-injecting feedback to zero")
+
+
+def _config_default(name: str) -> str:
+    """ControllerConfig's default of field ``name``, for ``--help``."""
+    from controller.config import ControllerConfig
+
+    v = getattr(ControllerConfig(), name)
+    return f"{v:g}" if isinstance(v, float) else str(v)
 
 
 def config_from_args(args: argparse.Namespace,
@@ -103,22 +119,26 @@ def config_from_args(args: argparse.Namespace,
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser("control", help="run the real-time damper controller on a bus",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=__doc__, formatter_class=HelpFormatter)
     p.add_argument("--bus", required=True, metavar="SPEC", help="bus, e.g. virtual:hil or socketcan:vcan0")
     p.add_argument("--dbc", metavar="FILE", help="DBC contract (default: the packaged one)")
     add_config_args(p)
     p.add_argument("--listen-only", dest="cfg_listen_only_flag", action="store_true",
                    help="decode and compute but transmit nothing")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until SIGINT)")
-    p.add_argument("--record", metavar="FILE.mcap", help="record frames and controller state to MCAP")
-    p.add_argument("--sched-fifo", type=int, metavar="PRIO", help="SCHED_FIFO priority 1..99")
-    p.add_argument("--cpu", metavar="N[,N...]", help="pin the loop to these CPUs")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="record frames and controller state to MCAP (default: no recording)")
+    p.add_argument("--sched-fifo", type=int, metavar="PRIO",
+                   help="SCHED_FIFO priority 1..99 (default: the config's [rt], else not set)")
+    p.add_argument("--cpu", metavar="N[,N...]",
+                   help="pin the loop to these CPUs (default: the config's [rt], else not pinned)")
     p.add_argument("--mlockall", action="store_true", help="mlockall(MCL_CURRENT|MCL_FUTURE)")
     p.add_argument("--gc-freeze", action="store_true", help="gc.freeze() and disable the GC while running")
-    p.add_argument("--switch-interval", type=float, metavar="S", help="sys.setswitchinterval while running")
+    p.add_argument("--switch-interval", type=float, metavar="S",
+                   help="sys.setswitchinterval while running (default: the config's [rt], else unchanged)")
     p.add_argument("--cpu-latency-us", type=int, metavar="US",
                    help="hold a PM QoS CPU latency request while running (/dev/cpu_dma_latency; 0: idle "
-                        "CPUs poll instead of sleeping)")
+                        "CPUs poll instead of sleeping; default: the config's [rt], else none)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run)
 
@@ -193,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
             recorder.close()
         bus.shutdown()
     if args.json:
-        print(json.dumps(metrics.as_dict(), default=str, sort_keys=True))
+        print(dumps(metrics.as_dict(), default=str, sort_keys=True))
     else:
         _print_metrics(metrics)
         if args.record:

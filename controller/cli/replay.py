@@ -14,10 +14,11 @@ divergence is the expected answer and the exit status is 0.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from typing import TYPE_CHECKING, Any
 
+from bridge.cli import HelpFormatter
+from bridge.strict_json import dumps
 from controller.cli.control import add_config_args, config_from_args
 
 if TYPE_CHECKING:
@@ -45,7 +46,7 @@ def _id_map(text: str) -> dict[int, int]:
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser("replay", help="replay a log onto a bus, through the controller or into Rerun",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=__doc__, formatter_class=HelpFormatter)
     p.add_argument("log", metavar="LOG.mcap")
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--bus", metavar="SPEC", help="mode 1: replay the raw frames onto this bus")
@@ -54,15 +55,19 @@ def add_subparser(subparsers: Any) -> None:
     g1 = p.add_argument_group("mode 1 (onto a bus)")
     g1.add_argument("--speed", type=float, default=1.0,
                     help="1 real time, 2 twice as fast, 0 as fast as possible")
-    g1.add_argument("--id-map", default="", metavar="OLD=NEW,...", help="remap arbitration ids")
-    g1.add_argument("--ids", default="", metavar="ID,...", help="replay only these (log) ids")
-    g1.add_argument("--start", type=float, metavar="S", help="window start, s after the first frame")
-    g1.add_argument("--end", type=float, metavar="S", help="window end (exclusive), s after the first frame")
+    g1.add_argument("--id-map", default="", metavar="OLD=NEW,...",
+                    help="remap arbitration ids (default: none)")
+    g1.add_argument("--ids", default="", metavar="ID,...", help="replay only these (log) ids (default: all)")
+    g1.add_argument("--start", type=float, metavar="S",
+                    help="window start, s after the first frame (default: the first frame)")
+    g1.add_argument("--end", type=float, metavar="S",
+                    help="window end (exclusive), s after the first frame (default: the last frame)")
     g1.add_argument("--directions", default="rx,tx", help="recorded directions to send (rx,tx)")
     g2 = p.add_argument_group("mode 2 (through the controller): settings change the recorded ones")
-    add_config_args(g2)  # type: ignore[arg-type]
+    add_config_args(g2, defaults="the recorded configuration's")  # type: ignore[arg-type]
     g2.add_argument("--dbc", metavar="FILE", help="contract (default: the DBC attached to the log)")
-    g2.add_argument("--segment", metavar="NAME", help="replay only this segment of an mrhil hil log")
+    g2.add_argument("--segment", metavar="NAME",
+                    help="replay only this segment of an mrhil hil log (default: every segment)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -96,7 +101,7 @@ def _mode_bus(args: argparse.Namespace, CommandError: type[Exception],
         raise UsageError(str(err)) from err
     except Exception as err:
         raise CommandError(str(err)) from err
-    print(json.dumps(report.__dict__, default=str) if args.json else report.summary())
+    print(dumps(report.__dict__, default=str) if args.json else report.summary())
     return 0
 
 
@@ -134,7 +139,7 @@ def _mode_controller(args: argparse.Namespace, CommandError: type[Exception],
         d = {k: v for k, v in report.__dict__.items() if k not in ("config", "first_divergence")}
         d["first_divergence"] = None if report.first_divergence is None else report.first_divergence.__dict__
         d["config"] = report.config.to_dict()
-        print(json.dumps(d, default=str))
+        print(dumps(d, default=str))
     else:
         print(report.summary())
         print(f"configuration: {report.config_source}")
@@ -145,15 +150,15 @@ def _mode_controller(args: argparse.Namespace, CommandError: type[Exception],
 
 def _mode_rerun(args: argparse.Namespace, CommandError: type[Exception],
                 UsageError: type[Exception]) -> int:
-    from bridge import views
+    from bridge import views, views_mcap
 
     target = args.rerun
     try:
         if target.endswith(".rrd"):
-            report = views.mcap_to_rrd(args.log, target)
+            report = views_mcap.mcap_to_rrd(args.log, target)
         else:
             rec = views.open_recording(target)
-            report = views.log_mcap(rec, args.log)
+            report = views_mcap.log_mcap(rec, args.log)
             rec.flush()
     except ValueError as err:
         raise UsageError(str(err)) from err

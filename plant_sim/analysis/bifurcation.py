@@ -101,11 +101,17 @@ def write_tables(param: str, values: Sequence[float], results: list[dict[str, An
             "json": str(out_dir / "bifurcation.json")}
 
 
-def plot_bifurcation(
-    param: str, values: Sequence[float], results: list[dict[str, Any]], path: Path, title: str | None = None,
+# Section points of the diagram: filled dots ``MARKER_SIZE`` pt^2 (about 2 px at the saved 150 dpi),
+# half transparent so that dense bands stay readable; never single pixels.
+MARKER_SIZE = 3.0
+MARKER_ALPHA = 0.5
+
+
+def bifurcation_figure(
+    param: str, values: Sequence[float], results: list[dict[str, Any]], title: str | None = None,
     coord: str = "x",
-) -> str:
-    """The paper-style diagram: ``coord`` ("x" or "z") on the section vs the parameter, plus a class strip."""
+) -> Any:
+    """The figure of :func:`plot_bifurcation` (matplotlib, Agg), not yet saved."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,9 +125,9 @@ def plot_bifurcation(
         pts = r[key]
         xs.extend([v] * len(pts))
         ys.extend(pts)
-    ax.plot(xs, ys, ",", color="k", markersize=0.5) if len(xs) > 20000 else ax.scatter(
-        xs, ys, s=0.6, c="k", marker=".", linewidths=0)
-    ax.set_ylabel("x on section (m)" if coord == "x" else "z = D^q y on section")
+    ax.scatter(xs, ys, s=MARKER_SIZE, c="k", marker="o", linewidths=0, alpha=MARKER_ALPHA,
+               rasterized=len(xs) > 20000)
+    ax.set_ylabel("x on section (m)" if coord == "x" else "z = D^q1 y on section (m/s^q1)")
     if title:
         ax.set_title(title, fontsize=10)
     v_arr = np.asarray(values, dtype=float)
@@ -134,6 +140,17 @@ def plot_bifurcation(
                for n, c in CLASS_COLOURS.items()]
     strip.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -1.6), ncol=4, fontsize=7,
                  frameon=False)
+    return fig
+
+
+def plot_bifurcation(
+    param: str, values: Sequence[float], results: list[dict[str, Any]], path: Path, title: str | None = None,
+    coord: str = "x",
+) -> str:
+    """The paper-style diagram: ``coord`` ("x" or "z") on the section vs the parameter, plus a class strip."""
+    import matplotlib.pyplot as plt
+
+    fig = bifurcation_figure(param, values, results, title, coord)
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=150, bbox_inches="tight")
     plt.close(fig)

@@ -56,17 +56,24 @@ def _time_panel(ax: Any, c: Case, window_s: float = 60.0) -> None:
     ax.set_ylabel("x (m)")
 
 
+# z = D^q1 y, the velocity state of Eq. 12: m/s for q1 = 1, m/s^q1 in general
+Z_UNIT = "m/s^q1"
+SECTION_MARKER_SIZE = 8.0  # pt^2: dots of about 3 px at 120 dpi
+SECTION_MARKER_ALPHA = 0.7
+
+
 def _phase_panel(ax: Any, c: Case) -> None:
     keep = c.t >= c.transient_s
     ax.plot(c.y[keep], c.z[keep], "k-", lw=0.25)
     ax.set_xlabel("y (m)")
-    ax.set_ylabel("z")
+    ax.set_ylabel(f"z ({Z_UNIT})")
 
 
 def _section_panel(ax: Any, c: Case) -> None:
-    ax.scatter(c.sec_x, c.sec_z, s=3, c="k", marker=".", linewidths=0)
+    ax.scatter(c.sec_x, c.sec_z, s=SECTION_MARKER_SIZE, c="k", marker="o", linewidths=0,
+               alpha=SECTION_MARKER_ALPHA)
     ax.set_xlabel("x on section (m)")
-    ax.set_ylabel("z on section")
+    ax.set_ylabel(f"z on section ({Z_UNIT})")
     # Autoscale would blow a period-N fixed point's sub-micrometre convergence drift up into a
     # curve: keep each axis at least 10 % of the steady response's range wide.
     keep = c.t >= c.transient_s
@@ -81,6 +88,11 @@ def _section_panel(ax: Any, c: Case) -> None:
 
 def plot_case(c: Case, path: Path, title: str) -> str:
     """Fig. 2 / 10 / 11 style: (a) time response, (b) phase trajectory, (c) section, (d) Lyapunov."""
+    return _save(case_figure(c, title), path)
+
+
+def case_figure(c: Case, title: str) -> Any:
+    """The figure of :func:`plot_case` (matplotlib, Agg), not yet saved."""
     plt = _plt()
     n = 4 if c.lyap is not None else 3
     fig, axes = plt.subplots(1, n, figsize=(3.4 * n, 3.0))
@@ -96,7 +108,7 @@ def plot_case(c: Case, path: Path, title: str) -> str:
         axes[3].set_ylabel("running λ (1/s)")
     fig.suptitle(f"{title} — {c.verdict}", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def plot_cases(cases: Sequence[Case], path: Path, title: str) -> str:

@@ -16,16 +16,22 @@ Heavy imports (numba kernels, matplotlib, dask) happen inside the handlers.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from bridge.cli import HelpFormatter, show_default
+from bridge.strict_json import dumps
+from plant_sim.cli.options import paper_default
+
 if TYPE_CHECKING:
     from plant_sim.model.params import SuspensionParams
 
 MODEL_FIELDS = ("m", "k1", "k2", "c1", "c2", "A0", "omega", "K1", "K2", "q1", "q2")
+MODEL_HELP = {"m": "sprung mass, kg", "k1": "linear stiffness, N/m", "k2": "cubic stiffness, N/m^3",
+              "c1": "linear damping, N s/m", "c2": "cubic damping, N s^3/m^3", "A0": "sine road amplitude, m",
+              "omega": "sine road angular frequency, rad/s", "q1": "order of D^q1 y", "q2": "order of D^q2 z"}
 
 
 def _finite_float(text: str) -> float:
@@ -53,18 +59,21 @@ def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: 
     """Model and run options as in ``mrhil simulate`` (defaults: the paper's values). No ``--road``:
     the analyses need the periodic sine road (section once per period, Lyapunov of Eq. 12)."""
     g = p.add_argument_group("model (SI units; defaults are the paper's)")
-    g.add_argument("--q", type=_finite_float, help="both orders q1 = q2 (--q1/--q2 override it)")
+    show_default(g.add_argument("--q", type=_finite_float,
+                                help="both orders q1 = q2 (--q1/--q2 override it)"),
+                 lambda: f"the paper's q1 = {paper_default('q1'):g}, q2 = {paper_default('q2'):g}")
     for name in MODEL_FIELDS:
-        hint = f"offline feedback gain {name} of Eq. 12 (model input)" if name in ("K1", "K2") else None
-        g.add_argument(f"--{name}", type=_finite_float, default=None, help=hint)
+        hint = (f"offline feedback gain {name} of Eq. 12 (model input)" if name in ("K1", "K2")
+                else MODEL_HELP.get(name))
+        show_default(g.add_argument(f"--{name}", type=_finite_float, default=None, help=hint),
+                     lambda name=name: f"the paper's {paper_default(name):g}")
     r = p.add_argument_group("run")
-    r.add_argument("--y0", type=_finite_float, default=0.0, help="initial y (m) [0]")
-    r.add_argument("--z0", type=_finite_float, default=0.0, help="initial z [0]")
-    r.add_argument("--h", type=_finite_float, default=0.01, help="step (s) [0.01]")
-    r.add_argument("--t-end", type=_finite_float, default=t_end, help=f"run length (s) [{t_end:g}]")
-    r.add_argument("--transient", type=_finite_float, default=transient,
-                   help=f"transient discarded (s) [{transient:g}]")
-    r.add_argument("--method", choices=("direct", "fft", "soe"), default=method, help=f"solver [{method}]")
+    r.add_argument("--y0", type=_finite_float, default=0.0, help="initial y, m")
+    r.add_argument("--z0", type=_finite_float, default=0.0, help="initial z, m/s")
+    r.add_argument("--h", type=_finite_float, default=0.01, help="step, s")
+    r.add_argument("--t-end", type=_finite_float, default=t_end, help="run length, s")
+    r.add_argument("--transient", type=_finite_float, default=transient, help="transient discarded, s")
+    r.add_argument("--method", choices=("direct", "fft", "soe"), default=method, help="solver")
 
 
 def params_from_args(args: argparse.Namespace) -> SuspensionParams:
@@ -96,8 +105,10 @@ def _settings(args: argparse.Namespace, lyapunov: bool) -> Any:
 
 def _add_sweep_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--workers", type=_positive_int, default=None, help="local processes [all CPUs]")
-    p.add_argument("--scheduler", default=None, help="Dask distributed scheduler, tcp://HOST:PORT")
+    p.add_argument("--workers", type=_positive_int, default=None,
+                   help="local processes (default: all CPUs)")
+    p.add_argument("--scheduler", default=None,
+                   help="Dask distributed scheduler, tcp://HOST:PORT (default: none, local processes)")
     p.add_argument("--no-resume", action="store_true", help="discard the checkpoint and start over")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--lyapunov", action="store_true", help="also compute the Lyapunov exponent per point")
@@ -110,53 +121,61 @@ def _add_param_range(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num", type=_positive_int, required=True)
 
 
+def sub_parser(sub: Any, name: str, text: str) -> argparse.ArgumentParser:
+    """One ``mrhil analyze NAME`` parser (its --help shows the defaults)."""
+    parser: argparse.ArgumentParser = sub.add_parser(name, help=text, formatter_class=HelpFormatter)
+    return parser
+
+
 def add_subparser(subparsers: Any) -> None:
     """Register ``mrhil analyze`` and its sub-commands."""
     top = subparsers.add_parser(
-        "analyze", help="classify motion, bifurcation sweeps, ranges, gains, paper report"
+        "analyze", help="classify motion, bifurcation sweeps, ranges, gains, paper report",
+        description=__doc__, formatter_class=HelpFormatter,
     )
     sub = top.add_subparsers(dest="analyze_cmd", metavar="ANALYSIS")
     top.set_defaults(func=_no_analysis, analyze_parser=top)
 
-    p = sub.add_parser("classify", help="classify the motion of one parameter set (with its evidence)")
+    p = sub_parser(sub, "classify", "classify the motion of one parameter set (with its evidence)")
     add_model_args(p)
     p.add_argument("--no-lyapunov", action="store_true", help="skip the Lyapunov exponent")
     p.add_argument("--no-separation", action="store_true", help="skip the two-trajectory separation")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--from", dest="from_file", type=Path, default=None, metavar="FILE",
                    help="classify a saved trajectory (mrhil simulate --out .npz/.csv) instead of simulating; "
-                        "the Lyapunov exponent is then estimated from the data")
+                        "the Lyapunov exponent is then estimated from the data (default: simulate)")
     p.set_defaults(func=run_classify)
 
-    p = sub.add_parser("bifurcation", help="bifurcation diagram in one parameter (PNG, CSV, JSON, .rrd)")
+    p = sub_parser(sub, "bifurcation", "bifurcation diagram in one parameter (PNG, CSV, JSON, .rrd)")
     _add_param_range(p)
     add_model_args(p, method="soe")
     _add_sweep_args(p)
     p.add_argument("--rerun", action="store_true", help="also write bifurcation.rrd (Rerun)")
     p.set_defaults(func=run_bifurcation)
 
-    p = sub.add_parser("ranges", help="intervals of each motion class along one parameter")
+    p = sub_parser(sub, "ranges", "intervals of each motion class along one parameter")
     _add_param_range(p)
     add_model_args(p, method="soe")
     _add_sweep_args(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_ranges)
 
-    p = sub.add_parser("gains", help="K1 x K2 map of Eq. 12's offline feedback gains, smallest period-1")
+    p = sub_parser(sub, "gains", "K1 x K2 map of Eq. 12's offline feedback gains, smallest period-1")
     p.add_argument("--K1-range", nargs=3, metavar=("START", "STOP", "NUM"), required=True)
     p.add_argument("--K2-range", nargs=3, metavar=("START", "STOP", "NUM"), required=True)
-    p.add_argument("--margin", type=int, default=1, help="grid cells of period-1 required around [1]")
+    p.add_argument("--margin", type=int, default=1, help="grid cells of period-1 required around")
     add_model_args(p, method="soe")
     _add_sweep_args(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run_gains)
 
-    p = sub.add_parser("paper", help="reproduce the paper's Sections 4-5: figures and DIR/report.md")
+    p = sub_parser(sub, "paper", "reproduce the paper's Sections 4-5: figures and DIR/report.md")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--quick", action="store_true", help="reduced sweeps and run lengths (CI)")
-    p.add_argument("--workers", type=_positive_int, default=None)
-    p.add_argument("--scheduler", default=None, help="Dask distributed scheduler, tcp://HOST:PORT")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--workers", type=_positive_int, default=None, help="local processes (default: all CPUs)")
+    p.add_argument("--scheduler", default=None,
+                   help="Dask distributed scheduler, tcp://HOST:PORT (default: none, local processes)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_paper)
 
 
@@ -188,7 +207,7 @@ def run_classify(args: argparse.Namespace) -> int:
             raise UsageError(str(err)) from err
     d = r.to_dict()
     if args.json:
-        print(json.dumps(d, default=_json_default))
+        print(dumps(d, default=_json_default))
         return 0
     sep = d["separation"] or {}
     spec = d["spectrum"] or {}
@@ -290,7 +309,7 @@ def run_ranges(args: argparse.Namespace) -> int:
     except SchedulerError as err:
         raise CommandError(str(err)) from err
     if args.json:
-        print(json.dumps(doc, default=_json_default))
+        print(dumps(doc, default=_json_default))
     else:
         print(format_intervals(args.param, [Interval(**i) for i in doc["intervals"]], doc["resolution"]))
         print(format_intervals(args.param + " (grouped)", [Interval(**i) for i in doc["grouped"]],
@@ -330,7 +349,7 @@ def run_gains(args: argparse.Namespace) -> int:
     except SchedulerError as err:
         raise CommandError(str(err)) from err
     if args.json:
-        print(json.dumps(gm.to_dict(), default=_json_default))
+        print(dumps(gm.to_dict(), default=_json_default))
     else:
         s = gm.suggestion
         if s is None:

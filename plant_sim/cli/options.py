@@ -11,6 +11,8 @@ import argparse
 import math
 from typing import TYPE_CHECKING, Any
 
+from bridge.cli import show_default
+
 if TYPE_CHECKING:
     from plant_sim.actuator import ActuatorConfig
     from plant_sim.model import Road, SuspensionParams
@@ -22,6 +24,7 @@ __all__ = [
     "add_actuator_args",
     "add_model_args",
     "add_sensor_args",
+    "paper_default",
     "params_from_args",
     "plant_config_from_args",
     "road_from_args",
@@ -46,22 +49,28 @@ def add_model_args(p: argparse.ArgumentParser, *, q_default: float | None = None
     title = "model (Eq. 12; defaults: the paper's SuspensionParams" + (
         f", except {', '.join(extra)})" if extra else ")")
     g = p.add_argument_group(title)
-    g.add_argument("--q", type=float, default=q_default, help="both fractional orders q1 = q2")
-    g.add_argument("--q1", type=float, default=None, help="order of D^q1 y")
-    g.add_argument("--q2", type=float, default=None, help="order of D^q2 z")
-    g.add_argument("--omega", type=float, default=omega_default, help="road frequency, rad/s")
-    g.add_argument("--A0", type=float, default=None, help="road amplitude, m")
-    g.add_argument("--m", type=float, default=None, help="sprung mass, kg")
-    g.add_argument("--k1", type=float, default=None, help="linear spring, N/m")
-    g.add_argument("--k2", type=float, default=None, help="cubic spring, N/m^3")
-    g.add_argument("--c1", type=float, default=None, help="linear damping, N s/m")
-    g.add_argument("--c2", type=float, default=None, help="cubic damping, N s^3/m^3")
+    q = g.add_argument("--q", type=float, default=q_default, help="both fractional orders q1 = q2")
+    if q_default is None:
+        show_default(q, lambda: f"the paper's q1 = {paper_default('q1'):g}, q2 = {paper_default('q2'):g}")
+    for flag, text in (("--q1", "order of D^q1 y"), ("--q2", "order of D^q2 z")):
+        name = flag[2:]
+        show_default(g.add_argument(flag, type=float, default=None, help=text),
+                     lambda name=name: f"--q, else the paper's {paper_default(name):g}")
+    om = g.add_argument("--omega", type=float, default=omega_default, help="road frequency, rad/s")
+    if omega_default is None:
+        show_default(om, lambda: f"the paper's {paper_default('omega'):g}")
+    for flag, text in (("--A0", "road amplitude, m"), ("--m", "sprung mass, kg"),
+                       ("--k1", "linear spring, N/m"), ("--k2", "cubic spring, N/m^3"),
+                       ("--c1", "linear damping, N s/m"), ("--c2", "cubic damping, N s^3/m^3")):
+        name = flag[2:]
+        show_default(g.add_argument(flag, type=float, default=None, help=text),
+                     lambda name=name: f"the paper's {paper_default(name):g}")
     g.add_argument("--road", default="sine",
                    help="road excitation, the grammar of mrhil simulate (sine, sine:A0,OMEGA, iso8608:C, "
                         "bump:H,L, chirp:A,F0,F1,T, csv:PATH; default: the paper's sine)")
     g.add_argument("--y0", type=float, default=0.0, help="initial relative displacement, m")
     g.add_argument("--z0", type=float, default=0.0, help="initial velocity state, m/s")
-    g.add_argument("--h", type=float, default=0.001, help="internal plant step, s (default 0.001: 1 kHz)")
+    g.add_argument("--h", type=float, default=0.001, help="internal plant step, s (default: 0.001, 1 kHz)")
     g.add_argument("--tol", type=float, default=1e-10, help="tolerance of the online SOE solver")
 
 
@@ -69,7 +78,7 @@ def add_sensor_args(p: argparse.ArgumentParser, *, rate_default: float) -> None:
     """Sensor options: rate (an integer divisor of 1/h), velocity, noise, delay."""
     g = p.add_argument_group("sensor")
     g.add_argument("--sensor-rate", type=float, default=rate_default, metavar="HZ",
-                   help=f"sensor frame rate; must divide 1/h by an integer (default {rate_default:g})")
+                   help=f"sensor frame rate; must divide 1/h by an integer (default: {rate_default:g})")
     g.add_argument("--publish-velocity", action="store_true", help="send z in the SENSOR frame")
     g.add_argument("--noise-m", type=float, default=0.0, help="sensor noise std on y, m")
     g.add_argument("--noise-mps", type=float, default=0.0, help="sensor noise std on z, m/s")
@@ -80,11 +89,29 @@ def add_sensor_args(p: argparse.ArgumentParser, *, rate_default: float) -> None:
 def add_actuator_args(p: argparse.ArgumentParser) -> None:
     """Actuator options: coil lag, command timeout, fail-safe currents."""
     g = p.add_argument_group("actuator")
-    g.add_argument("--coil-tau", type=float, default=None, metavar="S", help="coil time constant, s")
-    g.add_argument("--cmd-timeout", type=float, default=None, metavar="S",
-                   help="command timeout to the fail-safe current, s")
-    g.add_argument("--plant-fail-safe-current", type=float, nargs=2, default=None, metavar=("I1_A", "I2_A"),
-                   help="the damper's fail-safe coil currents, A")
+    show_default(g.add_argument("--coil-tau", type=float, default=None, metavar="S",
+                                help="coil time constant, s"),
+                 lambda: _actuator_default("time_constant_s"))
+    show_default(g.add_argument("--cmd-timeout", type=float, default=None, metavar="S",
+                                help="command timeout to the fail-safe current, s"),
+                 lambda: _actuator_default("timeout_s"))
+    show_default(g.add_argument("--plant-fail-safe-current", type=float, nargs=2, default=None,
+                                metavar=("I1_A", "I2_A"), help="the damper's fail-safe coil currents, A"),
+                 lambda: f"{_actuator_default('fail_safe_current1_a')} "
+                         f"{_actuator_default('fail_safe_current2_a')}")
+
+
+def paper_default(name: str) -> float:
+    """The paper's value of SuspensionParams field ``name`` (SI), for ``--help``."""
+    from plant_sim.model import SuspensionParams
+
+    return float(getattr(SuspensionParams(), name))
+
+
+def _actuator_default(name: str) -> str:
+    from plant_sim.actuator import ActuatorConfig
+
+    return f"{getattr(ActuatorConfig(), name):g}"
 
 
 def params_from_args(args: argparse.Namespace) -> SuspensionParams:

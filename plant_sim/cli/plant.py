@@ -10,13 +10,14 @@ PLANT_STATUS; ``--record`` writes the plant state (and the frames it sees) to an
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import signal
 import sys
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
+from bridge.cli import HelpFormatter
+from bridge.strict_json import dumps, finite
 from plant_sim.cli.options import (
     DEFAULT_BUS,
     add_actuator_args,
@@ -36,17 +37,18 @@ if TYPE_CHECKING:
 def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "plant", help="run the plant node (fractional quarter-car + MR actuator) on a CAN bus",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__, formatter_class=HelpFormatter,
     )
     p.add_argument("--bus", default=DEFAULT_BUS,
-                   help=f"bus spec for bridge.bus.open_bus (default {DEFAULT_BUS})")
+                   help="bus spec for bridge.bus.open_bus")
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime", help="pacing mode")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds to run (default: until SIGINT/SIGTERM)")
     p.add_argument("--corner", type=int, default=0, help="corner 0..3 (FL, FR, RL, RR)")
     p.add_argument("--lockstep-wait", type=float, default=1.0, metavar="S",
                    help="lockstep: wall-clock wait for each command before counting it missing")
-    p.add_argument("--record", default=None, metavar="FILE.mcap", help="record plant state and frames")
+    p.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="record plant state and frames (default: no recording)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     add_model_args(p)
     add_sensor_args(p, rate_default=1000.0)
@@ -83,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
             rec.close()
     out = metrics.as_dict()
     if args.json:
-        json.dump(out, sys.stdout, indent=2)
+        sys.stdout.write(dumps(out, indent=2))
         sys.stdout.write("\n")
     else:
         rt = out.get("round_trip_ns") or {}
@@ -108,6 +110,24 @@ def _open(spec: str, contract: Contract) -> can.BusABC:
         raise CommandError(f"cannot open bus {spec!r}: {err}") from err
 
 
+def plant_metadata(cfg: PlantConfig) -> dict[str, Any]:
+    """The plant node's configuration as a JSON object (SI; the recorder stores it as JSON, not a repr):
+    every PlantConfig field, ``params`` and ``actuator`` as objects of their fields, ``road`` as its
+    description (None: the sine road of ``params``); non-finite numbers as null."""
+    import dataclasses
+
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if f.name == "road":
+            out["road"] = None if v is None else v.describe()
+        elif dataclasses.is_dataclass(v) and not isinstance(v, type):
+            out[f.name] = dataclasses.asdict(v)
+        else:
+            out[f.name] = v
+    return cast("dict[str, Any]", finite(out))
+
+
 def _recorder(path: str | None, contract: Contract, cfg: PlantConfig,
               args: argparse.Namespace) -> Recorder | None:
     if path is None:
@@ -115,7 +135,7 @@ def _recorder(path: str | None, contract: Contract, cfg: PlantConfig,
     from bridge.cli import CommandError
     from bridge.mcap_log import Recorder
 
-    meta = {"command": "mrhil plant", "mode": args.mode, "bus": args.bus, "plant": repr(cfg)}
+    meta = {"command": "mrhil plant", "mode": args.mode, "bus": args.bus, "plant": plant_metadata(cfg)}
     try:
         rec = Recorder(path, contract, metadata=meta)
         rec.__enter__()

@@ -21,6 +21,9 @@ import argparse
 import math
 from typing import TYPE_CHECKING, Any
 
+from bridge.cli import HelpFormatter, show_default
+from plant_sim.cli.options import paper_default
+
 if TYPE_CHECKING:
     from plant_sim.model.params import SuspensionParams
 
@@ -36,33 +39,31 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
         "simulate",
         help="integrate the fractional-order suspension (Eq. 12) offline",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     g = p.add_argument_group("model (SI units; defaults: the paper's values)")
-    g.add_argument("--q", type=float, default=None, help="both orders q1 = q2 in (0, 1] (default 1)")
-    g.add_argument("--q1", type=float, default=None, help="order of D^q1 y (overrides --q)")
-    g.add_argument("--q2", type=float, default=None, help="order of D^q2 z (overrides --q)")
-    g.add_argument("--omega", type=float, default=None, help="sine road angular frequency, rad/s (8)")
-    g.add_argument("--A0", type=float, default=None, help="sine road amplitude, m (0.05)")
-    g.add_argument("--m", type=float, default=None, help="sprung mass, kg (240)")
-    g.add_argument("--k1", type=float, default=None, help="linear stiffness, N/m (16000)")
-    g.add_argument("--k2", type=float, default=None, help="cubic stiffness, N/m^3 (-30000)")
-    g.add_argument("--c1", type=float, default=None, help="linear damping, N s/m (250)")
-    g.add_argument("--c2", type=float, default=None, help="cubic damping, N s^3/m^3 (-25)")
-    g.add_argument("--K1", type=float, default=None,
-                   help="offline feedback gain of Eq. 12 on y, 1/s^q1 (model input; 0)")
-    g.add_argument("--K2", type=float, default=None,
-                   help="offline feedback gain of Eq. 12 on z, 1/s^q2 (model input; 0)")
+    show_default(g.add_argument("--q", type=float, default=None, help="both orders q1 = q2 in (0, 1]"),
+                 lambda: f"the paper's q1 = {paper_default('q1'):g}, q2 = {paper_default('q2'):g}")
+    for name, text in (("q1", "order of D^q1 y (overrides --q)"), ("q2", "order of D^q2 z (overrides --q)"),
+                       ("omega", "sine road angular frequency, rad/s"), ("A0", "sine road amplitude, m"),
+                       ("m", "sprung mass, kg"), ("k1", "linear stiffness, N/m"),
+                       ("k2", "cubic stiffness, N/m^3"), ("c1", "linear damping, N s/m"),
+                       ("c2", "cubic damping, N s^3/m^3"),
+                       ("K1", "offline feedback gain of Eq. 12 on y, 1/s^q1 (model input)"),
+                       ("K2", "offline feedback gain of Eq. 12 on z, 1/s^q2 (model input)")):
+        show_default(g.add_argument(f"--{name}", type=float, default=None, help=text),
+                     lambda name=name: f"the paper's {paper_default(name):g}")
     g.add_argument("--road", default="sine", help="road excitation (grammar above; default: sine)")
     s = p.add_argument_group("solver")
     s.add_argument("--y0", type=float, default=0.0, help="initial relative displacement y(0), m")
     s.add_argument("--z0", type=float, default=0.0, help="initial velocity state z(0), m/s")
-    s.add_argument("--h", type=float, default=0.01, help="step, s (default 0.01)")
-    s.add_argument("--t-end", type=float, default=600.0, help="end time, s (default 600)")
-    s.add_argument("--method", choices=("direct", "fft", "soe"), default="fft", help="solver (default fft)")
+    s.add_argument("--h", type=float, default=0.01, help="step, s")
+    s.add_argument("--t-end", type=float, default=600.0, help="end time, s")
+    s.add_argument("--method", choices=("direct", "fft", "soe"), default="fft", help="solver")
     s.add_argument("--corrector-iterations", type=int, default=1, help="corrector evaluations per step")
     s.add_argument("--tol", type=float, default=1e-10, help="sum-of-exponentials tolerance (--method soe)")
-    s.add_argument("--out", default=None, metavar="FILE", help="save the trajectory to FILE.npz or FILE.csv")
+    s.add_argument("--out", default=None, metavar="FILE",
+                   help="save the trajectory to FILE.npz or FILE.csv (default: not saved)")
     s.add_argument("--no-progress", action="store_true", help="never show a progress bar")
     p.set_defaults(func=run)
     return p

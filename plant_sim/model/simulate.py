@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from bridge.files import publish_mode
 from plant_sim.model.errors import ModelInitializationError, ResultIOError
 from plant_sim.model.params import SuspensionParams
 from plant_sim.model.roads import Road, SineRoad
@@ -96,6 +97,7 @@ class SimulationResult:
                     np.savetxt(fh, data, delimiter=",", fmt="%.17g")
                 fh.flush()
                 os.fsync(fh.fileno())
+            publish_mode(tmp)  # mkstemp made it 0600: the saved file gets the mode the umask allows
             os.replace(tmp, out)
         except OSError as err:
             tmp.unlink(missing_ok=True)

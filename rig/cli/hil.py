@@ -14,11 +14,12 @@ RMS/peak of x and y, latency, deadline misses and faults; ``--json`` prints it a
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from typing import TYPE_CHECKING, Any
 
+from bridge.cli import HelpFormatter
+from bridge.strict_json import dumps
 from plant_sim.cli.options import (
     DEFAULT_BUS,
     add_actuator_args,
@@ -41,10 +42,10 @@ DEFAULT_K2 = 2.0
 def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "hil", help="closed-loop HIL run: plant node + controller + recorder (MCAP, Rerun, summary)",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__, formatter_class=HelpFormatter,
     )
     p.add_argument("--bus", default=DEFAULT_BUS,
-                   help=f"bus spec (default {DEFAULT_BUS}: embedded, threads; others: separate processes)")
+                   help=f"bus spec (default: {DEFAULT_BUS}, embedded, threads; others: separate processes)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="plant pacing: lockstep (deterministic, as fast as the loop) or realtime")
     p.add_argument("--duration", type=float, default=80.0, metavar="S",
@@ -57,11 +58,16 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
                    help=f"feedback gain K1 (default: --config's, else {DEFAULT_K1:g})")
     p.add_argument("--K2", type=float, default=None,
                    help=f"feedback gain K2 (default: --config's, else {DEFAULT_K2:g})")
-    p.add_argument("--config", default=None, metavar="FILE.toml", help="controller configuration (TOML)")
+    p.add_argument("--config", default=None, metavar="FILE.toml",
+                   help="controller configuration (TOML) (default: none: ControllerConfig's defaults with "
+                        "the gains above)")
     p.add_argument("--record", default="out/hil.mcap", metavar="FILE.mcap", help="MCAP output")
     p.add_argument("--rerun", default=None, metavar="spawn|connect|FILE.rrd",
                    help="Rerun output (default: a .rrd next to the MCAP; 'none' for no Rerun output)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (shown on stderr in simulated seconds when stderr is a terminal)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no progress lines on stderr")
     p.add_argument("--no-plant", action="store_true", help="vehicle mode: controller and recorder only")
     topo = p.add_mutually_exclusive_group()
     topo.add_argument("--processes", dest="processes", action="store_const", const=True, default=None,
@@ -145,14 +151,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from err
 
     def say(text: str) -> None:
-        print(f"mrhil hil: {text}", file=sys.stderr, flush=True)
+        if not args.quiet:
+            from tqdm import tqdm  # write() keeps a progress bar below the line intact
+
+            tqdm.write(f"mrhil hil: {text}", file=sys.stderr)
 
     try:
-        summary = run_hil(cfg, log=say)
+        summary = run_hil(cfg, log=say, progress=not (args.no_progress or args.quiet))
     except RigError as err:
         raise CommandError(str(err)) from err
     if args.json:
-        json.dump(summary, sys.stdout, indent=2, allow_nan=False)
+        sys.stdout.write(dumps(summary, indent=2))
         sys.stdout.write("\n")
     else:
         print(format_summary(summary))
