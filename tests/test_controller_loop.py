@@ -195,13 +195,15 @@ def test_listen_only_transmits_nothing_and_duration_returns(harness: Any) -> Non
     for k in range(3):
         sensor_bus.send(enc.sensor(k, 0.0, 0.0))
     heard = [sensor_bus.recv(0.1) for _ in range(3)]
-    th.join(timeout=5.0)
+    th.join(timeout=5.0)  # a hang guard: without its duration the loop would run forever
+    ended = not th.is_alive()
     ctl_bus.shutdown()
     sensor_bus.shutdown()
+    assert ended, "run(duration_s=0.6) did not return by itself"
     m = result["m"]
     assert all(msg is None for msg in heard)
     assert m.sensor_frames == 3 and m.commands >= 3 and m.commands_sent == 0 and m.status_sent == 0
-    assert m.final_state == "LISTEN_ONLY" and 0.5 < m.wall_s < 3.0
+    assert m.final_state == "LISTEN_ONLY" and m.wall_s >= 0.6  # it ran its whole duration
 
 
 def test_bus_off_is_flagged_and_cleared_not_raised(harness: Any, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -229,7 +231,9 @@ def test_bus_off_is_flagged_and_cleared_not_raised(harness: Any, monkeypatch: py
     assert h.loop.controller.faults & int(Fault.BUS_OFF)
     h.sensor_bus.send(h.enc.sensor(0, 0.0, 0.0))
     assert h.recv_command(echo=0) is not None  # still running; the send succeeded ...
-    time.sleep(0.05)
+    t_end = time.monotonic() + 2.0  # a hang guard, not a speed requirement
+    while h.loop.controller.faults & int(Fault.BUS_OFF) and time.monotonic() < t_end:
+        time.sleep(0.005)
     assert not h.loop.controller.faults & int(Fault.BUS_OFF)  # ... and cleared the bus-off bit
     m = h.close()
     assert m.bus_events == {"BUS_OFF": 1, "RECEIVE_FAILED": 1}
@@ -291,7 +295,47 @@ def test_other_corners_traffic_does_not_hold_off_the_timeout(harness: Any) -> No
     assert m.timeouts >= 3 and m.frames_received > 100
 
 
-def _queued_then_live(cfg: ControllerConfig, n_queued: int, n_live: int) -> tuple[list[int], LoopMetrics]:
+class StateLog:
+    """A :class:`bridge.mcap_log.RecordSink` that keeps the controller states (``counter``,
+    ``latency_ns``: -1 when the command was not a latency sample) and ignores everything else."""
+
+    def __init__(self) -> None:
+        self.states: list[dict[str, Any]] = []
+
+    def frame(self, msg: Any, direction: str = "rx") -> None:
+        pass
+
+    def sensor(self, t_ns: int, frame: Any) -> None:
+        pass
+
+    def command(self, t_ns: int, frame: Any) -> None:
+        pass
+
+    def status(self, t_ns: int, frame: Any) -> None:
+        pass
+
+    def plant_state(self, t_ns: int, **fields: Any) -> None:
+        pass
+
+    def controller_state(self, t_ns: int, **fields: Any) -> None:
+        self.states.append(fields)
+
+    def event(self, t_ns: int, level: str | int, source: str, text: str) -> None:
+        pass
+
+    def controller_event(self, t_ns: int, kind: Any, counter: int, text: str) -> None:
+        pass
+
+    def wake(self) -> None:
+        pass
+
+    @property
+    def dropped(self) -> int:
+        return 0
+
+
+def _queued_then_live(cfg: ControllerConfig, n_queued: int, n_live: int,
+                      recorder: StateLog | None = None) -> tuple[list[int], LoopMetrics]:
     """Queue ``n_queued`` frames (older than a timeout when read), start the loop, then send
     ``n_live`` frames one at a time, each after the previous command. Returns (echoes, metrics)."""
     from bridge.bus import open_bus
@@ -300,7 +344,7 @@ def _queued_then_live(cfg: ControllerConfig, n_queued: int, n_live: int) -> tupl
     ctl_bus = open_bus(channel, contract=CONTRACT, kinds=("SENSOR",))
     sensor_bus = open_bus(channel, contract=CONTRACT)
     enc, dec = Encoder(CONTRACT), Decoder(CONTRACT)
-    loop = ControlLoop(cfg, CONTRACT, ctl_bus)
+    loop = ControlLoop(cfg, CONTRACT, ctl_bus, recorder=recorder)
     loop.warm_up()
     echoes: list[int] = []
     try:
@@ -341,12 +385,16 @@ def test_frames_queued_before_the_loop_is_live_are_not_timed_and_only_the_newest
     """A backlog waiting while the loop warms up: every frame goes through the controller, only the
     newest is commanded (``answer_newest``), none is a latency sample, and their old timestamps start
     no burst of timeouts (the first deadline counts from when the loop went live)."""
-    echoes, m = _queued_then_live(CFG, 3, 5)
+    log = StateLog()
+    echoes, m = _queued_then_live(CFG, 3, 5, log)
     assert echoes[0] == 2 and echoes[1:] == [3, 4, 5, 6, 7]
     assert m.superseded == 2 and m.sensor_frames == 8
     assert m.latency_excluded == 1 and m.latency_samples == 5
     assert m.timeouts == 0
-    assert m.latency_max_us < 1e6 * CFG.timeout_periods * CFG.period_s
+    # which commands were timed, one by one (instead of a bound on the largest latency): the
+    # backlog's answer (counter 2) is not a sample, each live frame's is
+    timed = [(s["counter"], s["latency_ns"] >= 0) for s in log.states if s["counter"] >= 2]
+    assert timed == [(2, False), (3, True), (4, True), (5, True), (6, True), (7, True)], timed
 
 
 def test_answer_newest_off_answers_every_queued_frame() -> None:

@@ -83,9 +83,65 @@ def test_real_time_replay_reproduces_frames_order_and_timing(log_path: Path, cha
         if (g.timestamp - t0_got) < (e.timestamp - t0_log) - 1e-3
     ]
     assert not early, f"frames sent ahead of the recorded timing: {early[:5]}"
-    gap = got[N // 2].timestamp - got[N // 2 - 1].timestamp
-    assert gap <= GAP_S + 0.05
+    # how late a frame may be under load is a benchmark's business (benchmarks/replay_timing.py); that
+    # the player adds no delay of its own is checked in simulated time below
     assert "median" in report.summary() and "p99" in report.summary()
+
+
+class SimClock:
+    """A stand-in for the ``time`` module inside ``bridge.replay``: simulated seconds.
+
+    ``perf_counter()`` advances by ``tick_s`` per call (a spin iteration costs time), ``sleep(dt)``
+    advances by exactly ``dt``: the player's schedule is then free of load, so its own lateness is
+    measurable to the microsecond.
+    """
+
+    def __init__(self, tick_s: float = 1e-6) -> None:
+        self.now = 1000.0
+        self.tick_s = tick_s
+        self.sleeps: list[float] = []
+
+    def perf_counter(self) -> float:
+        self.now += self.tick_s
+        return self.now
+
+    def sleep(self, dt: float) -> None:
+        assert dt >= 0, f"negative sleep {dt}"
+        self.sleeps.append(dt)
+        self.now += dt
+
+
+@pytest.mark.parametrize("speed", [1.0, 4.0])
+def test_each_frame_is_sent_at_its_recorded_offset_in_simulated_time(
+        log_path: Path, channel: tuple, monkeypatch: pytest.MonkeyPatch, speed: float) -> None:
+    import bridge.bus
+    import bridge.replay
+
+    spec, rx = channel
+    clock = SimClock()
+    sent_at: list[float] = []
+    real_send = bridge.bus.send
+
+    def timed_send(bus: can.BusABC, msg: can.Message) -> object:
+        sent_at.append(clock.now)
+        return real_send(bus, msg)
+
+    monkeypatch.setattr(bridge.replay, "time", clock)
+    monkeypatch.setattr(bridge.bus, "send", timed_send)
+    report = replay_onto_bus(log_path, spec, speed=speed)
+    assert len(_drain(rx)) == N and report.frames_sent == N
+    due = [(m.timestamp - T0) / speed for _, m in _log_frames()]
+    offsets = [t - sent_at[0] for t in sent_at]
+    late = [o - d for o, d in zip(offsets, due, strict=True)]
+    # 2 us: one clock tick (frame 0 went out a tick after its due time) plus the float resolution of
+    # timestamps near 1.7e9 s; sending before the spin (_SPIN_S = 200 us early) would be far outside it
+    assert min(late) >= -2e-6, f"a frame went out {-min(late) * 1e6:.1f} us before its recorded offset"
+    assert max(late) < 20e-6, f"the player itself made a frame {max(late) * 1e6:.1f} us late"
+    gap = offsets[N // 2] - offsets[N // 2 - 1]  # the half-way gap, waited out and no more
+    assert gap == pytest.approx((GAP_S + DT_S) / speed, abs=20e-6)
+    assert max(clock.sleeps) == pytest.approx((GAP_S + DT_S) / speed - bridge.replay._SPIN_S, abs=20e-6)
+    assert report.wall_s == pytest.approx(due[-1], abs=1e-3)  # on the same simulated clock
+    assert report.timing_error_max_us is not None and report.timing_error_max_us < 20.0
 
 
 def test_scaled_and_fast_replay(log_path: Path, channel: tuple) -> None:
