@@ -24,6 +24,7 @@ def test_tiny_report_has_every_claim_and_a_verdict(tmp_path):
     for needle in ("Integer order", "q threshold", "ω onset", "k1 ranges", "k2 ranges", "c1 ranges",
                    "c2 ranges", "Controlled parameter set", "Variable feedback"):
         assert any(needle in c for c in claims), needle
+    # the vocabulary only; each verdict is checked against its rule in test_report_verdicts.py
     assert {r["verdict"] for r in doc["rows"]} <= {"reproduces", "partly", "does not"}
     for name in ("fig02_integer_order.png", "fig03a_x_q.png", "fig05_x_omega.png", "fig10_controlled.png"):
         assert (tmp_path / "figures" / name).stat().st_size > 0
@@ -61,6 +62,12 @@ def test_quick_paper_report_from_the_cli(tmp_path):
     doc = json.loads((out / "report.json").read_text())
     assert len(doc["rows"]) >= 11
     assert all(r["verdict"] in {"reproduces", "partly", "does not"} for r in doc["rows"])
+    # the CLI gives the verdicts pinned for this configuration (checked against their rule there)
+    from test_report_verdicts import QUICK_VERDICTS
+
+    for needle, verdict in QUICK_VERDICTS.items():
+        (row,) = [r for r in doc["rows"] if needle in r["claim"]]
+        assert row["verdict"] == verdict, row
     text = (out / "report.md").read_text()
     assert "QUICK" in text
     for row in doc["rows"]:
