@@ -56,6 +56,8 @@ class Fault(enum.IntFlag):
     NOT_FINITE = 1 << 6
     WATCHDOG = 1 << 7
     DIVERGED = 1 << 8
+    CONTESTED = 1 << 9
+    """Two senders on one frame id (interleaved counter sequences): the receiver goes fail-safe."""
 
 
 class DamperMode(enum.IntEnum):

@@ -188,7 +188,7 @@ def test_vocabulary_matches_the_dbc(contract) -> None:
     assert {name: raw for raw, name in modes.items()} == {m.name: int(m) for m in DamperMode}
     assert [f.name for f in Fault] == [
         "SENSOR_TIMEOUT", "E2E_ERROR", "RANGE_ERROR", "LOOP_OVERRUN", "BUS_ERROR", "BUS_OFF",
-        "NOT_FINITE", "WATCHDOG", "DIVERGED",
+        "NOT_FINITE", "WATCHDOG", "DIVERGED", "CONTESTED",
     ]
 
 
@@ -204,7 +204,7 @@ def test_vocabulary_matches_the_dbc(contract) -> None:
         # a fault bit moved, one renamed, one added
         ("8 DIVERGED", "9 DIVERGED", r"DIVERGED at bit 9"),
         ("7 WATCHDOG", "7 WATCHDOG_EXPIRED", r"WATCHDOG"),
-        ("8 DIVERGED, 9..15", "8 DIVERGED, 9 OVERHEAT, 10..15", r"'OVERHEAT'"),
+        ("9 CONTESTED, 10..15", "9 CONTESTED, 10 OVERHEAT, 11..15", r"'OVERHEAT'"),
     ],
 )
 def test_a_dbc_that_disagrees_with_the_vocabulary_fails_to_load(old, new, match) -> None:
