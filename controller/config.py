@@ -76,6 +76,8 @@ class RtOptions:
                                or not 1e-6 <= si <= 1.0):
             raise ConfigError(f"rt.switch_interval_s must be a number in [1e-6, 1] s, got {si!r}")
         if self.cpu_affinity is not None:
+            if not isinstance(self.cpu_affinity, (list, tuple)):
+                raise ConfigError(f"rt.cpu_affinity must be a list of CPU numbers, got {self.cpu_affinity!r}")
             cpus = tuple(self.cpu_affinity)
             if not cpus or any(not isinstance(c, int) or isinstance(c, bool) or c < 0 for c in cpus):
                 raise ConfigError(
@@ -104,8 +106,24 @@ class ControllerConfig:
     fail_safe_after: bad events that move to FAIL_SAFE (fail-safe current, mode PASSIVE, fault bits).
     recover_after: a run of this many consecutive good frames clears the faults and returns to ACTIVE.
     init_frames: good frames needed to leave INIT.
-    stroke_m: |y| above this is implausible.
-    max_step_m: |y_n - y_{n-1}| above this (per sample) is implausible.
+    stroke_m: |y| above this is implausible. Default 1 m: 1.7x the largest |y| of the paper's model
+        (0.58 m, uncontrolled, 60 s of the default sine road), well inside the DBC's +-2.62 m.
+    max_step_m: |y_n - y_{n-1}| above this (per sample) is implausible; compared with the last
+        *adopted* sample and never scaled by a counter jump. Default 0.1 m: 10 m/s over the default
+        10 ms period (the model's largest displacement step per 10 ms is 0.041 m).
+    max_velocity_mps: |z| above this is implausible - the frame's velocity, and the estimate when
+        the law uses one. Default 8 m/s: 2x the model's largest |z| (4.08 m/s), inside the DBC's
+        +-32.767 m/s.
+    max_accel_mps2: |z_n - z_{n-1}| of two consecutive frame velocities above ``max_accel_mps2 * T``
+        is implausible. Default 100 m/s^2 (1 m/s per sample at 100 Hz): the model's largest |dz/dt|
+        is 24 m/s^2 uncontrolled, about 50 m/s^2 with the full +-5 A feedback current.
+    resync_frames: a sample counter that jumps (forward or back) is not adopted; a run of this many
+        consecutive, mutually plausible frames re-synchronises to the new sequence. After a repeated
+        or skipped alive counter (a second sender on the id may share it) this many in-sequence
+        plausible frames must pass before a frame is acted on again.
+    contest_after: sequence conflicts (repeated / skipped alive counter, stale sample counter,
+        unexplained counter jump) that, without a run of ``recover_after`` good frames between them,
+        mean a second sender on the SENSOR id: ``Fault.CONTESTED`` and FAIL_SAFE at once.
     velocity_source: "frame" (the frame's z when valid, else ``fallback``), "fractional" (always the
         fractional estimator), "derivative" (always the filtered derivative).
     fallback: the estimator used by ``velocity_source="frame"`` when the frame's z is invalid.
@@ -138,6 +156,10 @@ class ControllerConfig:
     init_frames: int = 1
     stroke_m: float = 1.0
     max_step_m: float = 0.1
+    max_velocity_mps: float = 8.0
+    max_accel_mps2: float = 100.0
+    resync_frames: int = 3
+    contest_after: int = 3
     velocity_source: str = "frame"
     fallback: str = "fractional"
     q: float = 1.0
@@ -181,9 +203,10 @@ _FIELD_NAMES = {f.name for f in dataclasses.fields(ControllerConfig)}
 _FLOATS = {
     "K1", "K2", "sensor_rate_hz", "timeout_periods", "rate_limit_a_per_s", "fail_safe_current1_a",
     "fail_safe_current2_a", "stroke_m", "max_step_m", "q", "derivative_tau_s", "status_period_s",
+    "max_velocity_mps", "max_accel_mps2",
 }
 _INTS = {"corner", "degrade_after", "fail_safe_after", "recover_after", "init_frames", "estimator_window",
-         "latency_capacity"}
+         "latency_capacity", "resync_frames", "contest_after"}
 _BOOLS = {"semi_active", "listen_only", "answer_newest"}
 _STRS = {"velocity_source": VELOCITY_SOURCES, "fallback": FALLBACK_SOURCES,
          "fractional_scheme": FRACTIONAL_SCHEMES}
@@ -194,6 +217,8 @@ def _validate(c: ControllerConfig) -> None:
         v = getattr(c, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ConfigError(f"{name} must be a number, got {v!r}")
+        if isinstance(v, int) and not -1e308 <= v <= 1e308:  # float(v) would overflow
+            raise ConfigError(f"{name} must be a number within +-1e308, got a {v.bit_length()}-bit integer")
         if math.isnan(v):
             raise ConfigError(f"{name} must not be NaN")
         object.__setattr__(c, name, float(v))
@@ -211,7 +236,7 @@ def _validate(c: ControllerConfig) -> None:
         if not math.isfinite(getattr(c, name)):
             raise ConfigError(f"{name} must be finite, got {getattr(c, name)!r}")
     positive = ("sensor_rate_hz", "timeout_periods", "rate_limit_a_per_s", "stroke_m", "max_step_m",
-                "status_period_s")
+                "status_period_s", "max_velocity_mps", "max_accel_mps2")
     for name in positive:
         if not getattr(c, name) > 0.0:
             raise ConfigError(f"{name} must be > 0, got {getattr(c, name)!r}")
@@ -221,7 +246,8 @@ def _validate(c: ControllerConfig) -> None:
         raise ConfigError(f"derivative_tau_s must be finite and >= 0, got {c.derivative_tau_s!r}")
     if not 0 <= c.corner <= 3:
         raise ConfigError(f"corner must be in 0..3, got {c.corner!r}")
-    for name in ("degrade_after", "fail_safe_after", "recover_after", "init_frames"):
+    for name in ("degrade_after", "fail_safe_after", "recover_after", "init_frames", "resync_frames",
+                 "contest_after"):
         if getattr(c, name) < 1:
             raise ConfigError(f"{name} must be >= 1, got {getattr(c, name)!r}")
     if c.fail_safe_after < c.degrade_after:
@@ -289,7 +315,7 @@ def load_config(path: str | Path, base: ControllerConfig | None = None) -> Contr
         raise ConfigError(f"cannot read controller config {str(p)!r}: {err.strerror or err}") from err
     try:
         data = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+    except (UnicodeDecodeError, ValueError) as err:  # TOMLDecodeError, or an integer of > 4300 digits
         raise ConfigError(f"{str(p)!r} is not valid TOML: {err}") from err
     try:
         return config_from_mapping(data, base)

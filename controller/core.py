@@ -8,20 +8,41 @@ nominal sensor period).
 
 Per good sensor frame of this corner (counter k, displacement y_k, velocity z_k if valid):
 
-1. checks: a repeated sample counter (stale), an unexplained counter jump, |y_k| > stroke_m,
-   |y_k - y_prev| > max_step_m * (samples elapsed) - each a bad event for ``controller.safety``;
-2. velocity: z = z_k (source "frame" and valid), else z = D^q y + u1_applied (fractional estimator,
+1. sequence: k must be the next sample counter (the last one + 1, mod 2^16), or skip at most as
+   many samples as frames were rejected by the decoder since the last adopted one (those frames
+   were the missing samples). A frame with another counter is never adopted by itself: a stale or
+   repeated counter, and a jump not explained by frames lost since the last good one, are
+   *sequence conflicts*; a jump (forward or back) starts a
+   re-synchronisation run that adopts the new sequence after ``resync_frames`` consecutive, mutually
+   plausible frames (a real frame in the old sequence drops it). After a repeated or skipped alive
+   counter (another sender may share the id) ``resync_frames`` in-sequence frames must pass before
+   one is acted on again. ``contest_after`` conflicts without a run of ``recover_after`` good frames
+   between them mean a second sender: ``Fault.CONTESTED`` and FAIL_SAFE (``controller.safety``);
+2. plausibility (``ControllerConfig``): |y_k| <= stroke_m, |y_k - y_ref| <= max_step_m against the last
+   *adopted* sample (never scaled by a counter jump), |z_k| <= max_velocity_mps and
+   |z_k - z_ref| <= max_accel_mps2 * T for two consecutive frame velocities; each failure a bad event.
+   The counter, y and z are adopted (become the reference) only from a frame that passed every check;
+3. velocity: z = z_k (source "frame" and valid), else z = D^q y + u1_applied (fractional estimator,
    Eq. 12) or z = dy/dt + u1_applied (filtered derivative), with u1_applied the K1 feedback term of
-   the previous command (what the actuator holds now);
-3. law (``controller.law``): u1 = K1 y, u2 = K2 z -> currents, saturation, rate limit, semi-active;
-4. command: ACTIVE/DEGRADED -> the law's currents with mode ACTIVE; INIT/FAIL_SAFE -> the fail-safe
+   the previous command (what the actuator holds now); an estimate beyond max_velocity_mps is refused;
+4. law (``controller.law``): u1 = K1 y, u2 = K2 z -> currents, saturation, rate limit, semi-active;
+5. command: ACTIVE/DEGRADED -> the law's currents with mode ACTIVE; INIT/FAIL_SAFE -> the fail-safe
    currents with mode PASSIVE; LISTEN_ONLY -> the law's currents with mode LISTEN_ONLY. The sample
    counter k is echoed.
 
-A rejected frame, an implausible frame or a timeout gives a *hold* command: the previous currents
-(ACTIVE/DEGRADED) or the fail-safe currents (INIT/FAIL_SAFE), echoing the last good counter. Nothing
-is returned before the first good sample (no counter to echo yet) or for frames of another corner /
-unknown ids.
+At most one command per sensor period, whatever arrives: the in-sequence frame of a period (the next
+sample counter) is always answered - with the law's command, or a *hold* when it is implausible or a
+re-synchronisation is pending - and opens the period. A frame that brings no new sample (rejected by
+the decoder, out of sequence, out of range) is answered with a hold only when the period's sample is
+overdue, i.e. its rx time is in slot n >= 2 of the period grid after the last in-sequence frame
+(slot n = [t_anchor + (n - 1/2) T, t_anchor + (n + 1/2) T)), and then once per slot; or at once when it
+changed the safety state (one command per transition). Every other such frame is counted in
+``suppressed`` and returns None. A hold carries the previous currents (ACTIVE/DEGRADED) or the
+fail-safe currents (INIT/FAIL_SAFE) and echoes the last adopted counter. Timeouts (``on_timeout``,
+called by the loop at the period rate once the sensor is silent) always return a hold; they do not
+move the slot grid, so the commands stay a function of the frames' own timestamps (replay).
+Nothing is returned before the first good sample (no counter to echo yet) or for frames of another
+corner / unknown ids.
 
 The returned :class:`ControlOutput` is one preallocated object overwritten by every call (no
 allocation per sample); call :meth:`ControlOutput.copy` to keep one.
@@ -49,6 +70,14 @@ CAUSE_SENSOR = "sensor"
 CAUSE_REJECT = "reject"
 CAUSE_IMPLAUSIBLE = "implausible"
 CAUSE_TIMEOUT = "timeout"
+
+_MAX_HOLD = 64  # longest gap (samples) the estimator bridges by holding; beyond it, it restarts
+_OUTSIDE_STROKE = Reason.OUTSIDE_STROKE
+_VELOCITY_RANGE = Reason.VELOCITY_RANGE
+_STEP_TOO_LARGE = Reason.STEP_TOO_LARGE
+_VELOCITY_STEP = Reason.VELOCITY_STEP
+_STALE_COUNTER = Reason.STALE_COUNTER
+_COUNTER_JUMP = Reason.COUNTER_JUMP
 
 
 class ControlOutput:
@@ -166,78 +195,144 @@ class Controller:
                                                   config.fractional_scheme)
         else:
             self.estimator = FilteredDerivative(config.period_s, config.derivative_tau_s)
+        self._repeated = Reject.COUNTER_REPEATED
+        self._skipped = Reject.COUNTER_SKIPPED
+        # plausibility limits (SI): stroke, per-sample displacement step, velocity range and step
         self._stroke = config.stroke_m
         self._max_step = config.max_step_m
+        self._vmax = config.max_velocity_mps
+        self._max_dz = config.max_accel_mps2 * config.period_s
+        self._resync_frames = config.resync_frames
+        self._contest_after = config.contest_after
+        self._recover_after = config.recover_after
+        self._period_ns = config.period_ns
+        self._half_period_ns = config.period_ns // 2
         self.out = ControlOutput(DamperMode.PASSIVE)
         self._seq = -1
         self._have_sample = False
-        self._last_counter = 0
-        self._y_prev = 0.0
+        self._last_counter = 0  # the last adopted sample counter (echoed by holds)
+        self._expected = 0  # the sample counter the next in-sequence frame carries
+        self._est_counter = 0  # the counter of the last sample fed to the estimator
+        self._y_prev = 0.0  # the last adopted displacement (the step check's reference)
+        self._zf_prev = 0.0  # the last adopted frame velocity, valid iff _zf_valid
+        self._zf_valid = False
         self._z_prev = 0.0
         self._lost_since_good = False
+        self._missed = 0  # frames rejected by the decoder since the last adopted one
+        self._resync_left = 0  # in-sequence plausible frames still needed after a sequence conflict
+        self._chain_len = 0  # re-synchronisation candidate: consecutive plausible out-of-sequence frames
+        self._chain_counter = 0
+        self._chain_y = 0.0
+        self._chain_zf = 0.0
+        self._chain_zf_valid = False
+        self._chain_first = 0  # counter of the chain's first frame
+        self._chain_ys = [0.0] * config.resync_frames
+        self._conflicts = 0
+        self._t_contest_ns = 0  # start of the fixed command grid while contested
+        self._contest_slot = -1
+        self._t_anchor_ns = 0  # rx time of the last in-sequence frame (this period's frame)
+        self._hold_slot = 0  # the last period slot after the anchor a non-sequence frame was answered in
         self._prev1 = self._fs1
         self._prev2 = self._fs2
         self._mode = DamperMode.PASSIVE
         self.ignored = 0  # frames of other corners / kinds / unknown ids
+        self.suppressed = 0  # frames not answered: this sensor period had its command already
+        self.contested_events = 0  # times a second sender on the sensor id was detected
 
     # ---------------------------------------------------------------------------- inputs
     def on_sensor(self, reject: Reject, frame: Frame | None, t_rx_ns: int) -> ControlOutput | None:
         """Handle one decoded frame (``bridge.codec.Decoder.decode`` result) received at t_rx_ns.
 
-        Returns the command to send, or None when there is nothing to send (INIT before the first
-        good frame, frames of another corner or kind, unknown ids).
+        Returns the command to send, or None when there is nothing to send: INIT before the first
+        good frame, frames of another corner or kind, unknown ids, and frames that bring no new
+        sample while this sensor period had its command already (see the module docstring).
         """
+        out = self._on_sensor(reject, frame, t_rx_ns)
+        if out is None or self._conflicts < self._contest_after:
+            return out
+        # contested: one command per slot of a fixed period grid, whatever the frames claim
+        slot = (t_rx_ns - self._t_contest_ns) // self._period_ns
+        if slot > self._contest_slot:
+            self._contest_slot = slot
+            return out
+        self._seq -= 1
+        self.suppressed += 1
+        return None
+
+    def _on_sensor(self, reject: Reject, frame: Frame | None, t_rx_ns: int) -> ControlOutput | None:
         if reject is not self._ok:
             if reject is self._unknown_id:
                 self.ignored += 1
                 return None
+            before = self.safety.state
             self.safety.bad(self._reject_reason[reject], t_rx_ns)
             self._lost_since_good = True
-            return self._hold(t_rx_ns, CAUSE_REJECT)
+            self._missed += 1
+            if reject is self._repeated or reject is self._skipped:
+                # someone may share this id's alive sequence: act again only after a clean run
+                self._resync_left = self._resync_frames
+                self._chain_len = 0
+                self._conflict(t_rx_ns)
+            return self._hold_if_due(t_rx_ns, CAUSE_REJECT, before)
         if type(frame) is not self._sensor_type or frame.corner != self.corner:
             self.ignored += 1
             return None
         y = frame.displacement_m
+        zf = frame.velocity_mps  # None unless velocity_valid
         counter = frame.counter
-        delta = 1
-        if self._have_sample:
-            delta = (counter - self._last_counter) % self.counter_modulo
-            if delta == 0 or delta > self.counter_modulo // 2:
-                self.safety.bad(Reason.STALE_COUNTER, t_rx_ns)
-                return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
+        reason: Reason | None = None
         if not -self._stroke <= y <= self._stroke:
-            self.safety.bad(Reason.OUTSIDE_STROKE, t_rx_ns)
-            self._lost_since_good = True
-            return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
-        if self._have_sample:
-            step_ok = abs(y - self._y_prev) <= self._max_step * delta
-            self._y_prev = y
-            self._last_counter = counter
-            if delta > 1:
-                self.estimator.hold(delta - 1)
-                if not self._lost_since_good:
-                    self.safety.bad(Reason.COUNTER_JUMP, t_rx_ns)
-            if not step_ok:
-                self.safety.bad(Reason.STEP_TOO_LARGE, t_rx_ns)
-                self._lost_since_good = True
-                self.estimator.hold(1)
-                return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
-        else:
-            self._y_prev = y
-            self._last_counter = counter
+            reason = _OUTSIDE_STROKE
+        elif zf is not None and not -self._vmax <= zf <= self._vmax:
+            reason = _VELOCITY_RANGE
+        if not self._have_sample:
+            if reason is not None:
+                self.safety.bad(reason, t_rx_ns)
+                return None
             self._have_sample = True
-        self._lost_since_good = False
-        state = self.safety.good(t_rx_ns)
+            self._est_counter = (counter - 1) % self.counter_modulo
+            self._t_anchor_ns = t_rx_ns
+        elif (counter - self._expected) % self.counter_modulo > self._missed:
+            return self._out_of_sequence(counter, y, zf, reason, t_rx_ns)
+        else:  # this period's sample (after at most as many samples as frames rejected since the
+            # last adopted one): always answered, and it opens the period
+            self._t_anchor_ns = t_rx_ns
+            self._hold_slot = 0
+            if reason is None:
+                if abs(y - self._y_prev) > self._max_step:
+                    reason = _STEP_TOO_LARGE
+                elif zf is not None and self._zf_valid and abs(zf - self._zf_prev) > self._max_dz:
+                    reason = _VELOCITY_STEP
+            if reason is not None:
+                return self._implausible(reason, counter, y, zf, t_rx_ns)
+        self._expected = (counter + 1) % self.counter_modulo
+        self._adopt(counter, y, zf)
+        if self._resync_left:
+            self._resync_left -= 1
+            if self._resync_left:  # plausible and in sequence, but the clean run is not complete
+                self._feed(counter, y)
+                self.safety.good(t_rx_ns)
+                return self._hold(t_rx_ns, CAUSE_SENSOR)  # answers (echoes) this adopted sample
+        return self._act(counter, y, zf, t_rx_ns)
 
+    def _act(self, counter: int, y: float, zf: float | None, t_rx_ns: int) -> ControlOutput | None:
+        """The adopted sample (counter, y, zf) through the estimator and the law: the command."""
         u1_applied = self._prev1 * self._gain1
-        d = self.estimator.update(y)
-        z_frame = frame.velocity_mps  # None unless velocity_valid
-        if self._use_frame_z and z_frame is not None:
-            z = z_frame
+        d = self._feed(counter, y)
+        if self._use_frame_z and zf is not None:
+            z = zf
             z_source = "frame"
         else:
             z = d + u1_applied
             z_source = self._est_name
+            if not -self._vmax <= z <= self._vmax:  # the law's velocity must be plausible too
+                self.safety.bad(_VELOCITY_RANGE, t_rx_ns)
+                self._lost_since_good = True
+                return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
+        self._lost_since_good = False
+        state = self.safety.good(t_rx_ns)
+        if self._conflicts and self.safety.good_run >= self._recover_after:
+            self._conflicts = 0
         self._z_prev = z
         law = self.law.compute(y, z, self._prev1, self._prev2)
         out = self.out
@@ -269,6 +364,133 @@ class Controller:
         out.faults = self.safety.faults
         return out
 
+    def _adopt(self, counter: int, y: float, zf: float | None) -> None:
+        """Make (counter, y, zf) the reference of the step checks and of the echo; drop any chain."""
+        self._last_counter = counter
+        self._missed = 0
+        self._y_prev = y
+        if zf is None:
+            self._zf_valid = False
+        else:
+            self._zf_prev = zf
+            self._zf_valid = True
+        self._chain_len = 0
+
+    def _feed(self, counter: int, y: float) -> float:
+        """Feed sample ``counter`` to the estimator, first holding the samples it missed since the last
+        one fed (up to ``_MAX_HOLD``; a longer gap restarts it); returns the estimate."""
+        est = self.estimator
+        gap = (counter - self._est_counter - 1) % self.counter_modulo
+        if gap:
+            if gap <= _MAX_HOLD:
+                est.hold(gap)
+            else:
+                est.reset()
+        self._est_counter = counter
+        return est.update(y)
+
+    def _implausible(self, reason: Reason, counter: int, y: float, zf: float | None,
+                     t_rx_ns: int) -> ControlOutput | None:
+        """This period's sample, implausible: counted, answered with a hold, never adopted. A step
+        failure may start or continue a re-synchronisation run (a real discontinuity)."""
+        self._expected = (counter + 1) % self.counter_modulo
+        if reason is _STEP_TOO_LARGE or reason is _VELOCITY_STEP:
+            if self._extend_chain(counter, y, zf):
+                return self._adopt_chain(counter, y, zf, t_rx_ns)
+        else:
+            self._chain_len = 0
+        self.safety.bad(reason, t_rx_ns)
+        self._lost_since_good = True
+        return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
+
+    def _out_of_sequence(self, counter: int, y: float, zf: float | None, reason: Reason | None,
+                         t_rx_ns: int) -> ControlOutput | None:
+        """A frame whose sample counter is not the next one: never adopted by itself. A jump starts a
+        re-synchronisation run (``resync_frames`` consecutive plausible frames adopt it); a stale or
+        repeated counter, and a jump not explained by frames lost since the last good one, are
+        sequence conflicts. Answered only when this period's sample is overdue."""
+        before = self.safety.state
+        if reason is not None:
+            self._chain_len = 0
+            self.safety.bad(reason, t_rx_ns)
+            self._lost_since_good = True
+            return self._hold_if_due(t_rx_ns, CAUSE_IMPLAUSIBLE, before)
+        if self._extend_chain(counter, y, zf):
+            return self._adopt_chain(counter, y, zf, t_rx_ns)
+        if self._chain_len > 1:  # continues a chain: an intact, plausible frame, not yet acted on;
+            # the sequence followed now (no in-sequence frame came since it began): its sample
+            self.safety.good(t_rx_ns)
+            self._t_anchor_ns = t_rx_ns
+            self._hold_slot = 0
+            return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
+        if (counter - self._expected) % self.counter_modulo >= self.counter_modulo // 2:
+            self.safety.bad(_STALE_COUNTER, t_rx_ns)  # behind: a repeat, a replay or another sender
+            self._conflict(t_rx_ns)
+        elif not self._lost_since_good:
+            self.safety.bad(_COUNTER_JUMP, t_rx_ns)  # ahead, and no frame was lost to explain it
+            self._conflict(t_rx_ns)
+        else:
+            self.safety.good(t_rx_ns)  # a jump over frames lost (and counted) since the last good one
+        return self._hold_if_due(t_rx_ns, CAUSE_IMPLAUSIBLE, before)
+
+    def _extend_chain(self, counter: int, y: float, zf: float | None) -> bool:
+        """Continue the re-synchronisation chain with this frame (or start one); True when the chain
+        is ``resync_frames`` long and must be adopted."""
+        n = self._chain_len
+        if n and (counter == (self._chain_counter + 1) % self.counter_modulo
+                  and abs(y - self._chain_y) <= self._max_step
+                  and (zf is None or not self._chain_zf_valid or abs(zf - self._chain_zf) <= self._max_dz)):
+            n += 1
+        else:
+            n = 1
+            self._chain_first = counter
+        self._chain_len = n
+        self._chain_counter = counter
+        self._chain_y = y
+        self._chain_zf_valid = zf is not None
+        if zf is not None:
+            self._chain_zf = zf
+        if n >= self._resync_frames:
+            return True
+        self._chain_ys[n - 1] = y
+        return False
+
+    def _adopt_chain(self, counter: int, y: float, zf: float | None, t_rx_ns: int) -> ControlOutput | None:
+        """Re-synchronise to the chain ending with this frame: its earlier samples go to the
+        estimator (after holding the gap before it), then this frame is acted on."""
+        n = self._chain_len
+        first = self._chain_first
+        for i in range(n - 1):
+            self._feed((first + i) % self.counter_modulo, self._chain_ys[i])
+        self._expected = (counter + 1) % self.counter_modulo
+        self._t_anchor_ns = t_rx_ns
+        self._hold_slot = 0
+        self._resync_left = 0
+        self._adopt(counter, y, zf)
+        return self._act(counter, y, zf, t_rx_ns)
+
+    def _conflict(self, t_ns: int) -> None:
+        """A sequence conflict; ``contest_after`` of them without a clean run: a second sender."""
+        self._conflicts += 1
+        if self._conflicts >= self._contest_after:
+            if self._conflicts == self._contest_after:  # entering: the command grid starts here
+                self._t_contest_ns = t_ns
+                self._contest_slot = -1
+            self.contested_events += 1
+            self.safety.contested(t_ns)
+
+    def _hold_if_due(self, t_ns: int, cause: str, before: State) -> ControlOutput | None:
+        """The hold for a frame that brought no new sample: only when this period's sample is overdue
+        (slot >= 2: more than 1.5 periods after the last in-sequence frame), at most once per period
+        slot after it, or at once when the frame changed the state (one command per transition)."""
+        slot = (t_ns - self._t_anchor_ns + self._half_period_ns) // self._period_ns
+        if self.safety.state is not before or (slot >= 2 and slot > self._hold_slot):
+            if slot > self._hold_slot:
+                self._hold_slot = slot
+            return self._hold(t_ns, cause)
+        self.suppressed += 1
+        return None
+
     def on_timeout(self, t_ns: int) -> ControlOutput | None:
         """No sensor frame within the deadline: count a timeout (not in INIT) and return a hold command
         (None before the first good sample)."""
@@ -295,6 +517,7 @@ class Controller:
 
     # ---------------------------------------------------------------------------- helpers
     def _hold(self, t_ns: int, cause: str) -> ControlOutput | None:
+        """The hold command (previous or fail-safe currents), echoing the last adopted counter."""
         state = self.safety.state
         if not self._have_sample:
             return None

@@ -2,8 +2,10 @@
 
 Bad events - a sensor timeout, a rejected frame (bad CRC / E2E, repeated or skipped counter, wrong
 DLC, out of range, not finite), a stale or jumping sample counter, an implausible value (outside the
-stroke, or a step change impossible for the sample rate) - are counted per reason, and each sets its
-fault bit (the bit layout of the DBC's CTRL_STATUS ``Faults`` signal, :class:`bridge.vocab.Fault`).
+stroke or the velocity range, or a displacement or velocity step impossible for the sample rate), a
+contested sensor id (a second sender) - are counted per reason, and each sets its fault bit (the
+bit layout of the DBC's CTRL_STATUS ``Faults`` signal, :class:`bridge.vocab.Fault`). A contested
+id goes FAIL_SAFE at once (:meth:`Safety.contested`).
 
 Hysteresis (counts from :class:`~controller.config.ControllerConfig`)::
 
@@ -65,6 +67,12 @@ class Reason(enum.IntEnum):
     OUTSIDE_STROKE = 9
     STEP_TOO_LARGE = 10
     UNKNOWN = 11
+    VELOCITY_RANGE = 12
+    """|z| above ``max_velocity_mps`` (the frame's z, or the estimate the law would use)."""
+    VELOCITY_STEP = 13
+    """|z_n - z_{n-1}| of two consecutive frame velocities above ``max_accel_mps2 * T``."""
+    CONTESTED = 14
+    """Two senders on the SENSOR id (``contest_after`` sequence conflicts without a clean run)."""
 
 
 REASON_FAULT: dict[Reason, Fault] = {
@@ -80,11 +88,15 @@ REASON_FAULT: dict[Reason, Fault] = {
     Reason.OUTSIDE_STROKE: Fault.RANGE_ERROR,
     Reason.STEP_TOO_LARGE: Fault.RANGE_ERROR,
     Reason.UNKNOWN: Fault.E2E_ERROR,
+    Reason.VELOCITY_RANGE: Fault.RANGE_ERROR,
+    Reason.VELOCITY_STEP: Fault.RANGE_ERROR,
+    Reason.CONTESTED: Fault.CONTESTED,
 }
 _REASON_BITS = [int(REASON_FAULT[r]) for r in Reason]  # indexed by Reason value (hot path)
 
 BUS_EVENT_BITS = int(Fault.BUS_ERROR | Fault.BUS_OFF)
-SENSOR_BITS = int(Fault.SENSOR_TIMEOUT | Fault.E2E_ERROR | Fault.RANGE_ERROR | Fault.NOT_FINITE)
+SENSOR_BITS = int(Fault.SENSOR_TIMEOUT | Fault.E2E_ERROR | Fault.RANGE_ERROR | Fault.NOT_FINITE
+                  | Fault.CONTESTED)
 
 
 class Safety:
@@ -144,6 +156,17 @@ class Safety:
             self._enter(State.FAIL_SAFE)
         elif self.bad_count >= self._degrade_after and self.state is State.ACTIVE:
             self._enter(State.DEGRADED)
+        return self.state
+
+    def contested(self, t_ns: int) -> State:
+        """A second sender on the sensor id: count ``Reason.CONTESTED`` (``Fault.CONTESTED``) and go
+        FAIL_SAFE at once, whatever the count; leaving it takes a full run of ``recover_after`` good
+        frames like any other fault (LISTEN_ONLY flags it and stays)."""
+        self.bad(Reason.CONTESTED, t_ns)
+        if self.state is not State.LISTEN_ONLY:
+            if self.bad_count < self._fail_safe_after:
+                self.bad_count = self._fail_safe_after
+            self._enter(State.FAIL_SAFE)
         return self.state
 
     def good(self, t_ns: int) -> State:

@@ -196,6 +196,7 @@ def test_invariants_under_random_fault_sequences(events: list[tuple[str, float, 
     for f in Fault:
         all_bits |= int(f)
     for kind, y, z in events:
+        suppressed = r.ctl.suppressed
         if kind == "good":
             out = r.good(y, z)
         elif kind == "novel":
@@ -219,8 +220,9 @@ def test_invariants_under_random_fault_sequences(events: list[tuple[str, float, 
             sid = CONTRACT.frame_id("SENSOR", 0)
             out = r.feed_msg(can.Message(arbitration_id=sid, data=bytes([int(abs(z) * 100) % 256] * 8),
                                          is_extended_id=False))
-        if out is None:  # only before the first good sample (no counter to echo yet)
-            assert not r.ctl.has_sample
+        if out is None:  # before the first good sample (no counter to echo yet), or a frame that
+            # brought no new sample in a period that had its command already (counted as suppressed)
+            assert not r.ctl.has_sample or (kind != "timeout" and r.ctl.suppressed == suppressed + 1)
             continue
         assert lo1 <= out.current1_a <= hi1 and lo2 <= out.current2_a <= hi2
         assert (out.mode is DamperMode.PASSIVE) == (out.state in (State.FAIL_SAFE, State.INIT))

@@ -208,6 +208,8 @@ def test_timeouts_come_from_the_recorded_commands_not_the_clock(tmp_path: Path) 
     t = 1_700_000_000.0
     with Recorder(str(log), CONTRACT, metadata=config_metadata(cfg), blocking=True) as rec:
         def emit(out: object, t_tx: float) -> None:
+            if out is None:  # a frame that brought no new sample in a period already answered
+                return
             cmsg = ctl.encode(out, enc)
             cmsg.timestamp = t_tx
             rec.frame(cmsg, "tx")
