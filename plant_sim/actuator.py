@@ -8,7 +8,14 @@ Per internal plant step of length ``h`` (seconds) the model does, in this order:
                                             and it is younger than ``timeout_s`` (simulated time)
        I_target_c = I_failsafe_c            otherwise (no command yet, PASSIVE / LISTEN_ONLY, timeout)
 
-   then saturation ``I_target_c <- clip(I_target_c, I_min_c, I_max_c)`` (the DBC range);
+   then saturation ``I_target_c <- clip(I_target_c, I_min_c, I_max_c)`` (the DBC range) and, while
+   a command is followed, the rate limit of the damper ECU's gate (``plant_sim.gate``)::
+
+       I_target_c <- clip(I_target_c, I_prev_c - R h, I_prev_c + R h)      R = max_rate_a_per_s
+
+   where ``I_prev_c`` is the last step's target (the coil current itself when leaving the fail-safe
+   current), so that ``|dI_c/dt| <= R`` also after the coil lag below. Falling to the fail-safe
+   current is not rate limited: it follows the coil's own time constant;
 2. first-order coil lag with time constant ``tau`` (exact discretisation, ``tau = 0`` is no lag)::
 
        I_c <- I_c + (1 - exp(-h / tau)) * (I_target_c - I_c)
@@ -65,14 +72,15 @@ class Actuator:
     gains: ``(gain1, gain2)`` feedback units per ampere (``contract.actuator_gain(1/2)``).
     ranges: ``((min1_a, max1_a), (min2_a, max2_a))`` (``contract.current_range(1/2)``).
     h: the internal step of the plant in seconds.
+    max_rate_a_per_s: the gate's |dI/dt| limit on a followed command, A/s (inf: none).
 
-    Raises ActuatorError on a non-positive ``h``, non-finite gains or an empty range.
+    Raises ActuatorError on a non-positive ``h``, non-finite gains, an empty range or a rate <= 0.
     """
 
     __slots__ = (
         "_alpha", "_cmd1", "_cmd2", "_fs1", "_fs2", "_g1", "_g2", "_has_cmd", "_hi1", "_hi2",
-        "_lo1", "_lo2", "_timeout_s", "active", "config", "current1_a", "current2_a", "fail_safe",
-        "h", "last_cmd_t_s", "timeouts", "u1", "u2",
+        "_lo1", "_lo2", "_step", "_tgt1", "_tgt2", "_timeout_s", "active", "config", "current1_a",
+        "current2_a", "fail_safe", "h", "last_cmd_t_s", "timeouts", "u1", "u2",
     )
 
     def __init__(
@@ -81,7 +89,10 @@ class Actuator:
         gains: tuple[float, float],
         ranges: tuple[tuple[float, float], tuple[float, float]],
         h: float,
+        max_rate_a_per_s: float = math.inf,
     ) -> None:
+        if not max_rate_a_per_s > 0.0:
+            raise ActuatorError(f"`max_rate_a_per_s` must be > 0 A/s, got {max_rate_a_per_s!r}")
         if not (math.isfinite(h) and h > 0.0):
             raise ActuatorError(f"`h` must be a positive finite step in seconds, got {h!r}")
         for i, g in enumerate(gains, start=1):
@@ -109,6 +120,9 @@ class Actuator:
         self.last_cmd_t_s = -math.inf
         self.current1_a = self._fs1
         self.current2_a = self._fs2
+        self._step = float(max_rate_a_per_s) * self.h  # largest target change per internal step, A
+        self._tgt1 = self._fs1
+        self._tgt2 = self._fs2
         self.u1 = self._g1 * self.current1_a
         self.u2 = self._g2 * self.current2_a
         self.fail_safe = True
@@ -130,11 +144,25 @@ class Actuator:
         if fresh and self.active:
             t1 = min(max(self._cmd1, self._lo1), self._hi1)
             t2 = min(max(self._cmd2, self._lo2), self._hi2)
+            if self.fail_safe:  # re-engaging: the ramp starts from the coil's present current
+                self._tgt1 = self.current1_a
+                self._tgt2 = self.current2_a
+            step = self._step
+            if t1 > self._tgt1 + step:
+                t1 = self._tgt1 + step
+            elif t1 < self._tgt1 - step:
+                t1 = self._tgt1 - step
+            if t2 > self._tgt2 + step:
+                t2 = self._tgt2 + step
+            elif t2 < self._tgt2 - step:
+                t2 = self._tgt2 - step
             self.fail_safe = False
         else:
             t1 = self._fs1
             t2 = self._fs2
             self.fail_safe = True
+        self._tgt1 = t1
+        self._tgt2 = t2
         a = self._alpha
         if a == 1.0:  # no lag: exactly the target
             self.current1_a = t1

@@ -58,7 +58,11 @@ Mode = Literal["lockstep", "realtime"]
 
 @dataclass
 class PlantMetrics:
-    """What a plant node run counted (JSON-friendly via ``as_dict``; times in s, round trips in ns)."""
+    """What a plant node run counted (JSON-friendly via ``as_dict``; times in s, round trips in ns).
+
+    ``rejected``: DAMPER_CMD frames the decoder rejected, by reason; ``gated``: the command gate's
+    decisions by verdict (``plant_sim.gate.GateVerdict``); ``contested_events``: second senders seen.
+    """
 
     mode: str = "lockstep"
     periods: int = 0
@@ -70,6 +74,8 @@ class PlantMetrics:
     deadline_misses: int = 0
     missing_commands: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
+    gated: dict[str, int] = field(default_factory=dict)
+    contested_events: int = 0
     fail_safe_periods: int = 0
     actuator_timeouts: int = 0
     overruns: int = 0
@@ -300,6 +306,8 @@ class PlantNode:
         m.wall_time_s = time.perf_counter() - t_wall0
         m.actuator_timeouts = core.actuator.timeouts
         m.rejected = core.reject_counts()
+        m.gated = core.gate_counts()
+        m.contested_events = core.gate.contested_events
         m.round_trip_ns = _percentiles(list(self._rt))
         if m.round_trip_ns:
             m.round_trip_ns["max_ns"] = float(self._rt_max)

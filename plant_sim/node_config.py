@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 from plant_sim.actuator import ActuatorConfig
 from plant_sim.errors import PlantSimError, PlantSimInitializationError, PlantSimOperationError
+from plant_sim.gate import GateConfig
 
 if TYPE_CHECKING:
     from plant_sim.model import Road, SuspensionParams
@@ -67,7 +68,9 @@ class PlantConfig:
     noise_m / noise_mps: standard deviations of Gaussian sensor noise (seeded by ``seed``);
     delay_samples: sensor transport delay in periods; lockstep_wait_s: wall-clock wait for one
     command in lockstep before counting it missing; lockstep_max_missing: consecutive missing commands
-    after which a lockstep run gives up (the controller is gone); status_every: periods per PLANT_STATUS.
+    after which a lockstep run gives up (the controller is gone); status_every: periods per PLANT_STATUS;
+    gate: the damper ECU's command gate (``plant_sim.gate``: di/dt limit, expected mode, echo age,
+    second-sender detection).
     """
 
     params: SuspensionParams | None = None
@@ -87,8 +90,11 @@ class PlantConfig:
     lockstep_wait_s: float = 1.0
     lockstep_max_missing: int = 5
     status_every: int = 10
+    gate: GateConfig = field(default_factory=GateConfig)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.gate, GateConfig):
+            raise PlantNodeInitializationError(f"`gate` must be a GateConfig, got {type(self.gate).__name__}")
         if not (math.isfinite(self.h) and self.h > 0.0):
             raise PlantNodeInitializationError(f"`h` must be a positive step in seconds, got {self.h!r}")
         if int(self.sensor_divisor) != self.sensor_divisor or self.sensor_divisor < 1:
