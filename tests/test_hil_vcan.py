@@ -169,15 +169,16 @@ def test_sensor_stops_controller_goes_fail_safe_with_timeout_bit(rig: Any) -> No
     plant, ctl = _start(rig, _plant_cfg(), ccfg)
     plant.start_segment(100, first_wait_s=60.0)  # 1 s of sensor frames, then the sensor stops
     _, _, pm = plant.wait_segment(120.0)
-    t_stop = time.monotonic()
-    time.sleep(1.0)  # FAIL_SAFE is due ~0.08 s after the stop; several heartbeats must report it
+    time.sleep(1.0)  # FAIL_SAFE is due ~0.08 s after the stop: let heartbeats report it (not asserted)
     metrics = ctl.stop()
-    ctrl = rig["listener"].of("CTRL_STATUS")
-    during = [f for t, f in ctrl if t < t_stop - 0.2]
-    after = [f for t, f in ctrl if t > t_stop + 0.5]
+    # the heartbeats in the order they arrived (no time windows): ACTIVE while the sensor talked, then
+    # FAIL_SAFE with SENSOR_TIMEOUT from the first one that reports it to the last
+    seen = [(f.state, bool(f.faults & SENSOR_TIMEOUT)) for _, f in rig["listener"].of("CTRL_STATUS")]
+    assert (FAIL_SAFE, True) in seen, seen
+    first_fs = seen.index((FAIL_SAFE, True))
+    assert (ACTIVE, False) in seen[:first_fs], seen
+    assert all(x == (FAIL_SAFE, True) for x in seen[first_fs:]), seen  # latched: no sensor, no recovery
     assert pm["commands_ok"] > 50
-    assert during and during[-1].state == ACTIVE and not during[-1].faults & SENSOR_TIMEOUT
-    assert after and after[-1].state == FAIL_SAFE and after[-1].faults & SENSOR_TIMEOUT
     assert metrics["final_state"] == "FAIL_SAFE" and metrics["timeouts"] >= 5
     assert metrics["faults"] & SENSOR_TIMEOUT
 
@@ -201,17 +202,25 @@ def test_garbage_and_bad_crc_frames_fault_then_recover(rig: Any) -> None:
         for n in (0, 3, 7):  # garbage: wrong length
             injector.send(can.Message(arbitration_id=sensor_id, is_extended_id=False, data=bytes(range(n))))
         injector.send(can.Message(arbitration_id=0x7E5, is_extended_id=False, data=b"\xff" * 8))  # unknown id
-        _, _, pm = plant.wait_segment(120.0)
-        t_done = time.monotonic()  # the sensor stops here: later heartbeats would show its timeout
+        _, _, pm = plant.wait_segment(120.0)  # the sensor stops here: later heartbeats show its timeout
     finally:
         injector.shutdown()
     metrics = ctl.stop()
-    ctrl = rig["listener"].of("CTRL_STATUS")
-    after = [f for t, f in ctrl if t_inject < t < t_done - 0.15]
+    # the heartbeats that arrived after the injection began, in order (no time windows): FAIL_SAFE with
+    # E2E_ERROR, then - good frames kept coming, a run of recover_after of them - ACTIVE with the bits
+    # clear, before the sensor stopped at the segment's end (SENSOR_TIMEOUT)
+    after = [f for t, f in rig["listener"].of("CTRL_STATUS") if t > t_inject]
     seen = [(f.state, f.faults) for f in after]
-    assert any(f.state == FAIL_SAFE and f.faults & E2E_ERROR for f in after), seen
-    # good frames kept coming: a run of recover_after good frames returns to ACTIVE and clears the bits
-    assert after[-1].state == ACTIVE and not after[-1].faults & E2E_ERROR
+    faulted = [i for i, f in enumerate(after) if f.state == FAIL_SAFE and f.faults & E2E_ERROR]
+    assert faulted, seen
+    timed_out = [i for i, f in enumerate(after) if f.faults & SENSOR_TIMEOUT]
+    recovered = [i for i, f in enumerate(after) if i > faulted[0] and f.state == ACTIVE
+                 and not f.faults & (E2E_ERROR | SENSOR_TIMEOUT)]
+    assert recovered, seen
+    end = timed_out[0] if timed_out else len(after)
+    assert recovered[0] < end, seen  # recovered while the sensor still talked ...
+    assert all(after[i].state == ACTIVE and not after[i].faults & E2E_ERROR
+               for i in range(recovered[0], end)), seen  # ... and stayed so
     assert metrics["rejected"].get("BAD_CRC", 0) >= 10
     assert metrics["rejected"].get("WRONG_DLC", 0) >= 3
     assert metrics["bad_events"].get("BAD_CRC", 0) >= 10

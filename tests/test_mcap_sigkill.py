@@ -1,8 +1,16 @@
-"""Kill a recorder with SIGKILL mid-run, recover the file, and check how little was lost."""
+"""Kill a recorder with SIGKILL mid-run, recover the file, and check what was lost.
+
+What is checked here is order and counts, not speed: a recorder killed mid-write leaves a file whose
+recovered frames are an in-order prefix of what was written, and one killed after it went idle has
+lost nothing (its writer flushes the chunk in progress within ``flush_interval_s`` without being
+closed; the test polls for that with a hang guard, it does not time it). How many seconds a kill in
+full flow loses is a benchmark: ``benchmarks/recorder_sigkill.py``.
+"""
 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,43 +23,56 @@ from mcap.reader import make_reader
 from bridge.mcap_log import LogReader, recover
 from bridge.mcap_log import schemas as S
 
-MAX_LOSS_S = 0.5
-
 CHILD = textwrap.dedent(
     """
     import sys, time, can
     from bridge.mcap_log import Recorder
     rec = Recorder(sys.argv[1], None, metadata={"run": "sigkill"}, dbc_text="VERSION \\"x\\"")
+    pause_after = int(sys.argv[2])    # batches; 0: never pause
     msg = can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=False)
-    i = 0
+    i = batches = 0
     print("started", flush=True)
-    while True:                       # ~5,000 frames/s until killed
+    while True:                       # ~5,000 frames/s until killed (or paused)
         for _ in range(50):
             msg.timestamp = time.time()
             msg.data[0] = i % 256
+            msg.data[1] = (i // 256) % 256
             rec.frame(msg)
             i += 1
         rec.plant_state(time.time_ns(), step=i, y_m=0.001 * i)
+        batches += 1
+        if batches == pause_after:
+            print(f"paused {i}", flush=True)
+            time.sleep(3600)          # idle, never closed: killed here
         time.sleep(0.01)
     """
 )
 
 
-def test_sigkill_loses_less_than_half_a_second(tmp_path: Path) -> None:
+def _kill(child: subprocess.Popen[str]) -> None:
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait(timeout=10)
+    assert child.returncode == -signal.SIGKILL
+
+
+def _frame_numbers(path: Path) -> list[int]:
+    """The sequence number the child wrote into each recovered frame (bytes 0-1), in file order."""
+    with LogReader(path) as log:
+        return [m.data[0] + 256 * m.data[1] for _, m in log.frames(directions=("rx",))]
+
+
+def test_sigkill_mid_write_leaves_a_recoverable_in_order_prefix(tmp_path: Path) -> None:
     path = tmp_path / "killed.mcap"
     part = Path(str(path) + ".part")
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path), "0"], stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout is not None
         assert child.stdout.readline().strip() == "started"
         time.sleep(1.5)
-        killed_ns = time.time_ns()
-        os.kill(child.pid, signal.SIGKILL)
-        child.wait(timeout=10)
+        _kill(child)
     finally:
         if child.poll() is None:
             child.kill()
-    assert child.returncode == -signal.SIGKILL
     assert part.exists() and not path.exists()
 
     # the killed file has no summary: LogReader falls back to scanning it
@@ -65,9 +86,11 @@ def test_sigkill_loses_less_than_half_a_second(tmp_path: Path) -> None:
     assert report.metadata_records == 1 and report.attachments == 1
     assert report.messages_by_topic[S.TOPIC_CAN_RX] > 1000
     assert report.last_ns is not None
-    lost_s = (killed_ns - report.last_ns) / 1e9
-    assert 0 <= lost_s < MAX_LOSS_S, f"lost {lost_s:.3f} s of data ({report.summary()})"
     assert "lost" in report.summary()
+    # what survived is exactly the first frames written, in order: nothing from the middle lost
+    numbers = _frame_numbers(path)
+    assert len(numbers) == report.messages_by_topic[S.TOPIC_CAN_RX]
+    assert numbers == [k % 65536 for k in range(len(numbers))]
 
     # the repaired copy is a complete MCAP file with every recovered message
     with open(path, "rb") as fh:
@@ -77,6 +100,37 @@ def test_sigkill_loses_less_than_half_a_second(tmp_path: Path) -> None:
         assert summary.statistics.message_count == report.messages_recovered
         counters = [m.data for _, _, m in reader.iter_messages(topics=[S.TOPIC_CAN_RX])]
     assert len(counters) == report.messages_by_topic[S.TOPIC_CAN_RX]
+
+
+def test_sigkill_after_the_flush_interval_loses_nothing(tmp_path: Path) -> None:
+    path = tmp_path / "idle.mcap"
+    part = Path(str(path) + ".part")
+    batches = 40  # 2,000 frames and 40 plant states
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path), str(batches)], stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "started"
+        word, written = child.stdout.readline().split()
+        assert word == "paused" and int(written) == 50 * batches
+        # the writer, idle now, flushes on its own: poll copies of the file until all of it is there
+        probe = tmp_path / "probe.mcap.part"
+        t_end = time.monotonic() + 30.0  # a hang guard, not a speed requirement
+        while True:
+            shutil.copyfile(part, probe)
+            got = recover(probe, tmp_path / "probe.mcap").messages_by_topic.get(S.TOPIC_CAN_RX, 0)
+            if got == int(written) or time.monotonic() > t_end:
+                break
+            time.sleep(0.05)
+        assert got == int(written), f"{got} of {written} frames on disk while the recorder idled"
+        _kill(child)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    report = recover(part)
+    assert report.messages_by_topic[S.TOPIC_CAN_RX] == int(written)
+    assert report.messages_by_topic[S.TOPIC_PLANT] == batches
+    assert _frame_numbers(path) == list(range(int(written)))  # all of it, in order, once
 
 
 def test_recover_skips_a_corrupted_chunk_and_says_so(tmp_path: Path) -> None:
