@@ -1,0 +1,6 @@
+"""atheris harness: the ``formats`` target of ``fuzz/targets.py`` (see fuzz/README.md)."""
+
+from harness import run
+
+if __name__ == "__main__":
+    run("formats")
