@@ -6,6 +6,7 @@ import random
 from types import SimpleNamespace
 
 import can
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -29,6 +30,12 @@ frames = st.builds(
 )
 
 
+@pytest.mark.matrix(
+    case="random frames (decoder, Hypothesis)",
+    injected="up to 40 random frames x 400 examples",
+    expected="decode never raises; every frame counted; OK only with a valid CRC",
+    data_lost="n/a",
+)
 @settings(max_examples=400, deadline=None)
 @given(st.lists(frames, min_size=1, max_size=40))
 def test_random_frames_never_raise_and_are_counted(msgs) -> None:
@@ -100,6 +107,12 @@ def test_dlc_and_id_checks() -> None:
     )
 
 
+@pytest.mark.matrix(
+    case="malformed frame objects (decoder)",
+    injected="objects with odd ids/data types",
+    expected="decode never raises, rejects them",
+    data_lost="n/a",
+)
 def test_malformed_objects_never_raise() -> None:
     dec = Decoder(CONTRACT)
     fid = KNOWN_IDS[0]

@@ -21,6 +21,12 @@ def active(cfg: ControllerConfig = CFG) -> Safety:
     return s
 
 
+@pytest.mark.matrix(
+    case="bad event {reason}",
+    injected="4 {reason} events on an ACTIVE controller (degrade_after 2, fail_safe_after 4)",
+    expected="ACTIVE, then DEGRADED, then FAIL_SAFE with the reason's fault bit",
+    data_lost="the bad samples",
+)
 @pytest.mark.parametrize("reason", list(Reason))
 def test_each_reason_degrades_then_fails_safe_with_its_bit(reason: Reason) -> None:
     s = active()

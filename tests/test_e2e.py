@@ -68,6 +68,12 @@ def test_protect_then_cantools_check_and_bit_flips(payload: bytes, counter: int,
     assert not spec.e2e.check_crc(corrupt)  # CRC8 detects every single-bit error
 
 
+@pytest.mark.matrix(
+    case="frame of another id replayed",
+    injected="a payload protected for SENSOR corner 0 checked as corner 1",
+    expected="E2E CRC check fails (data ID bound into the CRC)",
+    data_lost="the misrouted frame",
+)
 def test_data_id_is_bound_into_the_crc() -> None:
     # The same payload protected for another message must fail that message's check.
     contract = load_contract()

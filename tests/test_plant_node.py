@@ -230,6 +230,12 @@ def test_realtime_node_without_controller_counts_misses_and_stays_fail_safe() ->
     assert status and all(f.state == 1 for f in status)  # READY: no command ever received
 
 
+@pytest.mark.matrix(
+    case="controller stops (plant node, realtime bus)",
+    injected="the controller stops sending after 20 commands",
+    expected="actuator fail-safe within the 0.05 s timeout; PLANT_STATUS FAIL_SAFE + CMD_TIMEOUT",
+    data_lost="none",
+)
 def test_realtime_command_timeout_drops_to_fail_safe_and_sets_the_fault_bit() -> None:
     spec = f"virtual:{uuid.uuid4().hex}"
     listener = Listener(spec)
@@ -256,6 +262,12 @@ def test_realtime_command_timeout_drops_to_fail_safe_and_sets_the_fault_bit() ->
     assert status[-1].state == STATE_FAIL_SAFE and status[-1].faults & FAULT_CMD_TIMEOUT
 
 
+@pytest.mark.matrix(
+    case="corrupted DAMPER_CMD on the bus (plant node)",
+    injected="a bad-CRC and a 2-byte DAMPER_CMD frame",
+    expected="both rejected and counted (BAD_CRC, WRONG_DLC); no command applied",
+    data_lost="the bad frames",
+)
 def test_bad_frames_are_rejected_and_counted() -> None:
     spec = f"virtual:{uuid.uuid4().hex}"
     sender = open_bus(spec, contract=CONTRACT, kinds=())
@@ -286,6 +298,12 @@ def test_bad_frames_are_rejected_and_counted() -> None:
     assert m.missing_commands == 3 and m.commands_ok == 0
 
 
+@pytest.mark.matrix(
+    case="controller gone (lockstep)",
+    injected="no DAMPER_CMD for 3 periods (lockstep_max_missing 3)",
+    expected="the plant node stops with a named PlantNodeError",
+    data_lost="none",
+)
 def test_lockstep_gives_up_when_the_controller_is_gone() -> None:
     spec = f"virtual:{uuid.uuid4().hex}"
     cfg = PlantConfig(sensor_divisor=10, lockstep_wait_s=0.02, lockstep_max_missing=3)
