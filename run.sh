@@ -32,9 +32,12 @@ bootstrap() {
     local want
     want="$(cat pyproject.toml | sha256sum | cut -d' ' -f1)"
     if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$want" ] || ! "$VENV/bin/mrhil" --version >/dev/null 2>&1; then
-        echo "run.sh: installing mrhil into .venv (pip install -e '.[dev,analysis]')"
-        "$PY" -m pip install --disable-pip-version-check -q -e ".[dev,analysis]" \
-            || die "pip install -e '.[dev,analysis]' failed"
+        echo "run.sh: installing mrhil into .venv (pip install -e '.[dev,analysis,fuzz]')"
+        if ! "$PY" -m pip install --disable-pip-version-check -q -e ".[dev,analysis,fuzz]"; then
+            echo "run.sh: warning: '.[dev,analysis,fuzz]' failed (atheris has no wheel here?); without fuzz" >&2
+            "$PY" -m pip install --disable-pip-version-check -q -e ".[dev,analysis]" \
+                || die "pip install -e '.[dev,analysis]' failed"
+        fi
         echo "$want" > "$STAMP"
     fi
 }
@@ -74,6 +77,32 @@ lane_result() {
     [ "$rc" -eq 0 ]
 }
 
+# fuzz_step: a bounded atheris run of each fuzz target (fuzz/README.md), FUZZ_S seconds each (< 60 s in
+# all). New inputs go to a scratch directory (the committed corpus is only read); a crash leaves its
+# input in results/fuzz/ and fails the step.
+FUZZ_TARGETS=(decoder mcap formats)
+FUZZ_S=12
+fuzz_step() {
+    "$PY" -c 'import atheris' 2>/dev/null || { echo "run.sh: fuzz: atheris is not installed in .venv"; return 1; }
+    local t rc=0 work
+    work="$(mktemp -d)" || return 1
+    rm -rf results/fuzz && mkdir -p results/fuzz
+    for t in "${FUZZ_TARGETS[@]}"; do
+        mkdir -p "$work/$t"
+        if timeout $((FUZZ_S + 6)) "$PY" "fuzz/fuzz_$t.py" "$work/$t" "fuzz/corpus/$t" -max_total_time="$FUZZ_S" \
+            -timeout=10 -rss_limit_mb=2048 -print_final_stats=1 -artifact_prefix="results/fuzz/$t-" \
+            >"results/fuzz/$t.log" 2>&1; then
+            echo "fuzz $t: ok ($(grep -o 'Done [0-9]* runs in [0-9]* second' "results/fuzz/$t.log" | tail -1))"
+        else
+            echo "fuzz $t: FAILED (log: results/fuzz/$t.log)"
+            grep -A20 -m1 -E 'Uncaught Python exception|ERROR: libFuzzer' "results/fuzz/$t.log"
+            rc=1
+        fi
+    done
+    rm -rf "$work"
+    return "$rc"
+}
+
 cmd_test() {
     system_deps || die "could not install the system packages the test lanes need"
     bootstrap
@@ -84,6 +113,9 @@ cmd_test() {
 
     echo "== ruff check ."
     "$VENV/bin/ruff" check . || failed+=("ruff")
+
+    echo "== fuzz: ${FUZZ_TARGETS[*]}, ${FUZZ_S} s each (atheris)"
+    fuzz_step || failed+=("fuzz")
 
     # Every environment skip has a MRHIL_REQUIRE_* switch (tests/conftest.py): set here, a missing tool,
     # package or privilege fails its tests instead of skipping them, so CI runs 0 skipped tests.
