@@ -7,14 +7,25 @@ as fast as the bus accepts. IDs can be remapped (``id_map``), frames can be rout
 by their recorded channel (``channel_map``), and filtered by ID and by a time window relative to
 the first frame of the log (``start_s``/``end_s``). A damaged log (no footer) replays as far as it
 survived; the report says so.
+
+The log is read ahead: a reader thread decodes the MCAP (chunk decompression, protobuf) and queues
+prepared frames (filtered, remapped, routed) up to 64 batches of 256 frames ahead; the queue is
+filled before the clock starts, and the thread switch interval is 0.1 ms while replaying, so the
+sending loop only waits and sends (``benchmarks/replay.py`` measures it against python-can's
+``MessageSync`` and can-utils' ``canplayer``).
 """
 
 from __future__ import annotations
 
+import math
 import os
+import queue
+import sys
+import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -35,6 +46,7 @@ __all__ = ["ReplayError", "ReplayReport", "replay_onto_bus"]
 _SPIN_S = 0.0002  # sleep until this long before a frame is due, then spin (CPU vs jitter)
 _TX_RETRIES = 20  # retries of a frame the bus refused with a full transmit queue
 _TX_RETRY_SLEEP_S = 0.0005
+_SWITCH_INTERVAL_S = 0.0001  # the interpreter's thread switch interval while replaying (see _switch_interval)
 
 
 class ReplayError(BridgeInitializationError):
@@ -170,10 +182,9 @@ def replay_onto_bus(
         except BridgeInitializationError as err:
             raise ReplayError(f"cannot open bus for replay: {err}") from err
 
+        plan = _Plan(bus_spec, remap, routes, wanted, start_s, end_s)
         with reader:
-            return _play(
-                reader, path, buses, bus_spec, speed, remap, routes, wanted, start_s, end_s, dirs, send
-            )
+            return _play(reader, path, buses, speed, plan, dirs, send)
     finally:
         for b in owned:
             try:
@@ -182,77 +193,193 @@ def replay_onto_bus(
                 pass
 
 
-def _play(
-    reader: LogReader,
-    path: str,
-    buses: dict[str, can.BusABC],
-    default_spec: str,
-    speed: float,
-    remap: dict[int, int],
-    routes: dict[str, str],
-    wanted: frozenset[int] | None,
-    start_s: float | None,
-    end_s: float | None,
-    dirs: tuple[str, ...],
-    send: SendFn,
-) -> ReplayReport:
-    errors: list[float] = []
-    events: Counter[str] = Counter()
-    by_bus: Counter[str] = Counter()
-    sent = failed = filtered = remapped = 0
-    in_order = True
+@dataclass
+class _Plan:
+    """What to send: the window, id filter, id remap and routes; counts what it filtered and remapped.
+
+    Used by the reader thread only (its counters are read after the thread has ended).
+    """
+
+    default_spec: str
+    remap: dict[int, int]
+    routes: dict[str, str]
+    wanted: frozenset[int] | None
+    start_s: float | None
+    end_s: float | None
+    filtered: int = 0
+    remapped: int = 0
+    in_order: bool = True
     t_log0: float | None = None
-    t_prev_log = -np.inf
-    t_first_sent_log: float | None = None
-    t_last_sent_log = 0.0
-    wall0 = 0.0
-    wall_start = time.perf_counter()
-    for _direction, msg in reader.frames(directions=dirs):
+    t_prev_log: float = -math.inf
+
+    def prepare(self, msg: can.Message) -> tuple[float, str, can.Message] | None:
+        """``(t_log, bus spec, frame to send)``, or None for a frame left out."""
         t_log = msg.timestamp
-        if t_log0 is None:
-            t_log0 = t_log
-        rel = t_log - t_log0
-        if (start_s is not None and rel < start_s) or (
-            wanted is not None and msg.arbitration_id not in wanted
-        ):
-            filtered += 1
-            continue
-        if end_s is not None and rel >= end_s:
-            filtered += 1
-            continue
-        if t_log < t_prev_log:
-            in_order = False
-        t_prev_log = t_log
-        new_id = remap.get(msg.arbitration_id)
+        if self.t_log0 is None:
+            self.t_log0 = t_log
+        rel = t_log - self.t_log0
+        if ((self.start_s is not None and rel < self.start_s)
+                or (self.wanted is not None and msg.arbitration_id not in self.wanted)
+                or (self.end_s is not None and rel >= self.end_s)):
+            self.filtered += 1
+            return None
+        if t_log < self.t_prev_log:
+            self.in_order = False
+        self.t_prev_log = t_log
+        new_id = self.remap.get(msg.arbitration_id)
         if new_id is not None:
             msg.arbitration_id = new_id
             if new_id > 0x7FF:
                 msg.is_extended_id = True
-            remapped += 1
-        spec = routes.get(str(msg.channel), default_spec) if msg.channel is not None else default_spec
+            self.remapped += 1
+        spec = self.routes.get(str(msg.channel), self.default_spec) if msg.channel is not None \
+            else self.default_spec
         msg.channel = None
-        if t_first_sent_log is None:
-            t_first_sent_log = t_log
-            wall0 = time.perf_counter()
-        t_due = wall0 + (t_log - t_first_sent_log) / speed if speed > 0 else 0.0
-        if speed > 0:
-            _wait_until(t_due)
+        return t_log, spec, msg
+
+
+_END = None  # the reader thread's last queue item
+
+
+class _ReadAhead:
+    """The log's frames decoded ahead of the sender, by a reader thread.
+
+    The thread reads the MCAP (decompression, protobuf decoding), applies the :class:`_Plan` and
+    queues batches of ``batch`` prepared frames, at most ``depth`` batches ahead (it blocks when the
+    queue is full), so the sending loop only takes ready frames: MCAP decoding never delays a send.
+    :meth:`prefill` waits until the queue is full (or the log is read) before the clock starts.
+    An error of the reader is raised again in the sender when it reaches that point.
+    """
+
+    def __init__(self, reader: LogReader, dirs: tuple[str, ...], plan: _Plan, batch: int = 256,
+                 depth: int = 64) -> None:
+        self.plan = plan
+        self.batch = batch
+        self.q: queue.Queue[list[tuple[float, str, can.Message]] | None] = queue.Queue(maxsize=depth)
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(reader, dirs), name="replay-reader",
+                                        daemon=True)
+        self._thread.start()
+
+    def _put(self, item: list[tuple[float, str, can.Message]] | None) -> bool:
+        while not self._stop.is_set():
+            try:
+                self.q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self, reader: LogReader, dirs: tuple[str, ...]) -> None:
+        batch: list[tuple[float, str, can.Message]] = []
         try:
-            event = _send(buses[spec], msg, send)
-        except Exception as err:
-            raise BridgeOperationError(
-                f"replay onto {spec!r} failed at frame {sent + failed}: {err}"
-            ) from err
-        if speed > 0:
-            errors.append(time.perf_counter() - t_due)
-        if event is None:
-            sent += 1
-            by_bus[spec] += 1
-        else:
-            failed += 1
-            events[event.kind.value] += 1
-        t_last_sent_log = t_log
-    wall = time.perf_counter() - wall_start
+            for _direction, msg in reader.frames(directions=dirs):
+                item = self.plan.prepare(msg)
+                if item is None:
+                    continue
+                batch.append(item)
+                if len(batch) >= self.batch:
+                    if not self._put(batch):
+                        return
+                    batch = []
+            if batch:
+                self._put(batch)
+        except BaseException as err:  # handed to the sender, raised there
+            self.error = err
+        finally:
+            self._done.set()
+            self._put(_END)
+
+    def prefill(self, timeout_s: float = 30.0) -> None:
+        """Wait until the queue is full or the whole log is read (at most ``timeout_s``)."""
+        tick = threading.Event()  # never set: a real-time wait (``time`` may be a test's simulated clock)
+        waited = 0.0
+        while not self._done.is_set() and not self.q.full() and waited < timeout_s:
+            tick.wait(0.005)
+            waited += 0.005
+
+    def __iter__(self) -> Iterator[tuple[float, str, can.Message]]:
+        while True:
+            batch = self.q.get()
+            if batch is _END:
+                if self.error is not None:
+                    raise self.error
+                return
+            yield from batch
+
+    def close(self) -> None:
+        """Stop the reader thread (it may be blocked on a full queue) and wait for it."""
+        self._stop.set()
+        while True:
+            try:
+                self.q.get_nowait()
+            except queue.Empty:
+                break
+        self._thread.join(timeout=5.0)
+
+
+@contextmanager
+def _switch_interval(interval_s: float) -> Iterator[None]:
+    """``sys.setswitchinterval(interval_s)`` for the block: the reader thread then hands the GIL back
+    to a sender that woke up within ``interval_s`` (CPython's default 5 ms would delay a frame by as
+    much). Restored afterwards."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(min(old, interval_s))
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old)
+
+
+def _play(
+    reader: LogReader,
+    path: str,
+    buses: dict[str, can.BusABC],
+    speed: float,
+    plan: _Plan,
+    dirs: tuple[str, ...],
+    send: SendFn,
+) -> ReplayReport:
+    """Send the frames the reader thread prepares at their recorded offsets (see the module docstring)."""
+    errors: list[float] = []
+    events: Counter[str] = Counter()
+    by_bus: Counter[str] = Counter()
+    sent = failed = 0
+    t_first_sent_log: float | None = None
+    t_last_sent_log = 0.0
+    wall0 = 0.0
+    ahead = _ReadAhead(reader, dirs, plan)
+    try:
+        ahead.prefill()
+        with _switch_interval(_SWITCH_INTERVAL_S):
+            wall_start = time.perf_counter()
+            for t_log, spec, msg in ahead:
+                if t_first_sent_log is None:
+                    t_first_sent_log = t_log
+                    wall0 = time.perf_counter()
+                t_due = wall0 + (t_log - t_first_sent_log) / speed if speed > 0 else 0.0
+                if speed > 0:
+                    _wait_until(t_due)
+                try:
+                    event = _send(buses[spec], msg, send)
+                except Exception as err:
+                    raise BridgeOperationError(
+                        f"replay onto {spec!r} failed at frame {sent + failed}: {err}"
+                    ) from err
+                if speed > 0:
+                    errors.append(time.perf_counter() - t_due)
+                if event is None:
+                    sent += 1
+                    by_bus[spec] += 1
+                else:
+                    failed += 1
+                    events[event.kind.value] += 1
+                t_last_sent_log = t_log
+            wall = time.perf_counter() - wall_start
+    finally:
+        ahead.close()
     stats = getattr(reader, "scan_stats", None)
     err_us = np.abs(np.asarray(errors)) * 1e6
     have = err_us.size > 0
@@ -260,15 +387,15 @@ def _play(
         log_path=path,
         frames_sent=sent,
         frames_failed=failed,
-        frames_filtered=filtered,
-        ids_remapped=remapped,
+        frames_filtered=plan.filtered,
+        ids_remapped=plan.remapped,
         speed=speed,
         log_span_s=0.0 if t_first_sent_log is None else t_last_sent_log - t_first_sent_log,
         wall_s=wall,
         timing_error_median_us=float(np.median(err_us)) if have else None,
         timing_error_p99_us=float(np.percentile(err_us, 99)) if have else None,
         timing_error_max_us=float(err_us.max()) if have else None,
-        in_order=in_order,
+        in_order=plan.in_order,
         log_complete=bool(reader.complete),
         bus_events=dict(events),
         frames_by_bus=dict(by_bus),

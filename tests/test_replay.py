@@ -218,3 +218,37 @@ def test_bad_arguments_are_named(log_path: Path, tmp_path: Path) -> None:
         replay_onto_bus(log_path, "virtual:x", start_s=2, end_s=1)
     with pytest.raises(ReplayError, match=r"missing\.mcap"):
         replay_onto_bus(tmp_path / "missing.mcap", "virtual:x")
+
+
+def test_decoding_never_delays_a_send(log_path: Path, channel: tuple,
+                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """The log is read ahead (issue #13): decoding costs 1 ms per frame here, twice the 0.5 ms between
+    frames, charged to the same simulated clock the player sends by. Decoding inline would make
+    every frame later than the last; read ahead, the sends keep the recorded offsets."""
+    import bridge.bus
+    import bridge.mcap_log.reader
+    import bridge.replay
+
+    spec, rx = channel
+    clock = SimClock()
+    sent_at: list[float] = []
+    real_send = bridge.bus.send
+    real_decode = bridge.mcap_log.reader.to_can_message
+
+    def slow_decode(frame: object) -> can.Message:
+        clock.now += 1e-3
+        return real_decode(frame)
+
+    def timed_send(bus: can.BusABC, msg: can.Message) -> object:
+        sent_at.append(clock.now)
+        return real_send(bus, msg)
+
+    monkeypatch.setattr(bridge.replay, "time", clock)
+    monkeypatch.setattr(bridge.bus, "send", timed_send)
+    monkeypatch.setattr(bridge.mcap_log.reader, "to_can_message", slow_decode)
+    report = replay_onto_bus(log_path, spec, speed=1.0)
+    assert len(_drain(rx)) == N and report.frames_sent == N
+    due = [m.timestamp - T0 for _, m in _log_frames()]
+    late = [(t - sent_at[0]) - d for t, d in zip(sent_at, due, strict=True)]
+    assert max(late) < 20e-6, f"decoding made a frame {max(late) * 1e6:.1f} us late"
+    assert report.wall_s == pytest.approx(due[-1], abs=1e-3)
