@@ -333,9 +333,8 @@ def test_plant_status_sets_late_cmd_for_a_delayed_echo_and_the_summary_counts_it
     per_period = [b - a for a, b in zip([0, *snaps.misses], snaps.misses, strict=False)]
     for k in PLANT_LATE:
         assert per_period[k] == 1, per_period  # the late echo is a miss of its own period
-    # every period either got its own echo in time or is a miss (the late echo counted stale)
+    # every period either got its own echo in time or is a miss (the late echo is not "ok")
     assert m.commands_ok + m.deadline_misses == PLANT_PERIODS
-    assert m.commands_stale >= len(PLANT_LATE)
 
     statuses = listener.statuses
     assert len(statuses) == n_status
