@@ -289,3 +289,5 @@ def cpu_latency_target_us() -> int | None:
         return struct.unpack("=i", os.read(fd, 4))[0]
     finally:
         os.close(fd)
+
+pytest_plugins = ["matrix_plugin"]  # the fault/attack matrix (tests/matrix_plugin.py, issue #11)
