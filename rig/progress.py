@@ -31,9 +31,13 @@ def progress_enabled(requested: bool, stream: IO[str] | None = None) -> bool:
 
 def sim_progress_bar(total_s: float, stream: IO[str] | None = None) -> tqdm:
     """A tqdm bar over ``total_s`` simulated seconds on ``stream`` (default stderr)."""
+    import shutil
+
     from tqdm import tqdm
 
-    return tqdm(total=round(float(total_s), 2), unit="sim s", unit_scale=False, dynamic_ncols=True,
+    # the terminal's width (80 where it reports none: a pty of size 0 x 0 would give an empty bar)
+    width = shutil.get_terminal_size((80, 24)).columns
+    return tqdm(total=round(float(total_s), 2), unit="sim s", unit_scale=False, ncols=width,
                 file=sys.stderr if stream is None else stream, desc="mrhil hil", leave=False,
                 bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} sim s "
                            "[{elapsed}<{remaining}, {rate_fmt}]")

@@ -279,6 +279,17 @@ def test_progress_bar_counts_simulated_seconds() -> None:
     sink.close()
 
 
+def test_hil_shows_its_bar_on_a_terminal(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    screen = _Tty()
+    monkeypatch.setattr(sys, "stderr", screen)
+    rc = main(["hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "1", "--duration", "2",
+               "--record", str(tmp_path / "bar.mcap"), "--rerun", "none"])
+    assert rc == 0
+    text = screen.getvalue()
+    assert "sim s" in text and "/3.0 sim s" in text  # before + duration, in simulated seconds
+    assert re.search(r"\b[12]\.\d/3\.0 sim s", text)  # it moved while the run went on
+
+
 def test_hil_shows_no_bar_off_a_terminal_and_quiet_is_quiet(tmp_path: Path) -> None:
     base = ["hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "0", "--duration", "0.5",
             "--record", str(tmp_path / "q.mcap"), "--rerun", "none"]
