@@ -37,14 +37,18 @@ from rig.summary import build_summary
 if TYPE_CHECKING:
     from bridge.contract import Contract
     from bridge.mcap_log import Recorder, RecordSink
+    from rig.progress import ProgressSink
 
 __all__ = ["run_hil"]
 
 
-def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None,
+            progress: bool = False) -> dict[str, Any]:
     """Run the rig; returns the summary dict (printed by the CLI, JSON-friendly).
 
-    ``log`` receives progress lines. Raises RigError (a child class naming the failing part); the
+    ``log`` receives progress lines. ``progress``: a tqdm bar on stderr in simulated seconds
+    (``before_s + duration_s``; not in vehicle mode), when stderr is a terminal
+    (:mod:`rig.progress`). Raises RigError (a child class naming the failing part); the
     MCAP written so far is closed (and renamed) first. A malformed bus spec raises
     ``bridge.errors.BusSpecError`` before any log is replaced.
     """
@@ -62,12 +66,15 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
     rec = _open_recorder(mcap, contract, meta)
     live, live_note = open_live_view(cfg, say)
     sink: RecordSink = rec if live is None else TeeRecorder(rec, live)
+    bar = _progress_sink(cfg, sink) if progress else None
     try:
         with _switch_interval(cfg.switch_interval_s):
-            result = _run_topology(cfg, contract, segments, sink, say)
+            result = _run_topology(cfg, contract, segments, sink if bar is None else bar, say)
     except RigError as err:
         raise type(err)(f"{err} (the MCAP up to the failure is {str(mcap)!r})") from err
     finally:
+        if bar is not None:
+            bar.close()
         rec.close()
         if live is not None:
             close_live_view(live, say)
@@ -76,6 +83,15 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None) -> dict[st
     summary = build_summary(cfg, segments, result, mcap, wall)
     summary["rerun"] = live_note if live_note is not None else rerun_output(cfg, mcap, say)
     return summary
+
+
+def _progress_sink(cfg: HilConfig, sink: RecordSink) -> ProgressSink | None:
+    """``sink`` behind a simulated-seconds progress bar, or None (vehicle mode, stderr no terminal)."""
+    from rig.progress import ProgressSink, progress_enabled, sim_progress_bar
+
+    if cfg.no_plant or not progress_enabled(True):
+        return None
+    return ProgressSink(sink, sim_progress_bar(cfg.before_s + cfg.duration_s), cfg.plant.h)
 
 
 def _open_recorder(mcap: Path, contract: Contract, meta: dict[str, Any]) -> Recorder:
