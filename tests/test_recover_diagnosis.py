@@ -21,6 +21,13 @@ from bridge.mcap_log.recover import Condition, diagnose
 N = 400
 
 
+def _profile(path: Path) -> str:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        return make_reader(fh).get_header().profile
+
+
 def _write_log(path: Path, chunk_size: int = 2048) -> None:
     with Recorder(path, None, chunk_size=chunk_size) as rec:
         for i in range(N):
@@ -74,6 +81,8 @@ def test_part_file_with_chunks_is_recovered(tmp_path: Path, capsys: pytest.Captu
     with LogReader(fixed) as reader:
         assert reader.complete and sum(1 for _ in reader.frames()) == d.messages
     assert stat.S_IMODE(fixed.stat().st_mode) == 0o644
+    assert _profile(whole) == "x-mrhil"  # the recorder's profile (custom profiles take the x- prefix)
+    assert _profile(fixed) == _profile(whole)  # and the repaired copy keeps it
     assert diagnose(fixed).condition is Condition.INTACT  # the copy is a complete file
 
 

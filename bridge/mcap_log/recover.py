@@ -37,7 +37,7 @@ from typing import Any
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import MAGIC_SIZE, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -358,6 +358,25 @@ class RecoveryReport:
         return "\n".join(lines)
 
 
+def source_profile(path: str) -> str:
+    """The MCAP profile in ``path``'s header record (the one after the magic), "" if unreadable."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(MAGIC_SIZE + 9 + 4096)
+    except OSError:
+        return ""
+    if len(head) < MAGIC_SIZE + 9 or head[:MAGIC_SIZE] != MAGIC:
+        return ""
+    opcode, length = _HEADER.unpack_from(head, MAGIC_SIZE)
+    body = head[MAGIC_SIZE + 9 : MAGIC_SIZE + 9 + length]
+    if opcode != Opcode.HEADER or len(body) < length:
+        return ""
+    try:
+        return str(Header.read(ReadDataStream(BytesIO(body))).profile)  # type: ignore[arg-type]
+    except Exception:  # a damaged header: the copy gets no profile
+        return ""
+
+
 def default_recovered_path(path: str) -> str:
     """``run.mcap.part`` -> ``run.mcap``; ``run.mcap`` -> ``run.recovered.mcap``."""
     if path.endswith(".part"):
@@ -396,7 +415,7 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str] | Non
     try:
         with os.fdopen(fd, "wb") as out:
             writer = Writer(out, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
-            writer.start(profile="", library=f"mrhil/{__version__} recover")
+            writer.start(profile=source_profile(src), library=f"mrhil/{__version__} recover")
             schema_map: dict[int, int] = {}
             channel_map: dict[int, tuple[int, str]] = {}
             for rec in scan(src, st):
