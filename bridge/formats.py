@@ -121,8 +121,8 @@ def import_frames(
         raise FormatError(f"cannot import {src!r}: no such file")
     try:
         reader = can.LogReader(src)
-    except (ValueError, OSError) as err:
-        raise FormatError(f"cannot import {src!r}: {err}") from err
+    except Exception as err:  # python-can's readers parse untrusted headers (struct.error, BLFParseError)
+        raise FormatError(f"cannot import {src!r}: {type(err).__name__}: {err}") from err
     decoder = None
     if contract is not None:
         from bridge.codec import Decoder
