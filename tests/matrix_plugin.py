@@ -23,6 +23,7 @@ Two ways for a test to add a row (columns: case, injected, expected, observed, d
   held)", or the first line of the failure). ``{name}`` fields in the texts are filled from the
   test's parameters (``case="implausible {case}"``). A test that calls ``fault_case`` adds only
   the rows it records, its marker (if any) gives none.
+* ``tests/matrix_registry.py`` names tests to mark the same way without touching their files.
 
 At the end of the session the rows are written to ``results/fault-matrix.json`` under the rootdir
 (``--fault-matrix PATH`` changes it; nothing is written when no row was collected). Rows of tests
@@ -33,6 +34,7 @@ Registration: ``pytest_plugins = ["matrix_plugin"]`` in ``tests/conftest.py``.
 
 from __future__ import annotations
 
+import enum
 import json
 import os
 import tempfile
@@ -128,10 +130,28 @@ def pytest_configure(config: pytest.Config) -> None:
     config.stash[MATRIX_KEY] = MatrixStore(path)
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark the tests named in ``tests/matrix_registry.py`` (a decorator on the test wins)."""
+    from matrix_registry import REGISTRY
+
+    for item in items:
+        texts = REGISTRY.get(item.nodeid.split("[", 1)[0])
+        if texts is not None and item.get_closest_marker("matrix") is None:
+            item.add_marker(pytest.mark.matrix(**texts))
+
+
 def _fill(text: str, item: pytest.Item) -> str:
-    params = getattr(getattr(item, "callspec", None), "params", {})
+    """``text`` with ``{param}`` fields filled: scalars and enums by value/name, others by the test id."""
+    spec = getattr(item, "callspec", None)
+    params = getattr(spec, "params", {})
+
+    def show(v: object) -> object:
+        if isinstance(v, enum.Enum):
+            return v.name
+        return v if isinstance(v, (str, int, float)) else getattr(spec, "id", v)
+
     try:
-        return str(text).format(**{k: getattr(v, "name", v) for k, v in params.items()})
+        return str(text).format(**{k: show(v) for k, v in params.items()})
     except (KeyError, IndexError, ValueError):
         return str(text)
 
