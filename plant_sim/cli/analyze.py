@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from bridge.cli import HelpFormatter, show_default
 from bridge.strict_json import dumps
-from plant_sim.cli.options import paper_default
+from plant_sim.cli.options import paper_default, paper_text
 
 if TYPE_CHECKING:
     from plant_sim.model.params import SuspensionParams
@@ -66,7 +66,7 @@ def add_model_args(p: argparse.ArgumentParser, t_end: float = 600.0, transient: 
         hint = (f"offline feedback gain {name} of Eq. 12 (model input)" if name in ("K1", "K2")
                 else MODEL_HELP.get(name))
         show_default(g.add_argument(f"--{name}", type=_finite_float, default=None, help=hint),
-                     lambda name=name: f"the paper's {paper_default(name):g}")
+                     paper_text(name))
     r = p.add_argument_group("run")
     r.add_argument("--y0", type=_finite_float, default=0.0, help="initial y, m")
     r.add_argument("--z0", type=_finite_float, default=0.0, help="initial z, m/s")

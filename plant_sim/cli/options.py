@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from bridge.cli import show_default
@@ -25,6 +26,7 @@ __all__ = [
     "add_model_args",
     "add_sensor_args",
     "paper_default",
+    "paper_text",
     "params_from_args",
     "plant_config_from_args",
     "road_from_args",
@@ -55,7 +57,7 @@ def add_model_args(p: argparse.ArgumentParser, *, q_default: float | None = None
     for flag, text in (("--q1", "order of D^q1 y"), ("--q2", "order of D^q2 z")):
         name = flag[2:]
         show_default(g.add_argument(flag, type=float, default=None, help=text),
-                     lambda name=name: f"--q, else the paper's {paper_default(name):g}")
+                     paper_text(name, "--q, else "))
     om = g.add_argument("--omega", type=float, default=omega_default, help="road frequency, rad/s")
     if omega_default is None:
         show_default(om, lambda: f"the paper's {paper_default('omega'):g}")
@@ -64,7 +66,7 @@ def add_model_args(p: argparse.ArgumentParser, *, q_default: float | None = None
                        ("--c1", "linear damping, N s/m"), ("--c2", "cubic damping, N s^3/m^3")):
         name = flag[2:]
         show_default(g.add_argument(flag, type=float, default=None, help=text),
-                     lambda name=name: f"the paper's {paper_default(name):g}")
+                     paper_text(name))
     g.add_argument("--road", default="sine",
                    help="road excitation, the grammar of mrhil simulate (sine, sine:A0,OMEGA, iso8608:C, "
                         "bump:H,L, chirp:A,F0,F1,T, csv:PATH; default: the paper's sine)")
@@ -99,6 +101,14 @@ def add_actuator_args(p: argparse.ArgumentParser) -> None:
                                 metavar=("I1_A", "I2_A"), help="the damper's fail-safe coil currents, A"),
                  lambda: f"{_actuator_default('fail_safe_current1_a')} "
                          f"{_actuator_default('fail_safe_current2_a')}")
+
+
+def paper_text(name: str, prefix: str = "") -> Callable[[], str]:
+    """A ``--help`` default text: ``"{prefix}the paper's {value}"``, the value asked for when shown."""
+    def describe() -> str:
+        return f"{prefix}the paper's {paper_default(name):g}"
+
+    return describe
 
 
 def paper_default(name: str) -> float:

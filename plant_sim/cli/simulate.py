@@ -22,7 +22,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from bridge.cli import HelpFormatter, show_default
-from plant_sim.cli.options import paper_default
+from plant_sim.cli.options import paper_default, paper_text
 
 if TYPE_CHECKING:
     from plant_sim.model.params import SuspensionParams
@@ -52,7 +52,7 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
                        ("K1", "offline feedback gain of Eq. 12 on y, 1/s^q1 (model input)"),
                        ("K2", "offline feedback gain of Eq. 12 on z, 1/s^q2 (model input)")):
         show_default(g.add_argument(f"--{name}", type=float, default=None, help=text),
-                     lambda name=name: f"the paper's {paper_default(name):g}")
+                     paper_text(name))
     g.add_argument("--road", default="sine", help="road excitation (grammar above; default: sine)")
     s = p.add_argument_group("solver")
     s.add_argument("--y0", type=float, default=0.0, help="initial relative displacement y(0), m")
