@@ -14,6 +14,7 @@ import math
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TextIO
 
 from bridge.cli import HelpFormatter, show_default
@@ -58,9 +59,17 @@ def add_config_args(p: argparse.ArgumentParser, defaults: str = "--config's") ->
     for flag, dest, typ, text in _OVERRIDES:
         action = p.add_argument(flag, dest=f"cfg_{dest}", type=typ, default=None, help=text,
                                 metavar=typ.__name__.upper())
-        show_default(action, lambda dest=dest: f"{defaults}, else {_config_default(dest)}")
+        show_default(action, _config_text(defaults, dest))
     p.add_argument("--semi-active", dest="cfg_semi_active", action="store_const", const=True, default=None,
                    help="clip energy-injecting feedback to zero")
+
+
+def _config_text(defaults: str, name: str) -> Callable[[], str]:
+    """A ``--help`` default text: where the value comes from, then ControllerConfig's default."""
+    def describe() -> str:
+        return f"{defaults}, else {_config_default(name)}"
+
+    return describe
 
 
 def _config_default(name: str) -> str:
