@@ -21,7 +21,9 @@ Mutation operators (each mutant changes one node of the module's AST, which is t
 Docstrings, annotations, ``__all__``, f-strings and string constants are never mutated. A mutant
 that does not compile is dropped. Each mutant is written over the file in ``--root`` (the original is
 restored afterwards, also on Ctrl-C), bytecode caching is off (a stale ``.pyc`` of the same size and
-second would otherwise run the wrong code), and the tests run with ``-x`` under a timeout:
+second would otherwise run the wrong code), Hypothesis runs derandomized and without deadlines (a
+plugin written into ``--root``: the same examples for every mutant, and no "deadline exceeded" on a
+loaded machine), and the tests run with ``-x`` under a timeout:
 ``killed`` (the tests failed), ``survived`` (they passed), ``timeout``. ``--sample N`` runs a random
 sample of N mutants (``--seed``) when the file has more.
 """
@@ -50,6 +52,16 @@ BIN_SWAP: dict[type[ast.operator], type[ast.operator]] = {
     ast.Mod: ast.FloorDiv, ast.Pow: ast.Mult, ast.BitAnd: ast.BitOr, ast.BitOr: ast.BitAnd,
     ast.BitXor: ast.BitOr, ast.LShift: ast.RShift, ast.RShift: ast.LShift,
 }
+PLUGIN = "mutate_settings"
+PLUGIN_SOURCE = '''"""pytest plugin of tools/mutate.py: Hypothesis derandomized, no deadlines."""
+try:
+    from hypothesis import settings
+except ImportError:
+    pass
+else:
+    settings.register_profile("mutate", derandomize=True, deadline=None, print_blob=False)
+    settings.load_profile("mutate")
+'''
 STMTS = (ast.Assign, ast.AugAssign, ast.AnnAssign, ast.Expr, ast.Raise, ast.Return, ast.Delete,
          ast.Continue, ast.Break)
 
@@ -180,9 +192,10 @@ def run_one(root: Path, target: Path, code: str, tests: list[str], timeout_s: fl
     env = dict(os.environ, PYTHONPATH=str(root), PYTHONDONTWRITEBYTECODE="1")
     t0 = time.monotonic()
     try:
-        proc = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-                               "-p", "no:randomly", *tests], cwd=root, env=env, timeout=timeout_s,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        argv = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-p", "no:randomly",
+                "-p", PLUGIN, *tests]
+        proc = subprocess.run(argv, cwd=root, env=env, timeout=timeout_s, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
     except subprocess.TimeoutExpired:
         return "timeout", time.monotonic() - t0
     return ("survived" if proc.returncode == 0 else "killed"), time.monotonic() - t0
@@ -198,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample", type=int, default=0, help="run only N random mutants (0: all)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--lines", default="", help="only mutants on these lines, e.g. 93-120,404-412")
+    ap.add_argument("--only", default="", help="only these mutant numbers, e.g. 6,7,53 (from a report)")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
     args = ap.parse_args(argv)
@@ -212,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.lines:
         spans = [tuple(int(x) for x in part.split("-")) for part in args.lines.split(",")]
         chosen = [m for m in chosen if any(lo <= m.line <= (hi[0] if hi else lo) for lo, *hi in spans)]
+    if args.only:
+        wanted = {int(x) for x in args.only.split(",")}
+        chosen = [m for m in chosen if m.index in wanted]
     if args.sample and len(chosen) > args.sample:
         chosen = sorted(random.Random(args.seed).sample(chosen, args.sample), key=lambda m: m.index)
     if args.list:
@@ -219,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"#{m.index} {args.file}:{m.line}:{m.col} {m.op}: {m.what}")
         print(f"{len(chosen)} of {len(every)} mutants")
         return 0
+    (root / f"{PLUGIN}.py").write_text(PLUGIN_SOURCE)
     for pyc in (target.parent / "__pycache__").glob(f"{target.stem}.*.pyc"):
         pyc.unlink()
     baseline, secs = run_one(root, target, original, args.tests, args.timeout)
