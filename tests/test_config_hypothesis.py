@@ -46,8 +46,8 @@ floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
 ints = st.one_of(st.integers(), st.integers(-(2**64), 2**64),
                  st.sampled_from([0, 1, -1, 16, 99, 100, 2**20, 2**31, 10**400, -(10**400)]))
 scalars = st.one_of(
-    floats, ints, ints, st.booleans(), st.text(max_size=12), st.sampled_from([*VELOCITY_SOURCES, "gl", "bdf2"]),
-    st.datetimes(), st.dates(), st.times(),
+    floats, ints, ints, st.booleans(), st.text(max_size=12),
+    st.sampled_from([*VELOCITY_SOURCES, "gl", "bdf2", "rig.key"]), st.datetimes(), st.dates(), st.times(),
 )
 toml_values = st.recursive(
     scalars,
@@ -56,7 +56,7 @@ toml_values = st.recursive(
                                             max_size=4)),
     max_leaves=8,
 )
-keys = st.one_of(st.sampled_from([*FIELDS, "rt"]), st.sampled_from(FIELDS), st.text(max_size=10))
+keys = st.one_of(st.sampled_from([*FIELDS, "rt", "security"]), st.sampled_from(FIELDS), st.text(max_size=10))
 rt_tables = st.dictionaries(st.sampled_from(RT_FIELDS) | st.text(max_size=6), toml_values, max_size=4)
 mappings = st.one_of(
     st.dictionaries(keys, toml_values, max_size=6),
@@ -65,13 +65,16 @@ mappings = st.one_of(
 
 
 def _named(err: ConfigError, data: dict[str, Any]) -> bool:
-    """The message holds a key of ``data`` (or ``rt.<key>``) as a word of its own or as its repr."""
+    """The message holds a key of ``data`` (or ``rt.<key>``, ``security.<key>``) as a word or its repr."""
     text = str(err)
     names = set(data)
     rt = data.get("rt")
     if isinstance(rt, dict):
-        names |= {f"rt.{k}" for k in rt} | {f"rt.{k!s}" for k in rt}
-    return any(repr(n) in text or (n and re.search(rf"(?<![\w.]){re.escape(n)}(?!\w)", text))
+        names |= {f"rt.{k}" for k in rt}
+    sec = data.get("security")
+    if isinstance(sec, dict):
+        names |= {f"security.{k}" for k in sec}
+    return any(repr(n) in text or (n and re.search(rf"(?<!\w){re.escape(n)}(?!\w)", text))
                for n in names)
 
 
@@ -84,7 +87,7 @@ def test_arbitrary_mappings_raise_only_a_config_error_naming_a_key(data: dict[st
         assert _named(err, data), f"ConfigError names no key of {data!r}: {err}"
         return
     assert isinstance(cfg, ControllerConfig)
-    assert set(data) <= set(FIELDS)  # an unknown key is never accepted
+    assert set(data) <= {*FIELDS, "security"}  # an unknown key is never accepted
 
 
 # --------------------------------------------------------------------------- valid values (documented ranges)
@@ -102,6 +105,11 @@ VALID: dict[str, st.SearchStrategy[Any]] = {
     "init_frames": st.integers(1, 100),
     "stroke_m": st.floats(0.01, 2.0),
     "max_step_m": st.floats(0.001, 0.5),
+    "max_velocity_mps": st.floats(0.5, 30.0),
+    "max_accel_mps2": st.floats(1.0, 1000.0),
+    "max_velocity_mismatch_mps": st.floats(0.1, 8.0),
+    "resync_frames": st.integers(1, 20),
+    "contest_after": st.integers(1, 20),
     "velocity_source": st.sampled_from(VELOCITY_SOURCES),
     "fallback": st.sampled_from(FALLBACK_SOURCES),
     "q": st.floats(0.05, 1.0),
@@ -201,6 +209,11 @@ BAD: dict[str, st.SearchStrategy[Any]] = {
     "init_frames": st.integers(-(2**40), 0),
     "stroke_m": st.floats(max_value=0.0) | st.just(math.nan),
     "max_step_m": st.floats(max_value=0.0) | st.just(math.nan),
+    "max_velocity_mps": st.floats(max_value=0.0) | st.just(math.nan),
+    "max_accel_mps2": st.floats(max_value=0.0) | st.just(math.nan),
+    "max_velocity_mismatch_mps": st.floats(max_value=0.0) | st.just(math.nan),
+    "resync_frames": st.integers(-(2**40), 0),
+    "contest_after": st.integers(-(2**40), 0),
     "velocity_source": st.text(max_size=8).filter(lambda s: s not in VELOCITY_SOURCES),
     "fallback": st.text(max_size=8).filter(lambda s: s not in FALLBACK_SOURCES),
     "q": st.floats(max_value=0.0) | st.floats(min_value=1.0, exclude_min=True) | st.just(math.nan),
