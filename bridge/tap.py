@@ -1,9 +1,11 @@
 """A bus tap: every frame on a bus, raw and decoded, into a :class:`~bridge.mcap_log.RecordSink`.
 
 The tap listens on its own bus handle (``bridge.bus.open_bus(spec, kinds=None)``) from its own
-thread and records each frame it sees as ``rx`` (its point of view), then the decoded SENSOR,
-DAMPER_CMD and CTRL_STATUS signals stamped ``round(msg.timestamp * 1e9)`` ns. Frames the decoder
-rejects are counted by reason in :attr:`BusTap.rejected`, never raised.
+thread and records the decoded SENSOR, DAMPER_CMD and CTRL_STATUS signals of each frame it sees,
+stamped ``round(msg.timestamp * 1e9)`` ns (wall), then the raw frame as ``rx`` (its point of view):
+in that order the recorder gives the raw frame the simulated time of the sample it carries
+(``bridge.mcap_log.timebase``). Frames the decoder rejects are counted by reason in
+:attr:`BusTap.rejected`, never raised; their raw frame is still recorded.
 
 :func:`enlarge_rx_buffer` raises a SocketCAN socket's receive buffer so that a reader starved of
 CPU does not lose frames silently; the tap applies it to its own bus, and any reader may.
@@ -127,18 +129,17 @@ class BusTap:
             self._decoder.reset()
             self._resync = False
         self.frames += 1
-        rec.frame(msg, direction="rx")
         reject, frame = self._decoder.decode(msg)
         t_ns = round(msg.timestamp * 1e9)
         if reject is not Reject.OK:
             self.rejected[reject.name] = self.rejected.get(reject.name, 0) + 1
-            return
-        if isinstance(frame, SensorFrame):
+        elif isinstance(frame, SensorFrame):
             rec.sensor(t_ns, frame)
         elif isinstance(frame, DamperCommandFrame):
             rec.command(t_ns, frame)
         elif isinstance(frame, StatusFrame):
             rec.status(t_ns, frame)
+        rec.frame(msg, direction="rx")  # after its signals: it takes their simulated time
 
     def drain(self, quiet_s: float = 0.05, max_s: float = 2.0) -> None:
         """Wait until no frame has arrived for ``quiet_s`` seconds (at most ``max_s`` seconds)."""

@@ -329,17 +329,22 @@ class ControlLoop:
 
     def _record(self, rec: RecordSink, msg: can.Message | None, out: ControlOutput | None,
                 cmd: can.Message | None, latency_ns: int) -> None:
-        """Record one iteration after its command went out: the received frame, the sent command
-        (``cmd``: None when nothing was sent), the controller state (``latency_ns``: -1 when not a
-        latency sample) and a state transition event."""
+        """Record one iteration after its command went out: the controller state (``latency_ns``: -1
+        when not a latency sample; ``corner``: this loop's), the received frame, the sent command
+        (``cmd``: None when nothing was sent) and a state transition event.
+
+        The state goes first: the recorder derives the simulated time of the raw frames after it
+        from the samples it has seen (``bridge.mcap_log.timebase``)."""
         frames = self.record_frames
+        if out is not None:
+            rec.controller_state(out.t_ns, latency_ns=latency_ns, corner=self.config.corner,
+                                 **out.record_fields())
         if frames and msg is not None:
             rec.frame(msg, "rx")
         if out is None:
             return
         if frames and cmd is not None:
             rec.frame(cmd, "tx")
-        rec.controller_state(out.t_ns, latency_ns=latency_ns, **out.record_fields())
         last = self._last_state
         if out.state is not last:
             rec.event(out.t_ns, "WARNING" if out.state is State.FAIL_SAFE else "INFO", "controller",

@@ -220,11 +220,17 @@ class PlantCore:
         return faults
 
     def record(self, recorder: RecordSink, t_ns: int) -> None:
-        """Record the plant state after ``advance`` (``u``/currents: those of the last internal step)."""
+        """Record the plant state after ``advance`` (``u``/currents: those of the last internal step).
+
+        ``t_ns``: wall time (ns since the Unix epoch). The state's simulated time goes with it as
+        ``sim_time_ns = n * round(h * 1e9)`` (integer ns: consecutive states are exactly
+        ``divisor * round(h * 1e9)`` ns apart, the sensor period the rig's time base uses).
+        """
         plant = self.plant
         act = self.actuator
+        n = int(plant.n)
         recorder.plant_state(
-            t_ns, step=int(plant.n), y_m=self.y, z_mps=self.z, x_m=float(plant.x), road_m=float(plant.road_m),
+            t_ns, step=n, y_m=self.y, z_mps=self.z, x_m=float(plant.x), road_m=float(plant.road_m),
             u1=act.u1, u2=act.u2, current1_a=act.current1_a, current2_a=act.current2_a,
-            fail_safe=act.fail_safe,
+            fail_safe=act.fail_safe, sim_time_ns=n * round(self.config.h * 1e9), corner=self.config.corner,
         )

@@ -274,3 +274,27 @@ def test_controller_events_are_typed_on_their_own_channel(tmp_path: Path) -> Non
             ControllerEventRecord(2_000, Kind.NOTE, 0, "note"),
         ]
         assert [e.t_ns for e in reader.controller_events([Kind.SUPERSEDED])] == [1_000]
+
+
+def test_default_time_base_is_the_wall_clock_and_says_so(tmp_path: Path) -> None:
+    """Without a time base: log time = publish time = the call's t_ns; no sim_time_ns where none can be
+    derived (no sensor period); the metadata names the base as JSON."""
+    import json
+
+    path = tmp_path / "wall.mcap"
+    t0 = time.time_ns()
+    with Recorder(path, None) as rec:
+        rec.sensor(t0, _sensor(3, 0.1))
+        rec.plant_state(t0 + 10, step=5, y_m=0.0, sim_time_ns=5_000_000)
+        rec.event(t0 + 20, "info", "test", "hello")
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        got = [(c.topic, m.log_time, m.publish_time, p) for _s, c, m, p in reader.iter_decoded_messages()]
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}["mrhil"]
+    assert [(t, lt, pt) for t, lt, pt, _ in got] == [
+        (S.TOPIC_SENSOR, t0, t0), (S.TOPIC_PLANT, t0 + 10, t0 + 10), (S.TOPIC_EVENTS, t0 + 20, t0 + 20)]
+    sensor, plant, _ = (p for *_, p in got)
+    assert not sensor.HasField("sim_time_ns")  # no sensor period given: not derivable
+    assert plant.sim_time_ns == 5_000_000  # given explicitly
+    base = json.loads(meta["time_base"])
+    assert base["log_time"] == "wall" and base["publish_time"] == "wall"

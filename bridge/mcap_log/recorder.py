@@ -15,6 +15,15 @@ Chunks are small (``chunk_size``, default 32 KiB) and the writer also closes the
 every ``flush_interval_s`` (default 0.1 s), so a recorder killed with SIGKILL loses at most about
 that much data; :func:`bridge.mcap_log.recover` reads what survived.
 
+Time base (:mod:`bridge.mcap_log.timebase`): every message carries the wall time
+(``timestamp_ns``) and, where it can be derived, the simulated time (``sim_time_ns``). With
+``time_base=TimeBase.lockstep(T)`` (the rig's lockstep runs) the MCAP log time is the simulated
+time on the fixed epoch 2000-01-01T00:00:00Z (:data:`~bridge.mcap_log.timebase.SIM_EPOCH_NS`) and the
+publish time is the wall time, so every MCAP viewer plots the dynamics at their true rate; with the
+default (``TimeBase()``, or ``TimeBase.realtime(T)``) log and publish time are the wall time. The
+``t_ns`` arguments of the logging calls are always wall time. The ``foxglove.Log`` ``timestamp`` of an
+event is its log time. The metadata key ``time_base`` says which base a log uses.
+
 Errors: an unwritable path or a full disk at open time raises :class:`LogInitializationError`
 naming the path. An I/O error during the run stops the recorder, sets :attr:`Recorder.error`
 (``Recorder.failed`` becomes True), calls ``on_error`` and logs one error; the caller is not
@@ -41,6 +50,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from bridge._version import __version__
 from bridge.mcap_log import schemas as S
 from bridge.mcap_log.errors import LogInitializationError, LogOperationError
+from bridge.mcap_log.timebase import SimClock, TimeBase
 
 if TYPE_CHECKING:
     from bridge.contract import Contract
@@ -92,8 +102,16 @@ def _build(cls: Any, t_ns: int, fields: Mapping[str, Any]) -> Any:
     return cls(**kwargs)
 
 
-def _metadata_strings(metadata: Mapping[str, Any] | None) -> dict[str, str]:
-    out = {"software": "mrhil", "software_version": __version__, "created_unix_ns": str(time.time_ns())}
+def _with_sim(proto: Any, sim_ns: int | None) -> Any:
+    """``proto`` with its ``sim_time_ns`` set (left absent for None)."""
+    if sim_ns is not None:
+        proto.sim_time_ns = int(sim_ns)
+    return proto
+
+
+def _metadata_strings(metadata: Mapping[str, Any] | None, time_base: TimeBase) -> dict[str, str]:
+    out = {"software": "mrhil", "software_version": __version__, "created_unix_ns": str(time.time_ns()),
+           "time_base": json.dumps(time_base.as_metadata(), sort_keys=True)}
     for key, value in (metadata or {}).items():
         out[str(key)] = value if isinstance(value, str) else json.dumps(value, default=str, sort_keys=True)
     return out
@@ -126,6 +144,9 @@ class Recorder(can.Listener):
         DBC source to attach instead of the contract's.
     blocking:
         For offline conversion only: a full queue makes the call wait instead of dropping.
+    time_base:
+        Which clock the MCAP log time is on and how simulated time is derived (default
+        ``TimeBase()``: wall time; see the module docstring).
 
     Raises
     ------
@@ -147,6 +168,7 @@ class Recorder(can.Listener):
         on_error: Callable[[BaseException], None] | None = None,
         dbc_text: str | None = None,
         blocking: bool = False,
+        time_base: TimeBase | None = None,
     ) -> None:
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
@@ -160,6 +182,8 @@ class Recorder(can.Listener):
         self._listener_direction = listener_direction
         self._on_error = on_error
         self._blocking = bool(blocking)
+        self.time_base = time_base if time_base is not None else TimeBase()
+        self._clock = SimClock(self.time_base)  # the writer thread's only
         self._dropped = 0
         self._written = 0
         self._rejected = 0
@@ -178,7 +202,7 @@ class Recorder(can.Listener):
             raise LogInitializationError(f"cannot create MCAP log {self.part_path!r}: {err}") from err
         try:
             self._writer = Writer(self._stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-            self._writer.start(profile="", library=f"mrhil/{__version__}")
+            self._writer.start(profile="x-mrhil", library=f"mrhil/{__version__}")  # a custom profile: x-
             self._channels: dict[str, int] = {}
             schema_ids: dict[str, int] = {}
             for topic, cls in S.TOPICS.items():
@@ -191,11 +215,12 @@ class Recorder(can.Listener):
                 self._channels[topic] = self._writer.register_channel(
                     topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_ids[name]
                 )
-            self._writer.add_metadata(METADATA_NAME, _metadata_strings(metadata))
+            self._writer.add_metadata(METADATA_NAME, _metadata_strings(metadata, self.time_base))
             text = dbc_text if dbc_text is not None else (None if contract is None else contract.dbc_text)
             if text is not None:
                 now = time.time_ns()
-                self._writer.add_attachment(now, now, DBC_ATTACHMENT_NAME, DBC_MEDIA_TYPE, text.encode())
+                log_time = self._clock.stamp(now, 0)[0]  # the run's start on the log's clock
+                self._writer.add_attachment(now, log_time, DBC_ATTACHMENT_NAME, DBC_MEDIA_TYPE, text.encode())
             self._stream.flush()
             os.fsync(self._stream.fileno())
         except OSError as err:
@@ -326,8 +351,11 @@ class Recorder(can.Listener):
         return self._max_queue
 
     # ----------------------------------------------------------------- writer thread
-    def _convert(self, item: tuple[Any, ...]) -> tuple[str, int, Any]:
+    def _convert(self, item: tuple[Any, ...]) -> tuple[str, int, int | None, Any]:
+        """A queue item -> ``(topic, wall ns, simulated ns or None, protobuf)``; the protobuf's
+        ``sim_time_ns`` is set where the simulated time is known (``foxglove.Log`` has none)."""
         kind = item[0]
+        clock = self._clock
         if kind == _RAW:
             (_, direction, ts, aid, ext, dlc, data, fd, err, rtr, brs, esi, chan) = item
             t_ns = round(ts * 1e9)
@@ -346,9 +374,10 @@ class Recorder(can.Listener):
                 direction=S.Direction.Value("TX" if tx else "RX"),
                 channel="" if chan is None else str(chan),
             )
-            return (S.TOPIC_CAN_TX if tx else S.TOPIC_CAN_RX), t_ns, proto
+            sim = clock.at_wall(t_ns)
+            return (S.TOPIC_CAN_TX if tx else S.TOPIC_CAN_RX), t_ns, sim, _with_sim(proto, sim)
         if kind == _SENSOR:
-            f = item[2]
+            _, t_ns, f = item
             fields = {
                 "corner": f.corner,
                 "counter": f.counter,
@@ -356,10 +385,11 @@ class Recorder(can.Listener):
                 "velocity_mps": f.velocity_mps if f.velocity_mps is not None else float("nan"),
                 "velocity_valid": f.velocity_valid,
                 "alive": f.alive,
+                "sim_time_ns": clock.sample(int(f.corner), int(f.counter), int(t_ns)),
             }
-            return S.TOPIC_SENSOR, item[1], _build(S.SensorSignals, item[1], fields)
+            return S.TOPIC_SENSOR, t_ns, fields["sim_time_ns"], _build(S.SensorSignals, t_ns, fields)
         if kind == _COMMAND:
-            f = item[2]
+            _, t_ns, f = item
             fields = {
                 "corner": f.corner,
                 "counter_echo": f.counter_echo,
@@ -367,10 +397,11 @@ class Recorder(can.Listener):
                 "current2_a": f.current2_a,
                 "mode": f.mode,
                 "alive": f.alive,
+                "sim_time_ns": clock.sample(int(f.corner), int(f.counter_echo), int(t_ns), note=False),
             }
-            return S.TOPIC_COMMAND, item[1], _build(S.DamperCommand, item[1], fields)
+            return S.TOPIC_COMMAND, t_ns, fields["sim_time_ns"], _build(S.DamperCommand, t_ns, fields)
         if kind == _STATUS:
-            f = item[2]
+            _, t_ns, f = item
             fields = {
                 "kind": f.kind,
                 "corner": f.corner,
@@ -378,36 +409,49 @@ class Recorder(can.Listener):
                 "faults": f.faults,
                 "overruns": f.overruns,
                 "alive": f.alive,
+                "sim_time_ns": clock.at_wall(int(t_ns)),
             }
-            return S.TOPIC_STATUS, item[1], _build(S.StatusSignals, item[1], fields)
+            return S.TOPIC_STATUS, t_ns, fields["sim_time_ns"], _build(S.StatusSignals, t_ns, fields)
         if kind == _PLANT:
-            return S.TOPIC_PLANT, item[1], _build(S.PlantState, item[1], item[2])
+            _, t_ns, fields = item
+            sim = fields.get("sim_time_ns")
+            if sim is not None:
+                sim = clock.plant(int(fields.get("corner") or 0), int(t_ns), int(sim))
+            return S.TOPIC_PLANT, t_ns, sim, _build(S.PlantState, t_ns, fields)
         if kind == _CTRL:
-            return S.TOPIC_CONTROLLER, item[1], _build(S.ControllerState, item[1], item[2])
+            _, t_ns, fields = item
+            counter = fields.get("counter")
+            sim = fields.get("sim_time_ns")
+            if counter is not None and sim is None:
+                sim = clock.sample(int(fields.get("corner") or 0), int(counter), int(t_ns))
+                fields = {**fields, "sim_time_ns": sim}
+            return S.TOPIC_CONTROLLER, t_ns, sim, _build(S.ControllerState, t_ns, fields)
         if kind == _EVENT:
             _, t_ns, level, source, text = item
             log = S.Log(level=S.log_level(level), message=str(text), name=str(source))
-            log.timestamp.seconds, log.timestamp.nanos = divmod(int(t_ns), 1_000_000_000)
-            return S.TOPIC_EVENTS, int(t_ns), log
+            sim = clock.at_wall(int(t_ns))
+            log.timestamp.seconds, log.timestamp.nanos = divmod(clock.stamp(int(t_ns), sim)[0], 1_000_000_000)
+            return S.TOPIC_EVENTS, int(t_ns), sim, log
         if kind == _CTRL_EVENT:
             _, t_ns, ev_kind, counter, text = item
             event = S.ControllerEvent(
                 timestamp_ns=int(t_ns), kind=int(ev_kind), counter=int(counter), text=str(text)
             )
-            return S.TOPIC_CONTROLLER_EVENTS, int(t_ns), event
+            sim = clock.sample(None, int(counter), int(t_ns), note=False)
+            return S.TOPIC_CONTROLLER_EVENTS, int(t_ns), sim, _with_sim(event, sim)
         raise ValueError(f"unknown queue item kind {kind!r}")
 
     def _write_item(self, item: tuple[Any, ...]) -> None:
         try:
-            topic, t_ns, proto = self._convert(item)
+            topic, t_ns, sim, proto = self._convert(item)
             data = proto.SerializeToString()
         except Exception as err:  # a malformed call: count it, keep recording
             self._rejected += 1
             if self.first_rejection is None:
                 self.first_rejection = f"{type(err).__name__}: {err}"
             return
-        t = int(t_ns)
-        self._writer.add_message(self._channels[topic], t, data, t)
+        log_time, publish_time = self._clock.stamp(int(t_ns), sim)
+        self._writer.add_message(self._channels[topic], log_time, data, publish_time)
         self._written += 1
 
     def _run(self) -> None:
