@@ -49,6 +49,7 @@ system_deps() {
     command -v gcc >/dev/null || need+=(gcc)                 # builds the UML ptrace xstate shim once
     command -v modprobe >/dev/null || need+=(kmod)           # the guest loads vcan with modprobe -d
     command -v ip >/dev/null || need+=(iproute2)             # the guest creates vcan0 with ip link
+    command -v systemd-analyze >/dev/null || need+=(systemd) # verifies deploy/*.service (test_systemd_unit)
     python3 -c 'import ensurepip, venv' 2>/dev/null || need+=(python3-venv)
 
     if [ "${#need[@]}" -gt 0 ]; then
@@ -129,6 +130,7 @@ cmd_test() {
     require_switch MRHIL_REQUIRE_DASK 1      # the analysis extra (Dask sweeps)
     require_switch MRHIL_REQUIRE_NETNS 1     # unshare -n: a private network namespace (tests/netns.py)
     require_switch MRHIL_REQUIRE_RT 1        # SCHED_FIFO + mlockall permitted (CI runs as root)
+    require_switch MRHIL_REQUIRE_SYSTEMD 1   # systemd-analyze verify of deploy/*.service
     echo "== host lane: pytest -m 'not vcan' (${host_env[*]})"
     env "${host_env[@]}" "$PY" -m pytest -m "not vcan" --junitxml=results/junit-host.xml "$@"
     rc=$?

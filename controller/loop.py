@@ -22,7 +22,8 @@ non-blocking, bounded queue) happens after the command has gone out, followed by
 ``ControlLoop.run`` holds that per-frame path inline; recording, the heartbeat, bus events and the
 final metrics are its methods. A CTRL_STATUS heartbeat goes out every ``status_period_s`` with the
 state, fault bits (plus LOOP_OVERRUN when a deadline was missed since the last heartbeat) and the
-deadline-miss count.
+deadline-miss count. Under systemd (``notifier``, ``bridge.notify``) the loop sends READY=1 once warmed
+up and live, and the heartbeat - listen-only too - pings the watchdog (WATCHDOG=1).
 
 What the latency measures: ``t_rx`` is ``msg.timestamp`` of the received frame - on socketcan the
 kernel's receive timestamp; on python-can's ``virtual`` bus the *sender's* ``time.time()`` when it
@@ -47,6 +48,7 @@ import numpy as np
 import bridge.bus as _bus
 from bridge.bus import BusEvent, BusEventKind
 from bridge.codec import Decoder, Encoder
+from bridge.notify import NullNotifier, ServiceNotifier
 from bridge.vocab import ControllerEventKind, Fault
 from controller.config import ControllerConfig
 from controller.core import CAUSE_SENSOR, Controller, ControlOutput
@@ -117,8 +119,9 @@ class ControlLoop:
 
     def __init__(self, config: ControllerConfig, contract: Contract, bus: can.BusABC, *,
                  recorder: RecordSink | None = None, record_frames: bool = True,
-                 controller: Controller | None = None) -> None:
+                 controller: Controller | None = None, notifier: ServiceNotifier | None = None) -> None:
         self.config = config
+        self.notifier: ServiceNotifier = notifier if notifier is not None else NullNotifier()
         self.contract = contract
         self.bus = bus
         self.recorder = recorder
@@ -273,10 +276,9 @@ class ControlLoop:
                     self._record(rec, msg, out, cmd, latency_ns)
                     if out is not None:
                         rec.wake()  # the command is out: the recorder works now, not when a frame is due
-                if transmit:
-                    now = clock()
-                    if now >= next_status:
-                        next_status = self._heartbeat(now, next_status, misses)
+                now = clock()
+                if now >= next_status:  # listen-only too: the heartbeat pings the service watchdog
+                    next_status = self._heartbeat(now, next_status, misses)
         finally:
             guard.restore()
             m = self.metrics
@@ -297,6 +299,8 @@ class ControlLoop:
         guard = RtGuard(self.config.rt).apply()
         self.metrics.rt_applied = list(guard.applied)
         self.metrics.rt_warnings = list(guard.warnings)
+        mode = "listen-only" if self.config.listen_only else "transmitting"
+        self.notifier.ready(f"corner {self.config.corner} live, {mode}")  # warmed up, the loop starts now
         return guard
 
     def _count_event(self, event: BusEvent) -> int:
@@ -353,11 +357,17 @@ class ControlLoop:
 
     def _heartbeat(self, now: float, next_status: float, misses: int) -> float:
         """Send CTRL_STATUS (state, fault bits plus LOOP_OVERRUN when a deadline was missed since the
-        last one, the deadline-miss count) at wall time ``now`` (s); return the next status time (s)."""
+        last one, the deadline-miss count) at wall time ``now`` (s); return the next status time (s).
+
+        Pings the service watchdog first (``bridge.notify``; listen-only too, which sends no status):
+        only a loop that gets here pings, so a hung loop is restarted by systemd."""
         period = self.config.status_period_s
         next_status += period
         if next_status < now:
             next_status = now + period
+        self.notifier.watchdog()
+        if self.config.listen_only:
+            return next_status
         ctl = self.controller
         faults = ctl.faults
         if misses > self._misses_at_status:
@@ -383,6 +393,7 @@ class ControlLoop:
         ctl = self.controller
         m = self.metrics
         t_stop = time.time()
+        self.notifier.stopping("loop stopped")
         ctl.finish(int(t_stop * 1e9))
         m.wall_s = t_stop - t_start
         m.status_sent = self._status_sent

@@ -211,7 +211,13 @@ def run(args: argparse.Namespace) -> int:
             except Exception as err:
                 raise CommandError(f"cannot record to {args.record!r}: {err}") from err
         try:
-            loop = ControlLoop(cfg, contract, bus, recorder=recorder)
+            from bridge.notify import notifier_from_env
+
+            notifier = notifier_from_env()  # systemd Type=notify: READY=1, WATCHDOG=1 from the loop
+        except ValueError as err:
+            raise CommandError(f"systemd notification: {err}") from err
+        try:
+            loop = ControlLoop(cfg, contract, bus, recorder=recorder, notifier=notifier)
             metrics = loop.run(stop_event=stop, duration_s=args.duration)
         except ControllerError as err:
             raise CommandError(str(err)) from err
