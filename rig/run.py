@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 from rig.config import HilConfig, Segment, plan_segments
 from rig.errors import RigError, RigInitializationError
-from rig.live import close_live_view, open_live_view, rerun_output
+from rig.live import close_live_view, open_live_view, record_time_base, rerun_output
 from rig.metadata import run_metadata
 from rig.sinks import TeeRecorder
 from rig.summary import build_summary
@@ -37,6 +37,7 @@ from rig.summary import build_summary
 if TYPE_CHECKING:
     from bridge.contract import Contract
     from bridge.mcap_log import Recorder, RecordSink
+    from bridge.mcap_log.timebase import TimeBase
     from rig.progress import ProgressSink
 
 __all__ = ["run_hil"]
@@ -63,7 +64,7 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None,
     segments = [] if cfg.no_plant else plan_segments(cfg)
     meta = run_metadata(cfg, segments)
     t_wall0 = time.perf_counter()
-    rec = _open_recorder(mcap, contract, meta)
+    rec = _open_recorder(mcap, contract, meta, record_time_base(cfg, contract))
     live, live_note = open_live_view(cfg, say)
     sink: RecordSink = rec if live is None else TeeRecorder(rec, live)
     bar = _progress_sink(cfg, sink) if progress else None
@@ -94,12 +95,15 @@ def _progress_sink(cfg: HilConfig, sink: RecordSink) -> ProgressSink | None:
     return ProgressSink(sink, sim_progress_bar(cfg.before_s + cfg.duration_s), cfg.plant.h)
 
 
-def _open_recorder(mcap: Path, contract: Contract, meta: dict[str, Any]) -> Recorder:
-    """The run's Recorder on ``mcap``. Raises RigInitializationError naming the path."""
+def _open_recorder(mcap: Path, contract: Contract, meta: dict[str, Any], time_base: TimeBase) -> Recorder:
+    """The run's Recorder on ``mcap``, log times on ``time_base``.
+
+    Raises RigInitializationError naming the path.
+    """
     from bridge.mcap_log import Recorder
 
     try:
-        return Recorder(mcap, contract, metadata=meta)
+        return Recorder(mcap, contract, metadata=meta, time_base=time_base)
     except Exception as err:
         raise RigInitializationError(f"recorder: cannot write {str(mcap)!r}: {err}") from err
 
