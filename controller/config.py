@@ -117,6 +117,12 @@ class ControllerConfig:
     max_accel_mps2: |z_n - z_{n-1}| of two consecutive frame velocities above ``max_accel_mps2 * T``
         is implausible. Default 100 m/s^2 (1 m/s per sample at 100 Hz): the model's largest |dz/dt|
         is 24 m/s^2 uncontrolled, about 50 m/s^2 with the full +-5 A feedback current.
+    max_velocity_mismatch_mps: when the law uses the frame's z, |z - (D^q y + u1)| above this is
+        implausible: velocity and displacement must tell the same motion (Eq. 12, D^q1 y = z - u1,
+        with the controller's estimator and the feedback term it commanded); checked once the
+        estimator holds 10 samples since its start or the last gap. Default 1 m/s: 10x the largest
+        mismatch of a lockstep run of the model with 0.1 mm sensor noise (0.09 m/s), an eighth of
+        ``max_velocity_mps``.
     resync_frames: a sample counter that jumps (forward or back) is not adopted; a run of this many
         consecutive, mutually plausible frames re-synchronises to the new sequence. After a repeated
         or skipped alive counter (a second sender on the id may share it) this many in-sequence
@@ -158,6 +164,7 @@ class ControllerConfig:
     max_step_m: float = 0.1
     max_velocity_mps: float = 8.0
     max_accel_mps2: float = 100.0
+    max_velocity_mismatch_mps: float = 1.0
     resync_frames: int = 3
     contest_after: int = 3
     velocity_source: str = "frame"
@@ -203,7 +210,7 @@ _FIELD_NAMES = {f.name for f in dataclasses.fields(ControllerConfig)}
 _FLOATS = {
     "K1", "K2", "sensor_rate_hz", "timeout_periods", "rate_limit_a_per_s", "fail_safe_current1_a",
     "fail_safe_current2_a", "stroke_m", "max_step_m", "q", "derivative_tau_s", "status_period_s",
-    "max_velocity_mps", "max_accel_mps2",
+    "max_velocity_mps", "max_accel_mps2", "max_velocity_mismatch_mps",
 }
 _INTS = {"corner", "degrade_after", "fail_safe_after", "recover_after", "init_frames", "estimator_window",
          "latency_capacity", "resync_frames", "contest_after"}
@@ -236,7 +243,7 @@ def _validate(c: ControllerConfig) -> None:
         if not math.isfinite(getattr(c, name)):
             raise ConfigError(f"{name} must be finite, got {getattr(c, name)!r}")
     positive = ("sensor_rate_hz", "timeout_periods", "rate_limit_a_per_s", "stroke_m", "max_step_m",
-                "status_period_s", "max_velocity_mps", "max_accel_mps2")
+                "status_period_s", "max_velocity_mps", "max_accel_mps2", "max_velocity_mismatch_mps")
     for name in positive:
         if not getattr(c, name) > 0.0:
             raise ConfigError(f"{name} must be > 0, got {getattr(c, name)!r}")

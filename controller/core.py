@@ -20,7 +20,9 @@ Per good sensor frame of this corner (counter k, displacement y_k, velocity z_k 
    between them mean a second sender: ``Fault.CONTESTED`` and FAIL_SAFE (``controller.safety``);
 2. plausibility (``ControllerConfig``): |y_k| <= stroke_m, |y_k - y_ref| <= max_step_m against the last
    *adopted* sample (never scaled by a counter jump), |z_k| <= max_velocity_mps and
-   |z_k - z_ref| <= max_accel_mps2 * T for two consecutive frame velocities; each failure a bad event.
+   |z_k - z_ref| <= max_accel_mps2 * T for two consecutive frame velocities, and - when the law uses
+   z_k - |z_k - (D^q y + u1_applied)| <= max_velocity_mismatch_mps (y and z must tell one motion,
+   Eq. 12); each failure a bad event.
    The counter, y and z are adopted (become the reference) only from a frame that passed every check;
 3. velocity: z = z_k (source "frame" and valid), else z = D^q y + u1_applied (fractional estimator,
    Eq. 12) or z = dy/dt + u1_applied (filtered derivative), with u1_applied the K1 feedback term of
@@ -35,10 +37,14 @@ sample counter) is always answered - with the law's command, or a *hold* when it
 re-synchronisation is pending - and opens the period. A frame that brings no new sample (rejected by
 the decoder, out of sequence, out of range) is answered with a hold only when the period's sample is
 overdue, i.e. its rx time is in slot n >= 2 of the period grid after the last in-sequence frame
-(slot n = [t_anchor + (n - 1/2) T, t_anchor + (n + 1/2) T)), and then once per slot; or at once when it
-changed the safety state (one command per transition). Every other such frame is counted in
-``suppressed`` and returns None. A hold carries the previous currents (ACTIVE/DEGRADED) or the
-fail-safe currents (INIT/FAIL_SAFE) and echoes the last adopted counter. Timeouts (``on_timeout``,
+(slot n = [t_anchor + (n - 1/2) T, t_anchor + (n + 1/2) T)): the hold of the missing sample n - 1,
+once per slot. Every other such frame is counted in ``suppressed`` and returns None - also when it
+moved the safety state (the fail-safe command then goes out with the next due hold or sample).
+While a second sender is detected (contested) every command, in-sequence ones included, is
+limited to one per slot of a fixed period grid starting at the detection. A hold carries the
+previous currents (ACTIVE/DEGRADED) or the fail-safe currents (INIT/FAIL_SAFE) and echoes the last
+adopted counter (a hold answering an adopted sample while a re-synchronisation is pending has cause
+"sensor" and echoes it). Timeouts (``on_timeout``,
 called by the loop at the period rate once the sensor is silent) always return a hold; they do not
 move the slot grid, so the commands stay a function of the frames' own timestamps (replay).
 Nothing is returned before the first good sample (no counter to echo yet) or for frames of another
@@ -72,6 +78,8 @@ CAUSE_IMPLAUSIBLE = "implausible"
 CAUSE_TIMEOUT = "timeout"
 
 _MAX_HOLD = 64  # longest gap (samples) the estimator bridges by holding; beyond it, it restarts
+_WARM_SAMPLES = 10  # estimator samples (since a start or a gap) before the y/z consistency check
+_VELOCITY_MISMATCH = Reason.VELOCITY_MISMATCH
 _OUTSIDE_STROKE = Reason.OUTSIDE_STROKE
 _VELOCITY_RANGE = Reason.VELOCITY_RANGE
 _STEP_TOO_LARGE = Reason.STEP_TOO_LARGE
@@ -202,6 +210,7 @@ class Controller:
         self._max_step = config.max_step_m
         self._vmax = config.max_velocity_mps
         self._max_dz = config.max_accel_mps2 * config.period_s
+        self._max_mismatch = config.max_velocity_mismatch_mps
         self._resync_frames = config.resync_frames
         self._contest_after = config.contest_after
         self._recover_after = config.recover_after
@@ -213,6 +222,7 @@ class Controller:
         self._last_counter = 0  # the last adopted sample counter (echoed by holds)
         self._expected = 0  # the sample counter the next in-sequence frame carries
         self._est_counter = 0  # the counter of the last sample fed to the estimator
+        self._est_n = 0  # samples fed to the estimator since it (re)started or held a gap
         self._y_prev = 0.0  # the last adopted displacement (the step check's reference)
         self._zf_prev = 0.0  # the last adopted frame velocity, valid iff _zf_valid
         self._zf_valid = False
@@ -247,24 +257,10 @@ class Controller:
         good frame, frames of another corner or kind, unknown ids, and frames that bring no new
         sample while this sensor period had its command already (see the module docstring).
         """
-        out = self._on_sensor(reject, frame, t_rx_ns)
-        if out is None or self._conflicts < self._contest_after:
-            return out
-        # contested: one command per slot of a fixed period grid, whatever the frames claim
-        slot = (t_rx_ns - self._t_contest_ns) // self._period_ns
-        if slot > self._contest_slot:
-            self._contest_slot = slot
-            return out
-        self._seq -= 1
-        self.suppressed += 1
-        return None
-
-    def _on_sensor(self, reject: Reject, frame: Frame | None, t_rx_ns: int) -> ControlOutput | None:
         if reject is not self._ok:
             if reject is self._unknown_id:
                 self.ignored += 1
                 return None
-            before = self.safety.state
             self.safety.bad(self._reject_reason[reject], t_rx_ns)
             self._lost_since_good = True
             self._missed += 1
@@ -273,26 +269,28 @@ class Controller:
                 self._resync_left = self._resync_frames
                 self._chain_len = 0
                 self._conflict(t_rx_ns)
-            return self._hold_if_due(t_rx_ns, CAUSE_REJECT, before)
+            return self._hold_if_due(t_rx_ns, CAUSE_REJECT)
         if type(frame) is not self._sensor_type or frame.corner != self.corner:
             self.ignored += 1
             return None
         y = frame.displacement_m
         zf = frame.velocity_mps  # None unless velocity_valid
         counter = frame.counter
+        m = self.counter_modulo
+        vmax = self._vmax
         reason: Reason | None = None
         if not -self._stroke <= y <= self._stroke:
             reason = _OUTSIDE_STROKE
-        elif zf is not None and not -self._vmax <= zf <= self._vmax:
+        elif zf is not None and not -vmax <= zf <= vmax:
             reason = _VELOCITY_RANGE
         if not self._have_sample:
             if reason is not None:
                 self.safety.bad(reason, t_rx_ns)
                 return None
             self._have_sample = True
-            self._est_counter = (counter - 1) % self.counter_modulo
+            self._est_counter = (counter - 1) % m
             self._t_anchor_ns = t_rx_ns
-        elif (counter - self._expected) % self.counter_modulo > self._missed:
+        elif (counter - self._expected) % m > self._missed:
             return self._out_of_sequence(counter, y, zf, reason, t_rx_ns)
         else:  # this period's sample (after at most as many samples as frames rejected since the
             # last adopted one): always answered, and it opens the period
@@ -305,30 +303,51 @@ class Controller:
                     reason = _VELOCITY_STEP
             if reason is not None:
                 return self._implausible(reason, counter, y, zf, t_rx_ns)
-        self._expected = (counter + 1) % self.counter_modulo
-        self._adopt(counter, y, zf)
+        self._expected = (counter + 1) % m
+        if (counter - self._est_counter - 1) % m:
+            d = self._feed(counter, y)  # after a gap
+        else:
+            self._est_counter = counter
+            self._est_n += 1
+            d = self.estimator.update(y)
+        # the velocity the law would use: Eq. 12 gives z = D^q y + u1 (u1: the feedback commanded);
+        # the frame's z must agree with it (once the estimator is warm), an estimate must be in range
+        z_est = d + self._prev1 * self._gain1
+        if self._use_frame_z and zf is not None:
+            if self._est_n > _WARM_SAMPLES and abs(zf - z_est) > self._max_mismatch:
+                reason = _VELOCITY_MISMATCH  # z and y tell different motions
+        elif not -vmax <= z_est <= vmax:
+            reason = _VELOCITY_RANGE
+        if reason is not None:  # not adopted
+            self._chain_len = 0
+            self.safety.bad(reason, t_rx_ns)
+            self._lost_since_good = True
+            return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
+        self._last_counter = counter  # adopted: the reference of the step checks and of the echo
+        self._missed = 0
+        self._y_prev = y
+        if zf is None:
+            self._zf_valid = False
+        else:
+            self._zf_prev = zf
+            self._zf_valid = True
+        self._chain_len = 0
         if self._resync_left:
             self._resync_left -= 1
             if self._resync_left:  # plausible and in sequence, but the clean run is not complete
-                self._feed(counter, y)
                 self.safety.good(t_rx_ns)
                 return self._hold(t_rx_ns, CAUSE_SENSOR)  # answers (echoes) this adopted sample
-        return self._act(counter, y, zf, t_rx_ns)
+        return self._act(counter, y, zf, d, t_rx_ns)
 
-    def _act(self, counter: int, y: float, zf: float | None, t_rx_ns: int) -> ControlOutput | None:
-        """The adopted sample (counter, y, zf) through the estimator and the law: the command."""
+    def _act(self, counter: int, y: float, zf: float | None, d: float, t_rx_ns: int) -> ControlOutput | None:
+        """The adopted sample (counter, y, zf; ``d`` its D^q y) through the law: the command."""
         u1_applied = self._prev1 * self._gain1
-        d = self._feed(counter, y)
         if self._use_frame_z and zf is not None:
             z = zf
             z_source = "frame"
         else:
             z = d + u1_applied
             z_source = self._est_name
-            if not -self._vmax <= z <= self._vmax:  # the law's velocity must be plausible too
-                self.safety.bad(_VELOCITY_RANGE, t_rx_ns)
-                self._lost_since_good = True
-                return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
         self._lost_since_good = False
         state = self.safety.good(t_rx_ns)
         if self._conflicts and self.safety.good_run >= self._recover_after:
@@ -362,7 +381,21 @@ class Controller:
         out.clip_flags = law.clip_flags
         out.state = state
         out.faults = self.safety.faults
+        if self._conflicts >= self._contest_after:
+            return self._contest_gate(out, t_rx_ns)
         return out
+
+    def _contest_gate(self, out: ControlOutput, t_ns: int) -> ControlOutput | None:
+        """Contested: one command per slot of a fixed period grid, whatever the frames claim."""
+        if out.cause is CAUSE_TIMEOUT:
+            return out
+        slot = (t_ns - self._t_contest_ns) // self._period_ns
+        if slot > self._contest_slot:
+            self._contest_slot = slot
+            return out
+        self._seq -= 1
+        self.suppressed += 1
+        return None
 
     def _adopt(self, counter: int, y: float, zf: float | None) -> None:
         """Make (counter, y, zf) the reference of the step checks and of the echo; drop any chain."""
@@ -381,12 +414,14 @@ class Controller:
         one fed (up to ``_MAX_HOLD``; a longer gap restarts it); returns the estimate."""
         est = self.estimator
         gap = (counter - self._est_counter - 1) % self.counter_modulo
-        if gap:
+        if gap:  # the held samples make the next few estimates unreliable: the check re-warms
+            self._est_n = 0
             if gap <= _MAX_HOLD:
                 est.hold(gap)
             else:
                 est.reset()
         self._est_counter = counter
+        self._est_n += 1
         return est.update(y)
 
     def _implausible(self, reason: Reason, counter: int, y: float, zf: float | None,
@@ -409,12 +444,11 @@ class Controller:
         re-synchronisation run (``resync_frames`` consecutive plausible frames adopt it); a stale or
         repeated counter, and a jump not explained by frames lost since the last good one, are
         sequence conflicts. Answered only when this period's sample is overdue."""
-        before = self.safety.state
         if reason is not None:
             self._chain_len = 0
             self.safety.bad(reason, t_rx_ns)
             self._lost_since_good = True
-            return self._hold_if_due(t_rx_ns, CAUSE_IMPLAUSIBLE, before)
+            return self._hold_if_due(t_rx_ns, CAUSE_IMPLAUSIBLE)
         if self._extend_chain(counter, y, zf):
             return self._adopt_chain(counter, y, zf, t_rx_ns)
         if self._chain_len > 1:  # continues a chain: an intact, plausible frame, not yet acted on;
@@ -431,7 +465,7 @@ class Controller:
             self._conflict(t_rx_ns)
         else:
             self.safety.good(t_rx_ns)  # a jump over frames lost (and counted) since the last good one
-        return self._hold_if_due(t_rx_ns, CAUSE_IMPLAUSIBLE, before)
+        return self._hold_if_due(t_rx_ns, CAUSE_IMPLAUSIBLE)
 
     def _extend_chain(self, counter: int, y: float, zf: float | None) -> bool:
         """Continue the re-synchronisation chain with this frame (or start one); True when the chain
@@ -467,7 +501,7 @@ class Controller:
         self._hold_slot = 0
         self._resync_left = 0
         self._adopt(counter, y, zf)
-        return self._act(counter, y, zf, t_rx_ns)
+        return self._act(counter, y, zf, self._feed(counter, y), t_rx_ns)
 
     def _conflict(self, t_ns: int) -> None:
         """A sequence conflict; ``contest_after`` of them without a clean run: a second sender."""
@@ -479,14 +513,13 @@ class Controller:
             self.contested_events += 1
             self.safety.contested(t_ns)
 
-    def _hold_if_due(self, t_ns: int, cause: str, before: State) -> ControlOutput | None:
-        """The hold for a frame that brought no new sample: only when this period's sample is overdue
-        (slot >= 2: more than 1.5 periods after the last in-sequence frame), at most once per period
-        slot after it, or at once when the frame changed the state (one command per transition)."""
+    def _hold_if_due(self, t_ns: int, cause: str) -> ControlOutput | None:
+        """The hold for a frame that brought no new sample: only when the next sample is overdue by
+        more than half a period (slot >= 2: 1.5 periods after the last in-sequence frame), and once
+        per slot - the hold of the missing sample ``slot - 1``."""
         slot = (t_ns - self._t_anchor_ns + self._half_period_ns) // self._period_ns
-        if self.safety.state is not before or (slot >= 2 and slot > self._hold_slot):
-            if slot > self._hold_slot:
-                self._hold_slot = slot
+        if slot >= 2 and slot > self._hold_slot:
+            self._hold_slot = slot
             return self._hold(t_ns, cause)
         self.suppressed += 1
         return None
@@ -548,6 +581,8 @@ class Controller:
         out.clip_flags = 0
         out.state = state
         out.faults = self.safety.faults
+        if self._conflicts >= self._contest_after:
+            return self._contest_gate(out, t_ns)
         return out
 
     @property

@@ -73,6 +73,9 @@ class Reason(enum.IntEnum):
     """|z_n - z_{n-1}| of two consecutive frame velocities above ``max_accel_mps2 * T``."""
     CONTESTED = 14
     """Two senders on the SENSOR id (``contest_after`` sequence conflicts without a clean run)."""
+    VELOCITY_MISMATCH = 15
+    """The frame's z disagrees with its displacement: |z - (D^q y + u1)| above
+    ``max_velocity_mismatch_mps`` (Eq. 12; checked when the law uses the frame's z)."""
 
 
 REASON_FAULT: dict[Reason, Fault] = {
@@ -91,6 +94,7 @@ REASON_FAULT: dict[Reason, Fault] = {
     Reason.VELOCITY_RANGE: Fault.RANGE_ERROR,
     Reason.VELOCITY_STEP: Fault.RANGE_ERROR,
     Reason.CONTESTED: Fault.CONTESTED,
+    Reason.VELOCITY_MISMATCH: Fault.RANGE_ERROR,
 }
 _REASON_BITS = [int(REASON_FAULT[r]) for r in Reason]  # indexed by Reason value (hot path)
 

@@ -11,6 +11,8 @@ each frame on this corner's DAMPER_CMD id is judged (:meth:`CommandGate.check`),
    actuator goes to its fail-safe current); a mode other than the expected one (``GateConfig.
    expected_mode``: ACTIVE on a vehicle, TEST on a bench) is refused (``WRONG_MODE``);
 3. contested: while a second sender is detected nothing but fail-safe is applied (``CONTESTED``);
+   after any sequence conflict nothing is applied until a period without one has passed
+   (``SUSPENDED``): the frame that won the alive counter may be the forged one;
 4. echo: the command must answer a sample already sent and no older than ``max_echo_age`` periods
    (``FUTURE`` / ``STALE``) and be newer than the last applied one (``STALE``; a second command
    for the sample already answered in this period is ``DUPLICATE`` and a sequence conflict);
@@ -68,6 +70,8 @@ class GateVerdict(enum.IntEnum):
     """A second command for the sample already answered in this period (a sequence conflict)."""
     CONTESTED = 7
     """The id is contested (a second sender): nothing but fail-safe is applied."""
+    SUSPENDED = 8
+    """A sequence conflict in this or the last period: nothing is applied until a clean period."""
 
 
 @dataclass(frozen=True)
@@ -78,7 +82,7 @@ class GateConfig:
         the rate). Default 250 A/s: the full 10 A swing in 40 ms (4 periods at 100 Hz), 25x the
         steepest current of a normal run (about 10 A/s at K2 = 2); inf switches the limit off.
     expected_mode: the command mode that actuates: "ACTIVE" (a vehicle) or "TEST" (a bench).
-    max_echo_age: how many periods old the echoed sample may be (0: only the current one).
+    max_echo_age: how many periods old the echoed sample may be (0: only the current one; <= 1000).
     contest_after: sequence conflicts (repeated / skipped alive counter, a duplicate answer) that,
         without ``recover_periods`` clean periods between them, mean a second sender.
     recover_periods: clean periods that clear the conflict count and a contested state.
@@ -97,10 +101,14 @@ class GateConfig:
         if self.expected_mode not in EXPECTED_MODES:
             raise GateError(f"`expected_mode` must be one of {', '.join(EXPECTED_MODES)}, "
                             f"got {self.expected_mode!r}")
-        for name, low in (("max_echo_age", 0), ("contest_after", 1), ("recover_periods", 1)):
+        for name, low, high in (("max_echo_age", 0, 1000), ("contest_after", 1, 1_000_000),
+                                ("recover_periods", 1, 1_000_000)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise GateError(f"`{name}` must be an integer >= {low}, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= high:
+                raise GateError(f"`{name}` must be an integer in {low}..{high}, got {v!r}")
+
+
+_APPLIED = GateVerdict.APPLIED
 
 
 class CommandGate:
@@ -112,7 +120,7 @@ class CommandGate:
 
     __slots__ = ("_applied_in_period", "_clean_run", "_contest_after", "_counter", "_expected",
                  "_half", "_has_applied", "_last_echo", "_max_age", "_modulo", "_period_conflict",
-                 "_recover", "config", "conflicts", "contested", "contested_events", "counts")
+                 "_recover", "_suspended", "config", "conflicts", "contested", "contested_events", "counts")
 
     def __init__(self, config: GateConfig, counter_modulo: int) -> None:
         self.config = config
@@ -127,6 +135,7 @@ class CommandGate:
         self._has_applied = False
         self._applied_in_period = False
         self._period_conflict = False
+        self._suspended = False
         self._clean_run = 0
         self.conflicts = 0
         self.contested = False
@@ -135,6 +144,7 @@ class CommandGate:
 
     def begin_period(self, counter: int) -> None:
         """Sensor frame ``counter`` went out: close the last period (clean or not), open this one."""
+        self._suspended = self._period_conflict
         if self._period_conflict:
             self._clean_run = 0
         else:
@@ -150,12 +160,14 @@ class CommandGate:
         """A new controller took over (the rig's segment switch): forget the period and conflicts."""
         self._applied_in_period = False
         self._period_conflict = False
+        self._suspended = False
         self._clean_run = 0
         self.conflicts = 0
         self.contested = False
 
     def _conflict(self) -> None:
         self._period_conflict = True
+        self._suspended = True
         self._clean_run = 0
         self.conflicts += 1
         if self.conflicts >= self._contest_after and not self.contested:
@@ -164,6 +176,16 @@ class CommandGate:
 
     def check(self, reject: Reject, frame: DamperCommandFrame | None) -> GateVerdict:
         """Judge one decoded frame of this corner's command id (module docstring, steps 1-5)."""
+        if reject is _OK and frame is not None and frame.mode is self._expected and not self.contested \
+                and not self._suspended:  # the common case, inline
+            echo = frame.counter_echo % self._modulo
+            if (self._counter - echo) % self._modulo <= self._max_age and (
+                    not self._has_applied or 0 < (echo - self._last_echo) % self._modulo < self._half):
+                self._last_echo = echo
+                self._has_applied = True
+                self._applied_in_period = True
+                self.counts[_APPLIED] += 1
+                return _APPLIED
         v = self._check(reject, frame)
         self.counts[v] += 1
         return v
@@ -180,6 +202,8 @@ class CommandGate:
             return GateVerdict.WRONG_MODE
         if self.contested:
             return GateVerdict.CONTESTED
+        if self._suspended:
+            return GateVerdict.SUSPENDED
         echo = frame.counter_echo % self._modulo
         age = (self._counter - echo) % self._modulo
         if age >= self._half:

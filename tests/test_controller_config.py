@@ -26,6 +26,11 @@ def test_defaults_and_derived() -> None:
     ("K2", "3", "K2 must be a number"),
     ("semi_active", 1, "semi_active"),
     ("corner", 7, "corner"),
+    ("max_velocity_mps", -1.0, "max_velocity_mps"),
+    ("max_accel_mps2", math.nan, "max_accel_mps2"),
+    ("max_velocity_mismatch_mps", 0.0, "max_velocity_mismatch_mps"),
+    ("resync_frames", 0, "resync_frames"),
+    ("contest_after", 2.0, "contest_after"),
 ])
 def test_bad_values_named(key: str, value: object, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -91,3 +96,15 @@ def test_control_cpu_latency_flag_reaches_the_rt_options() -> None:
     assert cfg.rt.cpu_dma_latency_us == 0 and cfg.rt.sched_fifo_priority == 50
     with pytest.raises(UsageError, match="cpu_dma_latency_us"):
         config_from_args(argparse.Namespace(config=None, cpu_latency_us=-5))
+
+
+def test_plausibility_keys_load_from_toml(tmp_path: Path) -> None:
+    """The receiver-side plausibility keys (docs/safety.md) are plain config keys with defaults."""
+    d = ControllerConfig()
+    assert d.max_velocity_mps > 0 and d.max_accel_mps2 > 0 and d.resync_frames >= 2 and d.contest_after >= 2
+    p = tmp_path / "c.toml"
+    p.write_text("max_velocity_mps = 5.0\nmax_accel_mps2 = 50.0\nresync_frames = 4\ncontest_after = 2\n"
+                 "max_velocity_mismatch_mps = 0.5\n")
+    c = load_config(p)
+    assert (c.max_velocity_mps, c.max_accel_mps2, c.resync_frames, c.contest_after,
+            c.max_velocity_mismatch_mps) == (5.0, 50.0, 4, 2, 0.5)

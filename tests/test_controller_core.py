@@ -127,19 +127,31 @@ def test_implausible_values_and_stale_counter(case: str) -> None:
         elif case == "step":
             out = r.good(0.2 * (1 - 2 * (i % 2)))  # +-0.2 m jumps, max step 0.05 m
         else:
-            out = r.good(0.0, counter=0)  # the same sample counter again
+            # the same sample counter again: no new sample, so it is answered (a hold) only once the
+            # next sample is overdue - never in the period that sample is still due in
+            if i == 0:
+                assert r.good(0.0, counter=0) is None and r.ctl.suppressed == 1
+            out = r.good(0.0, counter=0)
         assert out.cause == "implausible"
     assert out.state is State.FAIL_SAFE
     expected = Fault.E2E_ERROR if case == "stale" else Fault.RANGE_ERROR
     assert out.faults & expected
 
 
-def test_counter_jump_holds_estimator_grid_and_counts() -> None:
+def test_counter_jump_is_not_adopted_until_a_run_resynchronises() -> None:
     r = Rig()
     r.good(0.0, counter=0)
-    out = r.good(0.0, counter=5)  # unexplained jump of 5 samples
-    assert out.faults & Fault.E2E_ERROR and r.ctl.safety.reason_counts[8] == 1  # COUNTER_JUMP
-    assert out.state is State.DEGRADED
+    assert r.good(0.0, counter=5) is None  # unexplained jump of 5 samples: no new sample of this stream
+    assert r.ctl.faults & Fault.E2E_ERROR and r.ctl.safety.reason_counts[8] == 1  # COUNTER_JUMP
+    assert r.ctl.state is State.DEGRADED
+    # the old sequence goes on: adopted and commanded at once, the jump is forgotten
+    out = r.good(0.0, counter=1)
+    assert out.cause == "sensor" and out.counter_echo == 1
+    # a new sequence alone: CFG.resync_frames consecutive plausible frames re-synchronise to it
+    outs = [r.good(0.0, counter=1000 + i) for i in range(CFG.resync_frames)]
+    assert all(o is None or o.z_source == "hold" for o in outs[:-1])
+    assert outs[-1].cause == "sensor" and outs[-1].counter_echo == 1000 + CFG.resync_frames - 1
+    assert r.ctl.safety.reason_counts[8] == 2
 
 
 def test_determinism_same_inputs_same_commands() -> None:

@@ -346,3 +346,32 @@ def test_mrhil_plant_cli_runs_and_records(tmp_path: Any, capsys: Any) -> None:
     with LogReader(mcap) as reader:
         assert reader.topics().get("/plant/state") == 20
     assert main(["plant", "--sensor-rate", "300", "--duration", "1"]) == 2
+
+
+def test_two_controllers_on_one_bus_are_gated_to_fail_safe() -> None:
+    """Two controllers answer every SENSOR frame: the node's command gate sees two interleaved alive
+    sequences, counts them as contested (PLANT_STATUS fault CONTESTED) and holds the fail-safe current."""
+    from plant_sim.plant_core import FAULT_CONTESTED
+
+    spec = f"virtual:{uuid.uuid4().hex}"
+    listener = Listener(spec)
+    a = EchoController(spec, 0.4, -0.3, DamperMode.ACTIVE)
+    b = EchoController(spec, -4.0, 4.0, DamperMode.ACTIVE)
+    rec = StateLog()
+    cfg = PlantConfig(sensor_divisor=10, actuator=ActuatorConfig(time_constant_s=0.0), status_every=5,
+                      lockstep_wait_s=0.2)
+    node, bus = _node(spec, "realtime", cfg, rec)
+    try:
+        m = node.run(periods=40, first_wait_s=5.0)
+    finally:
+        bus.shutdown()
+        a.close()
+        b.close()
+        listener.close()
+    assert m.contested_events >= 1 and m.gated.get("CONTESTED", 0) + m.gated.get("SUSPENDED", 0) > 0
+    # the very first answer may be either controller's (nothing to compare it with yet); from the
+    # second period on the damper holds the fail-safe current
+    assert all(abs(s["current1_a"]) < 1.0 and abs(s["current2_a"]) < 1.0 for s in rec.states[2:])
+    assert rec.states[-1]["fail_safe"]
+    status = [f for r, f in listener.frames if r is Reject.OK and isinstance(f, StatusFrame)]
+    assert any(f.faults & FAULT_CONTESTED for f in status)
