@@ -70,7 +70,10 @@ def test_corrupted_sensor_crc_goes_fail_safe(fault_case: FaultCase) -> None:
                f"DEGRADED at once, FAIL_SAFE after {CFG.fail_safe_after}, fail-safe current, E2E_ERROR",
                f"{[o.state.name for o in outs if o]} -> {_describe(last)}",
                "the corrupted samples (rejected, counted)")
-    assert outs[0] is not None and outs[0].state is State.DEGRADED
+    # DEGRADED at once; the first corrupted frame's own period is still waiting for its sample, so
+    # its hold goes out with the next period (one command per sensor period, docs/safety.md 4.1)
+    assert s.ctl.safety.reason_counts[1] == CFG.fail_safe_after  # BAD_CRC, each counted at once
+    assert outs[0] is None and outs[1] is not None and outs[1].state is State.DEGRADED
     assert last.state is State.FAIL_SAFE and last.mode is DamperMode.PASSIVE
     assert (last.current1_a, last.current2_a) == (CFG.fail_safe_current1_a, CFG.fail_safe_current2_a)
     assert last.faults & Fault.E2E_ERROR
