@@ -296,14 +296,14 @@ def send(bus: can.BusABC, msg: can.Message, timeout: float | None = 0.0) -> BusE
 
 def recv(bus: can.BusABC, timeout: float | None = 0.0) -> tuple[can.Message | None, BusEvent | None]:
     """Receive one frame: ``(msg, None)``, ``(None, event)`` for an error frame or a failure,
-    or ``(None, None)`` on timeout. Never raises a bus error."""
+    or ``(None, None)`` on timeout. Never raises a bus error. A failure with ENETDOWN (the interface
+    went down; SocketCAN reports it once per socket) is ``INTERFACE_DOWN``, others ``RECEIVE_FAILED``."""
     try:
         msg = bus.recv(timeout=timeout)
     except (can.CanError, OSError, ValueError) as err:  # ValueError: SocketCAN closed (select on fd -1)
         code = err.errno if isinstance(err, OSError) else getattr(err, "error_code", None)
-        event = BusEvent(
-            BusEventKind.RECEIVE_FAILED, _now_ns(), f"{type(err).__name__}: {err}", _channel(bus), errno=code
-        )
+        kind = BusEventKind.INTERFACE_DOWN if code == errno.ENETDOWN else BusEventKind.RECEIVE_FAILED
+        event = BusEvent(kind, _now_ns(), f"{type(err).__name__}: {err}", _channel(bus), errno=code)
         return None, event
     if msg is None:
         return None, None

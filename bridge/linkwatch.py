@@ -28,7 +28,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from bridge.bus import BusEvent
+from bridge.bus import BusEvent, BusEventKind, Severity
 
 __all__ = ["IP_COMMAND", "LinkInfo", "LinkMonitor", "parse_ip_link", "read_link"]
 
@@ -169,6 +169,7 @@ class LinkMonitor:
         self._run_failures = 0
         self._since = 0.0
         self._clock = clock
+        self._noted: dict[BusEventKind, float] = {}
 
     def failed(self, event: BusEvent | str) -> str | None:
         """One failed send/receive (a :class:`~bridge.bus.BusEvent`, or a text): the text to record
@@ -185,6 +186,19 @@ class LinkMonitor:
         else:
             detail = event
         return f"{self.what}: link lost ({detail}); fail-safe, retrying"
+
+    def note(self, event: BusEvent, min_interval_s: float = 1.0) -> str | None:
+        """An error frame or other bus event that is not a failed operation: its text to record -
+        always for bus-off and recoveries (FATAL / INFO), else at most once per ``min_interval_s``
+        per kind (an error storm must not flood the recorder) - or None."""
+        now = self._clock()
+        if event.severity not in (Severity.FATAL, Severity.INFO):
+            last = self._noted.get(event.kind)
+            if last is not None and now - last < min_interval_s:
+                return None
+        self._noted[event.kind] = now
+        detail = f": {event.detail}" if event.detail else ""
+        return f"{self.what}: bus {event.kind.value}{detail}"
 
     def ok(self) -> str | None:
         """A send/receive that worked: the recovery text if a run of failures just ended, else None."""

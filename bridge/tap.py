@@ -9,6 +9,10 @@ in that order the recorder gives the raw frame the simulated time of the sample 
 
 :func:`enlarge_rx_buffer` raises a SocketCAN socket's receive buffer so that a reader starved of
 CPU does not lose frames silently; the tap applies it to its own bus, and any reader may.
+
+Link loss (interface down, adapter gone) never ends the tap's thread: a failed receive is recorded
+as one event per outage and the tap keeps receiving; the first frame after it records the recovery
+(``bridge.linkwatch.LinkMonitor``). Error frames (bus-off, restarted, ...) are recorded as events too.
 """
 
 from __future__ import annotations
@@ -20,7 +24,9 @@ from typing import TYPE_CHECKING
 
 import can
 
+from bridge.bus import classify_error_frame
 from bridge.codec import DamperCommandFrame, Decoder, Reject, SensorFrame, StatusFrame
+from bridge.linkwatch import LinkMonitor
 
 if TYPE_CHECKING:
     from bridge.contract import Contract
@@ -83,6 +89,7 @@ class BusTap:
         self._stop = threading.Event()
         self.frames = 0
         self.rejected: dict[str, int] = {}
+        self._link = LinkMonitor("tap")
         self._thread = threading.Thread(target=self._run, name="bus-tap", daemon=True)
 
     def start(self) -> None:
@@ -100,20 +107,20 @@ class BusTap:
     def _run(self) -> None:
         if not self.lazy:
             while not self._stop.is_set():
-                msg = self.bus.recv(timeout=0.05)
+                msg = self._recv(0.05)
                 if msg is not None:
                     self._record(msg)
             return
         wake = self._wake
         rec_wake = self.recorder.wake
-        recv = self.bus.recv
+        recv = self._recv
         while True:
             stopping = self._stop.is_set()  # one last drain after stop()
             wake.wait(0.0 if stopping else self.poll_s)
             wake.clear()
             n = 0
             while True:
-                msg = recv(timeout=0.0)
+                msg = recv(0.0)
                 if msg is None:
                     break
                 self._record(msg)
@@ -123,8 +130,29 @@ class BusTap:
             if stopping:
                 return
 
+    def _recv(self, timeout: float) -> can.Message | None:
+        """``bus.recv`` that rides through link loss: a failure is recorded once per outage and
+        gives None after a short sleep; the first frame after it records the recovery."""
+        try:
+            msg = self.bus.recv(timeout=timeout)
+        except (can.CanError, OSError, ValueError) as err:  # ValueError: a closed SocketCAN bus
+            if not self._stop.is_set():
+                text = self._link.failed(f"{type(err).__name__}: {err}")
+                if text is not None:
+                    self.recorder.event(time.time_ns(), "error", "tap", text)
+                time.sleep(0.01)
+            return None
+        if msg is not None and self._link.down:
+            text = self._link.ok()
+            if text is not None:
+                self.recorder.event(time.time_ns(), "info", "tap", text)
+        return msg
+
     def _record(self, msg: can.Message) -> None:
         rec = self.recorder
+        if msg.is_error_frame and (event := classify_error_frame(msg)) is not None:
+            if (text := self._link.note(event)) is not None:
+                rec.event(event.timestamp_ns, int(event.severity), "tap", text)
         if self._resync:
             self._decoder.reset()
             self._resync = False

@@ -48,6 +48,7 @@ import numpy as np
 import bridge.bus as _bus
 from bridge.bus import BusEvent, BusEventKind
 from bridge.codec import Decoder, Encoder
+from bridge.linkwatch import LinkMonitor
 from bridge.notify import NullNotifier, ServiceNotifier
 from bridge.vocab import ControllerEventKind, Fault
 from controller.config import ControllerConfig
@@ -138,6 +139,8 @@ class ControlLoop:
         self._status_sent = 0
         self._misses_at_status = 0
         self._last_state = self.controller.state
+        self._link = LinkMonitor("controller")  # link loss and recovery, recorded once per outage
+        self._frames_at_loss = 0
 
     def stop(self) -> None:
         """Ask a running loop to return (thread-safe)."""
@@ -278,7 +281,7 @@ class ControlLoop:
                         rec.wake()  # the command is out: the recorder works now, not when a frame is due
                 now = clock()
                 if now >= next_status:  # listen-only too: the heartbeat pings the service watchdog
-                    next_status = self._heartbeat(now, next_status, misses)
+                    next_status = self._heartbeat(now, next_status, misses, frames)
         finally:
             guard.restore()
             m = self.metrics
@@ -318,12 +321,37 @@ class ControlLoop:
             self.controller.on_bus_event(bits, int(time.time() * 1e9))
         else:
             self.controller.on_tx_ok()
+        self._note_link(event, failed=event.kind in _FAILED_RECV)
         if event.kind in _FAILED_RECV:
             time.sleep(min(max(wait_s, 0.0), 0.01))
 
     def _on_tx_event(self, event: BusEvent, t_ns: int) -> None:
         """A failed send at ``t_ns`` (ns): count it and flag its fault bits in the controller."""
         self.controller.on_bus_event(self._count_event(event), t_ns)
+        self._note_link(event, failed=True)
+
+    def _note_link(self, event: BusEvent, *, failed: bool) -> None:
+        """Record link loss once per outage (``bridge.linkwatch.LinkMonitor``), and error frames
+        (bus-off, restarted, ...) rate-limited, as events."""
+        link = self._link
+        text = link.failed(event) if failed else link.note(event)
+        if failed and text is not None:
+            self._frames_at_loss = -1  # the next heartbeat takes the frame count as the baseline
+        if text is not None and self.recorder is not None:
+            self.recorder.event(event.timestamp_ns, int(event.severity), "controller", text)
+
+    def _link_back(self, frames: int, sent_ok: bool) -> None:
+        """After a link loss: a send that worked, or frames received since the first heartbeat after
+        the loss, end the outage (recorded)."""
+        if not sent_ok:
+            if self._frames_at_loss < 0:
+                self._frames_at_loss = frames
+                return
+            if frames <= self._frames_at_loss:
+                return
+        text = self._link.ok()
+        if text is not None and self.recorder is not None:
+            self.recorder.event(time.time_ns(), "info", "controller", text)
 
     @staticmethod
     def _record_superseded(rec: RecordSink, t_ns: int, counter: int) -> None:
@@ -355,18 +383,21 @@ class ControlLoop:
                       f"state {last.name} -> {out.state.name}, faults {Fault(out.faults & 0x1FF)!r}")
         self._last_state = out.state
 
-    def _heartbeat(self, now: float, next_status: float, misses: int) -> float:
+    def _heartbeat(self, now: float, next_status: float, misses: int, frames: int = 0) -> float:
         """Send CTRL_STATUS (state, fault bits plus LOOP_OVERRUN when a deadline was missed since the
         last one, the deadline-miss count) at wall time ``now`` (s); return the next status time (s).
 
         Pings the service watchdog first (``bridge.notify``; listen-only too, which sends no status):
-        only a loop that gets here pings, so a hung loop is restarted by systemd."""
+        only a loop that gets here pings, so a hung loop is restarted by systemd. ``frames``: frames
+        received so far (after a link loss, new ones mean the link is back)."""
         period = self.config.status_period_s
         next_status += period
         if next_status < now:
             next_status = now + period
         self.notifier.watchdog()
         if self.config.listen_only:
+            if self._link.down:
+                self._link_back(frames, sent_ok=False)
             return next_status
         ctl = self.controller
         faults = ctl.faults
@@ -376,6 +407,8 @@ class ControlLoop:
         smsg = self.encoder.status("CTRL_STATUS", int(ctl.state), faults, min(misses, 0xFFFFFF))
         event = _bus.send(self.bus, smsg)
         if event is None:
+            if self._link.down:
+                self._link_back(frames, sent_ok=True)
             self._status_sent += 1
             if self.recorder is not None and self.record_frames:
                 smsg.timestamp = time.time()

@@ -13,6 +13,12 @@ So the command computed from sample ``k`` acts over ``[t_k, t_{k+1})``: one samp
 zero-order hold. PLANT_STATUS frames go out every ``status_every`` periods. ``PlantNode.run`` keeps the
 per-period path inline; the status frame, the missing-command bookkeeping, divergence and the final
 metrics are methods.
+
+Link loss (interface down, bus-off, a failed send or receive) is ridden through: the node never
+raises on it, keeps sending and stepping (realtime: the actuator's own command timeout takes it to
+fail-safe; lockstep: periods without a link do not count towards ``lockstep_max_missing``), flags
+the fault bits in PLANT_STATUS, and records one event when the link is lost and one when it is back
+(``bridge.linkwatch.LinkMonitor``).
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 import bridge.bus as _bus
+from bridge.linkwatch import LinkMonitor
 from bridge.vocab import Fault
 from plant_sim.node_config import (
     PlantConfig,
@@ -54,6 +61,10 @@ __all__ = [
 ]
 
 Mode = Literal["lockstep", "realtime"]
+_LINK_FAILURES = frozenset({_bus.BusEventKind.RECEIVE_FAILED, _bus.BusEventKind.INTERFACE_DOWN,
+                            _bus.BusEventKind.SEND_FAILED, _bus.BusEventKind.BUS_OFF,
+                            _bus.BusEventKind.TX_TIMEOUT})
+"""Bus events that mean the link is lost (recorded once per outage; a lockstep run does not give up)."""
 
 
 @dataclass
@@ -123,6 +134,7 @@ class PlantNode:
         self._rt: deque[int] = deque(maxlen=1 << 20)
         self._rt_max = 0
         self._sent_ns = 0
+        self._link = LinkMonitor("plant")  # link loss and recovery, recorded once per outage
 
     def run(self, *, periods: int | None = None, duration_s: float | None = None,
             stop_event: threading.Event | None = None, first_wait_s: float | None = None) -> PlantMetrics:
@@ -176,7 +188,7 @@ class PlantNode:
                     if not stop():
                         self._missed(missing=True)
                         if not handshake:
-                            missing_run += 1
+                            missing_run += 0 if self._link.down else 1  # a dead link never ends it
                             if missing_run >= cfg.lockstep_max_missing:
                                 self._give_up(missing_run)
                 else:
@@ -211,10 +223,34 @@ class PlantNode:
             raise PlantNodeInitializationError(f"`periods` must be >= 0, got {periods!r}")
         return periods
 
-    def _send(self, msg: can.Message) -> None:
+    def _send(self, msg: can.Message) -> bool:
+        """Send ``msg``; False if it did not go out (a link loss is recorded, never raised)."""
         event = _bus.send(self.bus, msg)
         if event is not None:
-            self._event("warning", f"send failed: {event}")
+            self._on_bus_event(event, 0.0)
+            return False
+        if self._link.down:
+            self._link_ok()
+        return True
+
+    def _on_bus_event(self, event: _bus.BusEvent, remaining_s: float) -> None:
+        """A failed send or receive, or an error frame: its fault bits go into the next PLANT_STATUS;
+        link loss is recorded once per outage, error frames rate-limited (``LinkMonitor``). After a
+        failed receive sleep up to ``min(remaining_s, 10 ms)``: a dead link must not spin the node."""
+        self._faults_since_status |= event.fault
+        kind = event.kind
+        failed = kind in _LINK_FAILURES
+        text = self._link.failed(event) if failed else self._link.note(event)
+        if text is not None and self.recorder is not None:
+            self.recorder.event(event.timestamp_ns, int(event.severity), "plant", text)
+        if failed and remaining_s > 0.0:
+            time.sleep(min(remaining_s, 0.01))
+
+    def _link_ok(self) -> None:
+        """A send or receive worked after a link loss: record the recovery."""
+        text = self._link.ok()
+        if text is not None:
+            self._event("info", text)
 
     def _event(self, level: str, text: str) -> None:
         if self.recorder is not None:
@@ -230,8 +266,8 @@ class PlantNode:
         except Exception as err:  # a status frame must never stop the plant
             self._event("warning", f"PLANT_STATUS not encoded: {err}")
             return
-        self._send(msg)
-        self._faults_since_status = Fault(0)
+        if self._send(msg):  # faults seen while the link was down go out once it is back
+            self._faults_since_status = Fault(0)
 
     def _missed(self, *, missing: bool) -> None:
         """A period whose command did not arrive in time: a deadline miss, LOOP_OVERRUN in the next
@@ -272,13 +308,19 @@ class PlantNode:
         got = False
         lockstep = self.mode == "lockstep" or until_echo
         m = self.metrics
+        bus_recv = _bus.recv
         while True:
             remaining = deadline - time.perf_counter()
             if remaining <= 0.0 or stop():
                 return got
-            msg = bus.recv(timeout=remaining)
+            msg, event = bus_recv(bus, remaining)
+            if event is not None:  # link down, bus-off, an error frame: ride through, never raise
+                self._on_bus_event(event, deadline - time.perf_counter())
+                continue
             if msg is None:
                 continue
+            if self._link.down:
+                self._link_ok()
             frame = core.apply(msg)
             if frame is None:
                 if msg.arbitration_id == cmd_id:

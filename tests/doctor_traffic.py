@@ -49,7 +49,7 @@ class SensorSource:
         while not self._stop.is_set():
             due = int((time.monotonic() - t0) * self.rate_hz) + 1
             while self.sent < due:
-                msg = self.encoder.sensor(self.sent, 0.001 * (self.sent % 100), 0.0)
+                msg = self.encoder.sensor(self.sent, 0.0, 0.0)  # at rest: plausible to any controller
                 if self.corrupt_crc:
                     msg.data[0] ^= 0xFF
                 if send(self.bus, msg, timeout=0.05) is None:

@@ -149,6 +149,7 @@ def _record(args: argparse.Namespace) -> int:
     from bridge.bus import classify_error_frame, open_bus
     from bridge.codec import Decoder
     from bridge.errors import BridgeInitializationError
+    from bridge.linkwatch import LinkMonitor
     from bridge.mcap_log import LogInitializationError, Recorder
     from bridge.mcap_log.decoded import record_decoded
 
@@ -179,7 +180,7 @@ def _record(args: argparse.Namespace) -> int:
         if threading.current_thread() is threading.main_thread()
         else None
     )
-    failure = None
+    link = LinkMonitor("mrhil record")  # link loss: one event per outage, keep recording
     frames = 0
     t_start = time.monotonic()
     try:
@@ -194,10 +195,16 @@ def _record(args: argparse.Namespace) -> int:
                 timeout = 0.1 if deadline is None else min(0.1, max(0.0, deadline - time.monotonic()))
                 try:
                     msg = bus.recv(timeout)
-                except (OSError, can.CanError) as err:
-                    failure = f"receiving from {args.bus!r} failed: {type(err).__name__}: {err}"
-                    rec.event(time.time_ns(), "error", "mrhil record", failure)
-                    break
+                except (OSError, can.CanError) as err:  # the link went down: ride through it
+                    text = link.failed(f"receiving from {args.bus!r} failed: {type(err).__name__}: {err}")
+                    if text is not None:
+                        rec.event(time.time_ns(), "error", "mrhil record", text)
+                        print(text, flush=True)
+                    time.sleep(min(timeout, 0.05))
+                    continue
+                if msg is not None and link.down and (text := link.ok()) is not None:
+                    rec.event(time.time_ns(), "info", "mrhil record", text)
+                    print(text, flush=True)
                 if msg is None:
                     pass
                 elif msg.is_error_frame:
@@ -230,9 +237,9 @@ def _record(args: argparse.Namespace) -> int:
         rejects = {k.name: v for k, v in decoder.counts.items() if v and k.name != "OK"}
         ok = sum(v for k, v in decoder.counts.items() if k.name == "OK")
         print(f"decoded {ok} frames; rejected: {rejects or 'none'}")
+    if link.losses:
+        print(f"link lost {link.losses} time(s) ({link.failures} failed receives): recorded as events")
     if rec.error is not None:
         raise CommandError(str(rec.error))
-    if failure is not None:
-        raise CommandError(f"{failure}; what was received is in {args.out}")
     print(f"wrote {args.out}")
     return 0
