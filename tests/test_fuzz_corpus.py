@@ -3,13 +3,15 @@
 The targets are those of the atheris harnesses (``fuzz/targets.py``): the frame decoder (+ the
 controller core) must never raise and must count every frame; the MCAP reader/recovery and the
 .log/.asc/.blf importer may only raise the package's typed errors (``bridge.errors.BridgeError``),
-which the targets catch. Anything else propagates here and fails the test with the input's name.
+which the targets catch. Anything else propagates here and fails the test with the input's name,
+and so does an input still running after 30 s (a reader that never finishes).
 No atheris needed: this lane replays, the CI fuzz step (run.sh test) mutates.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +23,16 @@ from matrix_plugin import FaultCase
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "fuzz" / "corpus"
 MAX_CORPUS_BYTES = 2 * 2**20
+INPUT_LIMIT_S = 30  # one input running longer is a hang (a reader stuck in a loop), reported as such
+
+
+class InputHang(BaseException):
+    """An input ran past INPUT_LIMIT_S (a BaseException: the code under test's ``except Exception``
+    must not turn it into a typed error)."""
+
+
+def _alarm(signum: int, frame: object) -> None:
+    raise InputHang(f"still running after {INPUT_LIMIT_S} s")
 
 
 def _targets() -> ModuleType:
@@ -62,11 +74,18 @@ def test_corpus_replays_without_untyped_errors(target: str, fault_case: FaultCas
     fn = TARGETS[target]
     crashed: list[str] = []
     inputs = _inputs(target)
-    for path in inputs:
-        try:
-            fn(path.read_bytes())
-        except Exception as err:  # an untyped error or a broken invariant: name the input
-            crashed.append(f"{path.name}: {type(err).__name__}: {err}"[:300])
+    previous = signal.signal(signal.SIGALRM, _alarm)
+    try:
+        for path in inputs:
+            signal.alarm(INPUT_LIMIT_S)
+            try:
+                fn(path.read_bytes())
+            except (Exception, InputHang) as err:  # untyped error, broken invariant or hang: name the input
+                crashed.append(f"{path.name}: {type(err).__name__}: {err}"[:300])
+            finally:
+                signal.alarm(0)
+    finally:
+        signal.signal(signal.SIGALRM, previous)
     fault_case(f"fuzz corpus: {target}", INJECTED[target], EXPECTED[target],
                f"{len(inputs)} inputs replayed, {len(crashed)} untyped errors"
                + (f" (first: {crashed[0]})" if crashed else ""), "n/a (garbage input)")
