@@ -61,22 +61,25 @@ class SensorSource:
 
 
 class SecureSensorSource(SensorSource):
-    """:class:`SensorSource` behind SecOC: after ``handshake_after_s`` it runs the session handshake
-    between a controller and a plant endpoint of ``key_file`` (every handshake frame goes on the bus,
-    for an observer to follow), then sends each SENSOR frame behind its authenticator.
+    """:class:`SensorSource` behind SecOC: every ``handshake_every_s`` it runs a new session handshake
+    between a (new) controller and the plant endpoint of ``key_file`` (every handshake frame goes on
+    the bus, for an observer that starts listening at any time to follow), and sends each SENSOR frame
+    behind its authenticator.
     ``forge``: corrupt every authenticator's MAC (the observer counts BAD_MAC)."""
 
     def __init__(self, spec: str, contract: Contract, rate_hz: float, key_file: str, *,
-                 handshake_after_s: float = 0.2, forge: bool = False) -> None:
-        from bridge.secoc import Role, open_endpoint
+                 handshake_every_s: float = 0.2, forge: bool = False) -> None:
+        from bridge.secoc import open_endpoint
 
         super().__init__(spec, contract, rate_hz)
-        self.plant = open_endpoint(key_file, contract, Role.PLANT, 0)
-        self.controller = open_endpoint(key_file, contract, Role.CONTROLLER, 0)
-        self.handshake_after_s = handshake_after_s
+        self._open = lambda role: open_endpoint(key_file, contract, role, 0)
+        self.handshake_every_s = handshake_every_s
         self.forge = forge
 
     def _handshake(self) -> None:
+        from bridge.secoc import Role
+
+        self.controller = self._open(Role.CONTROLLER)  # a controller (re)started: a new session
         frames = list(self.controller.poll(time.monotonic()))  # HELLO
         while frames:
             msg = frames.pop(0)
@@ -87,10 +90,15 @@ class SecureSensorSource(SensorSource):
         assert self.plant.established and self.controller.established
 
     def _run(self) -> None:
-        time.sleep(self.handshake_after_s)
-        self._handshake()
+        from bridge.secoc import Role
+
+        self.plant = self._open(Role.PLANT)
         t0 = time.monotonic()
+        next_handshake = t0
         while not self._stop.is_set():
+            if time.monotonic() >= next_handshake:
+                self._handshake()
+                next_handshake += self.handshake_every_s
             due = int((time.monotonic() - t0) * self.rate_hz) + 1
             while self.sent < due:
                 msg = self.encoder.sensor(self.sent, 0.0, 0.0)

@@ -138,6 +138,9 @@ def _open_checks(opts: DoctorOptions, contract: Contract) -> tuple[Check, can.Bu
         hint = " (run as root, or give the service CAP_NET_RAW)" if isinstance(cause, PermissionError) \
             or "Operation not permitted" in str(err) else ""
         return Check("permissions", Verdict.FAIL, "cannot open the bus", f"{err}{hint}"), None
+    from bridge.tap import enlarge_rx_buffer
+
+    enlarge_rx_buffer(bus)  # a reader starved of CPU must not lose frames (counter skips) silently
     return Check("permissions", Verdict.PASS, f"{opts.bus}: opened receive-only", ""), bus
 
 
