@@ -33,9 +33,8 @@ HELP = "commissioning checks of a CAN bus and this machine (sends nothing)"
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser("doctor", help=HELP, description=__doc__, formatter_class=HelpFormatter)
-    p.add_argument("--bus", metavar="SPEC",
-                   help="bus to check, e.g. socketcan:can0 or virtual:hil (required for now: the "
-                        "controller config has no bus table yet)")
+    p.add_argument("--bus", metavar="SPEC", required=True,  # until the configuration names the bus
+                   help="bus to check, e.g. socketcan:can0 or virtual:hil")
     p.add_argument("--config", metavar="FILE.toml",
                    help="controller configuration (TOML, as `mrhil control --config`): its corner, "
                         "sensor rate, [rt] priority and [security] key are checked (default: none)")
@@ -65,8 +64,6 @@ def options_from_args(args: argparse.Namespace) -> DoctorOptions:
     from bridge.cli import UsageError
     from bridge.doctor import DoctorOptions, parse_corners
 
-    if not args.bus:
-        raise UsageError("--bus SPEC is required (e.g. --bus socketcan:can0)")
     if not (math.isfinite(args.listen_s) and 0 < args.listen_s <= 600):
         raise UsageError(f"--listen-s must be in (0, 600] s, got {args.listen_s!r}")
     if not (math.isfinite(args.rate_tolerance) and 0 < args.rate_tolerance < 1):
