@@ -294,8 +294,9 @@ def test_cli_usage_errors_exit_2(argv: list[str], needle: str, capsys: pytest.Ca
 def test_cli_bad_bus_and_missing_bus_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["doctor", "--bus", "nosuch:x"]) == 2
     assert "nosuch" in capsys.readouterr().err
-    assert main(["doctor"]) == 2
-    assert "--bus" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # argparse: --bus is required
+        main(["doctor"])
+    assert exc.value.code == 2 and "--bus" in capsys.readouterr().err
 
 
 def test_cli_config_corner_rate_and_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -38,8 +38,8 @@ def _vcan() -> str:
 
 
 class Watch:
-    """Receives on the interface from a thread (riding through the outage itself): the monotonic
-    arrival time of every SENSOR and DAMPER_CMD frame."""
+    """Receives on the interface from a thread (riding through the outage itself): the kernel receive
+    timestamp (wall clock, s) of every SENSOR and DAMPER_CMD frame."""
 
     def __init__(self, channel: str) -> None:
         self.bus = open_bus(f"socketcan:{channel}", contract=CONTRACT, kinds=("SENSOR", "DAMPER_CMD"))
@@ -58,9 +58,9 @@ class Watch:
                 continue
             _, frame = Decoder(CONTRACT).decode(msg)
             if isinstance(frame, SensorFrame):
-                self.sensors.append(time.monotonic())
+                self.sensors.append(msg.timestamp)
             elif isinstance(frame, DamperCommandFrame):
-                self.commands.append(time.monotonic())
+                self.commands.append(msg.timestamp)
 
     def close(self) -> None:
         self._stop.set()
@@ -120,10 +120,10 @@ def test_plant_controller_and_recorder_ride_through_vcan0_down(tmp_path: Path) -
         assert live, {n: p.poll() for n, p in procs.items()}
         time.sleep(0.5)
         subprocess.run(["ip", "link", "set", ch, "down"], check=True, timeout=10)
-        t_down = time.monotonic()
+        t_down = time.time()
         time.sleep(OUTAGE_S)
         subprocess.run(["ip", "link", "set", ch, "up"], check=True, timeout=10)
-        t_up = time.monotonic()
+        t_up = time.time()
         time.sleep(3.0)
         assert all(p.poll() is None for p in procs.values()), \
             {n: (p.poll(), p.stderr.read() if p.poll() is not None else "") for n, p in procs.items()}
