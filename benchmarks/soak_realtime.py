@@ -77,6 +77,7 @@ class RealtimeSoak:
     rss_ratio: float
     p50_ratio: float
     windows: list[Window] = field(default_factory=list)
+    rss_series_mib: list[float] = field(default_factory=list)  # one sample per window of wall time
 
 
 def _rss_mib(pid: int) -> float | None:
@@ -195,6 +196,7 @@ def run_soak(duration_s: float, rate_hz: float, window_s: float, rss_every_s: fl
         rss_ratio=steady[-1] / steady[0] if steady else math.nan,
         p50_ratio=wins[-1].p50_us / wins[0].p50_us if wins else math.nan,
         windows=wins,
+        rss_series_mib=steady[:: max(1, round(window_s / rss_every_s))] + steady[-1:],
     )
 
 

@@ -67,7 +67,8 @@ def test_corrupted_sensor_crc_goes_fail_safe(fault_case: FaultCase) -> None:
     last = outs[-1]
     assert last is not None
     fault_case("sensor E2E CRC error", f"{CFG.fail_safe_after} SENSOR frames with byte 0 (CRC) corrupted",
-               f"DEGRADED at once, FAIL_SAFE after {CFG.fail_safe_after}, fail-safe current, E2E_ERROR",
+               f"DEGRADED at the first, FAIL_SAFE by frame {CFG.fail_safe_after}: fail-safe current, "
+               "E2E_ERROR",
                f"{[o.state.name for o in outs if o]} -> {_describe(last)}",
                "the corrupted samples (rejected, counted)")
     # DEGRADED at once; the first corrupted frame's own period is still waiting for its sample, so
@@ -87,16 +88,21 @@ def test_lost_sensor_commands_the_fail_safe_current(fault_case: FaultCase) -> No
     for _ in range(5):
         active = s.good(0.05, 0.5)
     assert active is not None
-    outs = [s.ctl.on_timeout((s.k + i) * T_NS) for i in range(CFG.fail_safe_after)]
+    outs: list[ControlOutput] = []
+    for i in range(CFG.fail_safe_after):
+        out = s.ctl.on_timeout((s.k + i) * T_NS)
+        assert out is not None
+        outs.append(out.copy())  # the controller reuses its output object
     last = outs[-1]
-    assert last is not None
     fault_case("sensor lost (timeout)", f"SENSOR stream stops after 5 frames; {len(outs)} timeouts",
                "DEGRADED holding the last command, then FAIL_SAFE: PASSIVE, fail-safe current, "
                "SENSOR_TIMEOUT",
-               f"active I2 = {active.current2_a:g} A; {[o.state.name for o in outs if o]} -> "
-               f"{_describe(last)}",
+               f"active I2 = {active.current2_a:g} A; "
+               f"{[(o.state.name, round(o.current2_a, 4)) for o in outs]} -> {_describe(last)}",
                "none (no frame arrives)")
     assert active.current2_a != CFG.fail_safe_current2_a  # the law was commanding something else
+    assert [o.state for o in outs[:-1]] == [State.DEGRADED] * (CFG.fail_safe_after - 1)
+    assert all(o.current2_a == active.current2_a and o.mode is DamperMode.ACTIVE for o in outs[:-1])
     assert last.state is State.FAIL_SAFE and last.mode is DamperMode.PASSIVE
     assert (last.current1_a, last.current2_a) == (CFG.fail_safe_current1_a, CFG.fail_safe_current2_a)
     assert last.faults & Fault.SENSOR_TIMEOUT
