@@ -12,6 +12,14 @@ from __future__ import annotations
 ATTACKS = "tests/test_attacks.py::"
 SECOC = "tests/test_secoc.py::"
 
+GATING = "tests/test_gating.py::"
+AUTH = "tests/test_attacks_auth.py::"
+
+
+def _row(case: str, injected: str, expected: str, data_lost: str = "none") -> dict[str, str]:
+    return {"case": case, "injected": injected, "expected": expected, "data_lost": data_lost}
+
+
 REGISTRY: dict[str, dict[str, str]] = {
     ATTACKS + "test_forged_commands_do_not_take_over_the_plant": dict(
         case="forged DAMPER_CMD, auth off ({order})",
@@ -75,4 +83,49 @@ REGISTRY: dict[str, dict[str, str]] = {
         case="SecOC: frames before a session",
         injected="frames sent with no session established",
         expected="not accepted", data_lost="frames before the handshake"),
+    GATING + "test_gate_applies_one_fresh_command_per_sample_and_refuses_the_rest": _row(
+        "damper gate: several commands for one sample", "more than one DAMPER_CMD per sensor sample",
+        "one fresh command applied, the rest refused and counted", "the refused commands"),
+    GATING + "test_gate_is_contested_by_two_sequences_and_recovers_after_clean_periods": _row(
+        "damper gate: two command sequences", "two interleaved DAMPER_CMD alive sequences",
+        "contested -> fail-safe current; recovers after clean periods", "commands while contested"),
+    GATING + "test_gate_test_mode_only_when_expected": _row(
+        "damper gate: unexpected TEST mode", "TEST-mode commands when TEST is not expected",
+        "not acted on", "the TEST commands"),
+    GATING + "test_plant_core_holds_fail_safe_while_contested_and_reports_it": _row(
+        "damper: contested command stream", "a second command sender",
+        "fail-safe held while contested; PLANT_STATUS reports CONTESTED", "commands while contested"),
+    GATING + "test_actuator_rate_limit_bounds_di_dt_through_the_lag_and_not_the_fall_to_fail_safe": _row(
+        "damper: current step (di/dt)", "a full-scale current step command",
+        "|dI/dt| within the gate's limit; the fall to the fail-safe current is not rate limited"),
+    GATING + "test_a_counter_is_adopted_only_from_a_frame_that_passed_every_check": _row(
+        "controller: counter adoption", "a frame with a new sample counter that fails a check",
+        "its counter is not adopted", "the failing frame"),
+    GATING + "test_the_step_limit_is_not_scaled_by_a_counter_jump": _row(
+        "controller: step limit vs counter jump", "a counter jump with a large displacement step",
+        "the per-sample step limit is not multiplied by the jump", "the implausible frame"),
+    GATING + "test_velocity_range_and_step": _row(
+        "controller: velocity plausibility", "velocities outside the range / with too large a step",
+        "refused as implausible", "the implausible samples"),
+    GATING + "test_second_sensor_sender_is_contested_and_fails_safe": _row(
+        "controller: second SENSOR sender", "two interleaved SENSOR counter sequences",
+        "CONTESTED -> FAIL_SAFE", "samples while contested"),
+    GATING + "test_rejected_frames_add_no_command_to_a_period_and_holds_keep_the_period_rate": _row(
+        "controller: rejected frames and the command rate", "rejected frames between the real ones",
+        "no extra command in a period; holds at the period rate", "the rejected frames"),
+    AUTH + "test_forged_commands_are_never_applied": _row(
+        "SecOC on: forged DAMPER_CMD", "forged commands without a valid MAC", "0 applied; loop unaffected",
+        "the forged frames"),
+    AUTH + "test_forged_sensor_stream_is_never_used": _row(
+        "SecOC on: forged SENSOR stream", "forged sensor frames without a valid MAC", "never used",
+        "the forged frames"),
+    AUTH + "test_a_node_without_the_key_gets_nothing_through": _row(
+        "SecOC on: a node without the key", "frames from a node without the key", "nothing accepted",
+        "its frames"),
+    AUTH + "test_cross_session_replay_between_processes": _row(
+        "SecOC on: cross-session replay (processes)", "a recorded session replayed into a new one",
+        "0 replayed frames acted on", "the replayed frames"),
+    AUTH + "test_forged_commands_between_processes": _row(
+        "SecOC on: forged commands (processes)", "a forger process on the shared bus",
+        "0 forged commands acted on; the legitimate loop stays period-1", "the forged frames"),
 }
