@@ -24,8 +24,9 @@ restored afterwards, also on Ctrl-C), bytecode caching is off (a stale ``.pyc`` 
 second would otherwise run the wrong code), Hypothesis runs derandomized and without deadlines (a
 plugin written into ``--root``: the same examples for every mutant, and no "deadline exceeded" on a
 loaded machine), and the tests run with ``-x`` under a timeout:
-``killed`` (the tests failed), ``survived`` (they passed), ``timeout``. ``--sample N`` runs a random
-sample of N mutants (``--seed``) when the file has more.
+``killed`` (the tests failed), ``survived`` (they passed), ``timeout``; a bare string statement (an
+attribute docstring) replaced by ``pass`` is reported ``equivalent`` without a run. ``--sample N``
+runs a random sample of N mutants (``--seed``) when the file has more.
 """
 
 from __future__ import annotations
@@ -178,6 +179,13 @@ def _replace(tree: ast.AST, old: ast.AST, new: ast.AST) -> None:
     raise LookupError("node not found")
 
 
+def _is_string_statement(tree: ast.Module, m: Mutant) -> bool:
+    """True if mutant ``m`` replaces a bare string expression (an attribute docstring) by ``pass``."""
+    node = next(n for k, (n, _op, _w, _a) in enumerate(_sites(tree)) if k == m.index)
+    return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) \
+        and isinstance(node.value.value, str)
+
+
 def mutants(source: str) -> tuple[ast.Module, list[Mutant]]:
     """Parse ``source``; return its tree and every mutant (not yet run)."""
     tree = ast.parse(source)
@@ -247,6 +255,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for m in chosen:
             new, _node = _apply(tree, m.index)
+            if m.op == "stmt" and _is_string_statement(tree, m):
+                m.status = "equivalent"  # an attribute docstring (a bare string) removed: a no-op
+                continue
             try:
                 code = ast.unparse(new)
                 compile(code, str(target), "exec")
@@ -258,7 +269,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {m.status.upper()} #{m.index} {args.file}:{m.line} {m.op}: {m.what}", flush=True)
     finally:
         target.write_text(original)
-    counts = {s: sum(m.status == s for m in chosen) for s in ("killed", "survived", "timeout", "invalid")}
+    counts = {s: sum(m.status == s for m in chosen)
+              for s in ("killed", "survived", "timeout", "invalid", "equivalent")}
     tally = ", ".join(f"{v} {k}" for k, v in counts.items())
     print(f"{args.file}: {len(chosen)} run of {len(every)}: {tally}")
     if args.json is not None:
