@@ -127,7 +127,7 @@ cmd_test() {
     require_switch MRHIL_REQUIRE_UML 1       # mrhil vcan run's User-Mode Linux VM (tests/test_vcan_run.py)
     require_switch MRHIL_REQUIRE_GCC 1       # the UML ptrace shim is compiled with gcc
     require_switch MRHIL_REQUIRE_AVX512 "$avx512"
-    require_switch MRHIL_REQUIRE_DASK 1      # the analysis extra (Dask sweeps)
+    require_switch MRHIL_REQUIRE_ANALYSIS 1      # the analysis extra (Dask sweeps)
     require_switch MRHIL_REQUIRE_NETNS 1     # unshare -n: a private network namespace (tests/netns.py)
     require_switch MRHIL_REQUIRE_RT 1        # SCHED_FIFO + mlockall permitted (CI runs as root)
     require_switch MRHIL_REQUIRE_SYSTEMD 1   # systemd-analyze verify of deploy/*.service

@@ -12,7 +12,7 @@ switch                     what must be there                                   
 ``MRHIL_REQUIRE_UML``      ``mrhil vcan run``'s User-Mode Linux path can be used             host
 ``MRHIL_REQUIRE_GCC``      gcc (the UML ptrace shim is compiled from C)                     host
 ``MRHIL_REQUIRE_AVX512``   the CPU has AVX-512 (the shim's per-thread zmm test)             host [1]
-``MRHIL_REQUIRE_DASK``     ``distributed`` (the ``analysis`` extra: Dask sweeps)            host
+``MRHIL_REQUIRE_ANALYSIS``     ``distributed`` (the ``analysis`` extra: Dask sweeps)            host
 ``MRHIL_REQUIRE_NETNS``    ``unshare -n`` makes a private network namespace (tests/netns)   host
 ``MRHIL_REQUIRE_RT``       root with SCHED_FIFO and mlockall permitted (see :func:`rt_caps`) host
 =========================  ==============================================================  =========
@@ -58,11 +58,13 @@ import pytest
 
 from bridge.vcan.launcher import vcan_exists
 
+pytest_plugins = ["matrix_plugin"]  # the fault/attack matrix (tests/matrix_plugin.py, issue #11)
+
 REQUIRE_VCAN_ENV = "MRHIL_REQUIRE_VCAN"
 REQUIRE_UML_ENV = "MRHIL_REQUIRE_UML"
 REQUIRE_GCC_ENV = "MRHIL_REQUIRE_GCC"
 REQUIRE_AVX512_ENV = "MRHIL_REQUIRE_AVX512"
-REQUIRE_DASK_ENV = "MRHIL_REQUIRE_DASK"
+REQUIRE_ANALYSIS_ENV = "MRHIL_REQUIRE_ANALYSIS"
 REQUIRE_RT_ENV = "MRHIL_REQUIRE_RT"
 VCAN_CHANNEL_ENV = "MRHIL_VCAN_CHANNEL"
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
@@ -289,5 +291,3 @@ def cpu_latency_target_us() -> int | None:
         return struct.unpack("=i", os.read(fd, 4))[0]
     finally:
         os.close(fd)
-
-pytest_plugins = ["matrix_plugin"]  # the fault/attack matrix (tests/matrix_plugin.py, issue #11)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import REQUIRE_DASK_ENV, import_or_require
+from conftest import REQUIRE_ANALYSIS_ENV, import_or_require
 
 from plant_sim.analysis.bifurcation import bifurcation, linspace_values
 from plant_sim.analysis.gains import suggest
@@ -32,7 +32,7 @@ def test_local_pool_equals_serial():
 
 
 def test_dask_local_cluster_equals_local_pool():
-    distributed = import_or_require("distributed", REQUIRE_DASK_ENV, "the `analysis` extra")
+    distributed = import_or_require("distributed", REQUIRE_ANALYSIS_ENV, "the `analysis` extra")
     local = run_sweep(_tasks(), workers=2, progress=False)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=":0", host="127.0.0.1") as cluster:
