@@ -87,6 +87,8 @@ def cost_row(contract: Contract, kind: str, n: int, repeat: int) -> dict[str, An
     plain = [make(src, i) for i in range(n)]
     dec_plain = Decoder(contract)
     t_dec = per_call_ns(lambda i: dec_plain.decode(plain[i]), n, repeat)
+    ctl, plant = session(contract)  # a fresh session: the timing above advanced the sender's counter
+    sender, receiver = (plant, ctl) if kind == "SENSOR" else (ctl, plant)
     signer = Encoder(contract)
     secured = iter([sender.protect(make(signer, i)) for i in range(n * repeat)])
     dec = Decoder(contract)

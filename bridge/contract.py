@@ -200,6 +200,8 @@ class Contract:
     def receive_filters(self, kinds: Iterable[str] | str | None = None) -> list[dict[str, Any]]:
         """python-can filter list (exact id match) for ``kinds`` (default: all kinds), all corners.
 
+        The default (``None``, a monitor's view: every frame of the contract) also takes the SecOC
+        security messages (``Contract.security``), so that a recording holds what verifying it needs.
         An empty ``kinds`` gives ``[]`` -- which python-can reads as "no filter": see
         :func:`bridge.bus.open_bus` for a send-only bus. Raises ``ValueError`` for an unknown kind.
         """
@@ -218,6 +220,9 @@ class Contract:
                 spec = self.messages[(kind, corner)]
                 mask = 0x1FFFFFFF if spec.is_extended_id else _MAX_STD_ID
                 filters.append({"can_id": spec.frame_id, "can_mask": mask, "extended": spec.is_extended_id})
+        if kinds is None and self.security is not None:
+            filters.extend({"can_id": i, "can_mask": _MAX_STD_ID, "extended": False}
+                           for i in self.security.frame_ids())
         return filters
 
     def _current_signal(self, channel: int) -> SignalSpec:

@@ -16,6 +16,9 @@ TOML layout (every key optional; unknown keys are an error)::
     cpu_affinity = [1]
     mlockall = true
     gc_freeze = true
+    [security]
+    key_file = "rig.key"             # SecOC authenticated frames (docs/security.md); absent: off;
+                                     # a relative path is relative to this TOML file
 
 Python 3.11+ reads TOML with the standard library ``tomllib``; on 3.10 the ``tomli`` backport
 would be needed (it is not a dependency, and not installed in the project venv, which is 3.11).
@@ -145,6 +148,9 @@ class ControllerConfig:
         but only the newest is commanded: a command computed from a stale sample is delayed feedback,
         and a backlog that grows delays it without bound. Counted as ``superseded`` in the metrics.
     rt: real-time options of the live loop.
+    key_file: the SecOC key file (``[security] key_file`` in TOML, ``--key`` on the CLI; created by
+        ``mrhil key new``): SENSOR frames are verified and DAMPER_CMD frames signed (docs/security.md).
+        None (the default): frames are not authenticated.
     """
 
     K1: float = 0.0
@@ -178,6 +184,7 @@ class ControllerConfig:
     latency_capacity: int = 1 << 18
     answer_newest: bool = True
     rt: RtOptions = field(default_factory=RtOptions)
+    key_file: str | None = None
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -265,6 +272,8 @@ def _validate(c: ControllerConfig) -> None:
         raise ConfigError(f"estimator_window must be in 2..{1 << 20}, got {c.estimator_window!r}")
     if c.latency_capacity < 16:
         raise ConfigError(f"latency_capacity must be >= 16, got {c.latency_capacity!r}")
+    if c.key_file is not None and (not isinstance(c.key_file, str) or not c.key_file):
+        raise ConfigError(f"security.key_file must be a file name, got {c.key_file!r}")
     if not isinstance(c.rt, RtOptions):
         raise ConfigError(f"rt must be an RtOptions, got {type(c.rt).__name__}")
 
@@ -291,9 +300,14 @@ def config_from_mapping(data: Mapping[str, Any], base: ControllerConfig | None =
     base = base or ControllerConfig()
     changes: dict[str, Any] = {}
     for key, value in data.items():
-        if key not in _FIELD_NAMES:
+        if key not in _FIELD_NAMES and key != "security":
             raise ConfigError(f"unknown key {key!r} (known: {', '.join(sorted(_FIELD_NAMES))})")
-        if key == "rt":
+        if key == "security":
+            if not isinstance(value, Mapping) or set(value) - {"key_file"}:
+                raise ConfigError(f"security must be a table with the one key key_file, got {value!r}")
+            if "key_file" in value:
+                changes["key_file"] = value["key_file"]
+        elif key == "rt":
             if not isinstance(value, Mapping):
                 raise ConfigError(f"rt must be a table, got {value!r}")
             changes["rt"] = _build_rt(value, "rt")
@@ -324,6 +338,9 @@ def load_config(path: str | Path, base: ControllerConfig | None = None) -> Contr
         data = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as err:  # TOMLDecodeError, or an integer of > 4300 digits
         raise ConfigError(f"{str(p)!r} is not valid TOML: {err}") from err
+    sec = data.get("security")
+    if isinstance(sec, dict) and isinstance(sec.get("key_file"), str) and sec["key_file"]:
+        sec["key_file"] = str(p.parent / sec["key_file"])  # relative to the TOML file (absolute stays)
     try:
         return config_from_mapping(data, base)
     except ConfigError as err:

@@ -25,6 +25,13 @@ state, fault bits (plus LOOP_OVERRUN when a deadline was missed since the last h
 deadline-miss count. Under systemd (``notifier``, ``bridge.notify``) the loop sends READY=1 once warmed
 up and live, and the heartbeat - listen-only too - pings the watchdog (WATCHDOG=1).
 
+Authenticated frames (``config.key_file``, docs/security.md): the loop holds a
+``bridge.secoc.SecureEndpoint`` (role CONTROLLER; OBSERVER when listen-only). A SENSOR frame is
+verified before it is decoded - one that does not verify (forged, replayed, unauthenticated, another
+session) never reaches the controller and is counted in ``LoopMetrics.auth_rejected`` (and
+E2E_ERROR in the next CTRL_STATUS); a command goes out behind its authenticator. The handshake
+frames (``SecureEndpoint.handle`` / ``poll``) are handled off the per-frame path.
+
 What the latency measures: ``t_rx`` is ``msg.timestamp`` of the received frame - on socketcan the
 kernel's receive timestamp; on python-can's ``virtual`` bus the *sender's* ``time.time()`` when it
 called ``send`` (the virtual bus stamps frames on send); a driver timestamp more than 1 s from the
@@ -62,6 +69,7 @@ if TYPE_CHECKING:
 
     from bridge.contract import Contract
     from bridge.mcap_log import RecordSink
+    from bridge.secoc import SecureEndpoint
 
 _STOP_POLL_S = 0.05  # longest a blocked recv waits before checking the stop event
 _TS_SANE_S = 1.0  # a frame timestamp further than this from time.time() is not on the wall clock
@@ -96,6 +104,9 @@ class LoopMetrics:
     faults: int = 0
     transitions: int = 0
     recorder_dropped: int = 0
+    auth_verified: int = 0
+    auth_rejected: dict[str, int] = field(default_factory=dict)
+    auth_sessions: int = 0
     rt_applied: list[str] = field(default_factory=list)
     rt_warnings: list[str] = field(default_factory=list)
 
@@ -130,6 +141,14 @@ class ControlLoop:
         self.controller = controller if controller is not None else Controller(config, contract)
         self.decoder = Decoder(contract)
         self.encoder = Encoder(contract, corner=config.corner)
+        self.secure: SecureEndpoint | None = None
+        if config.key_file is not None:  # raises KeyFileError / SecOCError (bridge.secoc) on a bad key
+            from bridge.secoc import Role, open_endpoint
+
+            role = Role.OBSERVER if config.listen_only else Role.CONTROLLER
+            self.secure = open_endpoint(config.key_file, contract, role, config.corner)
+            self.secure.extend_filters(bus)
+        self._auth_at_status = 0
         self._stop = threading.Event()
         self._latency = np.zeros(config.latency_capacity, dtype=np.int64)
         self.metrics = LoopMetrics()
@@ -173,6 +192,9 @@ class ControlLoop:
         decode = self.decoder.decode
         encode_cmd = self.encoder.damper_command
         rec = self.recorder
+        secure = self.secure
+        verify = secure.verify if secure is not None else None
+        secure_ids = secure.rx_ids if secure is not None else frozenset()
         transmit = not cfg.listen_only
         answer_newest = cfg.answer_newest
         sensor_id = ctl.sensor_id
@@ -218,7 +240,8 @@ class ControlLoop:
                     self._on_rx_event(bus_event, wait)  # flag it, never raise; do not spin on a dead bus
                 elif msg is None:
                     pass
-                elif msg.arbitration_id == sensor_id:
+                elif msg.arbitration_id == sensor_id and (
+                        authentic := msg if verify is None else verify(msg)) is not None:
                     frames += 1
                     ts = msg.timestamp
                     t_wall = clock()
@@ -226,7 +249,7 @@ class ControlLoop:
                         ts = t_wall  # a driver clock that is not the wall clock: use the receive time
                         foreign_ts += 1
                     t_rx_ns = int(ts * 1e9)
-                    reject, frame = decode(msg)
+                    reject, frame = decode(authentic)
                     out = ctl.on_sensor(reject, frame, t_rx_ns)
                     if out is not None:
                         sensors += 1
@@ -239,8 +262,12 @@ class ControlLoop:
                                 superseded += 1
                                 stale_t_ns, stale_echo = out.t_ns, out.counter_echo
                                 out = None
+                elif msg.arbitration_id in secure_ids:
+                    frames += 1
+                    self._send_security(secure.handle(msg))  # type: ignore[union-attr]
                 else:
-                    frames += 1  # another corner's or kind's frame: it must not hold off the timeout
+                    frames += 1  # another corner's or kind's frame (or one that did not verify): it
+                    # must not hold off the timeout
                 if out is None and not newer_queued and deadline <= clock():
                     timeouts += 1
                     deadline += period_s
@@ -251,7 +278,10 @@ class ControlLoop:
                     commands += 1
                     if transmit:
                         cmd = encode_cmd(out.counter_echo, out.current1_a, out.current2_a, out.mode)
-                        event = bus_send(bus, cmd)
+                        if secure is None:
+                            event = bus_send(bus, cmd)
+                        else:
+                            cmd, event = self._send_secured(cmd)
                         t_tx = clock()
                         cmd.timestamp = t_tx
                         if event is None:
@@ -280,6 +310,8 @@ class ControlLoop:
                     if out is not None:
                         rec.wake()  # the command is out: the recorder works now, not when a frame is due
                 now = clock()
+                if transmit and secure is not None:
+                    self._send_security(secure.poll(now))
                 if now >= next_status:  # listen-only too: the heartbeat pings the service watchdog
                     next_status = self._heartbeat(now, next_status, misses, frames)
         finally:
@@ -305,6 +337,34 @@ class ControlLoop:
         mode = "listen-only" if self.config.listen_only else "transmitting"
         self.notifier.ready(f"corner {self.config.corner} live, {mode}")  # warmed up, the loop starts now
         return guard
+
+    def _send_secured(self, cmd: can.Message) -> tuple[can.Message, BusEvent | None]:
+        """Send ``cmd`` behind its authenticator (classical CAN) or as its secured CAN FD frame;
+        returns the data frame that went out (recorded as tx by ``_record``) and the send's BusEvent."""
+        assert self.secure is not None
+        *companions, data = self.secure.protect(cmd)
+        for frame in companions:
+            event = _bus.send(self.bus, frame)
+            if event is not None:
+                return data, event
+        event = _bus.send(self.bus, data)
+        for frame in companions:  # recorded after the command went out
+            self._record_tx(frame)
+        return data, event
+
+    def _send_security(self, frames: tuple[can.Message, ...]) -> None:
+        """Send the handshake frames of the SecOC endpoint (a failed send is counted like any)."""
+        for frame in frames:
+            event = _bus.send(self.bus, frame)
+            if event is None:
+                self._record_tx(frame)
+            else:
+                self._on_tx_event(event, time.time_ns())
+
+    def _record_tx(self, frame: can.Message) -> None:
+        if self.recorder is not None and self.record_frames:
+            frame.timestamp = time.time()
+            self.recorder.frame(frame, "tx")
 
     def _count_event(self, event: BusEvent) -> int:
         """Count ``event`` by its kind's name; return its fault bits (``BusEvent.fault``: BUS_OFF,
@@ -404,6 +464,11 @@ class ControlLoop:
         if misses > self._misses_at_status:
             faults |= int(Fault.LOOP_OVERRUN)
             self._misses_at_status = misses
+        if self.secure is not None:  # frames that did not verify since the last heartbeat
+            n_auth = sum(self.secure.rejected().values())
+            if n_auth > self._auth_at_status:
+                faults |= int(Fault.E2E_ERROR)
+                self._auth_at_status = n_auth
         smsg = self.encoder.status("CTRL_STATUS", int(ctl.state), faults, min(misses, 0xFFFFFF))
         event = _bus.send(self.bus, smsg)
         if event is None:
@@ -445,6 +510,12 @@ class ControlLoop:
                       if getattr(k, "name", "") != "OK" and v}
         m.bad_events = ctl.safety.counts_by_reason()
         m.bus_events = self._bus_events
+        if self.secure is not None:
+            from bridge.secoc import AuthResult
+
+            m.auth_verified = self.secure.counts[AuthResult.OK]
+            m.auth_rejected = self.secure.rejected()
+            m.auth_sessions = self.secure.sessions
         m.time_in_state_s = ctl.safety.time_in_state_s()
         m.final_state = ctl.state.name
         m.faults = int(ctl.faults)

@@ -26,6 +26,14 @@ was already queued) are logged as typed controller events (``mrhil.ControllerEve
 ``SUPERSEDED`` on ``/controller/events``, with the echoed counter); the replay runs those frames
 through its controller too and does not encode them.
 
+Authenticated frames: a log recorded with ``[security] key_file`` (docs/security.md) is replayed
+with the run's key (``key_file=`` / ``mrhil replay --controller --key FILE``): a passive
+``bridge.secoc.SecureEndpoint`` takes the controller's own recorded AUTH_HELLO frames and the
+plant's replies, and only the SENSOR frames it verifies - exactly those the live controller
+verified - go through the replayed controller; the payloads compared are the 8 authentic bytes.
+Without the key such a log is refused (the replay cannot tell a forged frame the live loop dropped
+from a genuine one).
+
 Limit: a command whose transmission failed live (TX queue full) was not recorded but did advance
 the E2E alive counter; the replay then reports a divergence there.
 """
@@ -51,6 +59,7 @@ if TYPE_CHECKING:  # bridge.contract / bridge.codec / bridge.mcap_log load canto
     from bridge.codec import DamperCommandFrame, Decoder
     from bridge.contract import Contract
     from bridge.mcap_log import LogReader
+    from bridge.secoc import SecureEndpoint
 
 METADATA_KEY = "controller"
 
@@ -425,10 +434,12 @@ class _FrameTimes:
         return None if self.first_s is None else t_ns / 1e9 - self.first_s
 
 
-def _corner_frames(reader: LogReader, contract: Contract,
-                   corner: int) -> tuple[list[can.Message], list[can.Message], _FrameTimes]:
+def _corner_frames(reader: LogReader, contract: Contract, corner: int, secure: SecureEndpoint | None = None
+                   ) -> tuple[list[can.Message], list[can.Message], _FrameTimes]:
     """``(sensors, commands, times)`` of ``corner`` in log order, duplicates removed: the frames the
-    controller received (``/can/rx``) and sent (``/can/tx``), else those seen in either direction."""
+    controller received (``/can/rx``) and sent (``/can/tx``), else those seen in either direction.
+    With ``secure`` (a passive controller endpoint) the security frames go to it in log order and
+    only the SENSOR frames it verifies are kept (their authentic 8 bytes)."""
     from bridge.mcap_log import to_can_message
 
     sensor_id = contract.frame_id("SENSOR", corner=corner)
@@ -443,7 +454,18 @@ def _corner_frames(reader: LogReader, contract: Contract,
         msg = to_can_message(raw)
         if times.first_s is None or msg.timestamp < times.first_s:
             times.first_s = msg.timestamp
+        if secure is not None and msg.arbitration_id in secure.rx_ids:
+            secure.handle(msg)
+            continue
         if msg.arbitration_id == sensor_id and not msg.is_error_frame:
+            if secure is not None and (msg := secure.verify(msg)) is None:
+                continue
+            if secure is not None and sensors_any and bytes(sensors_any[-1].data) == bytes(msg.data):
+                # the plant's resend of its current frame under a new session: the live controller
+                # (new, or re-keyed) dropped the first copy, made under a session it no longer had
+                sensors_any.pop()
+                if sensors_rx and bytes(sensors_rx[-1].data) == bytes(msg.data):
+                    sensors_rx.pop()
             sensors_any.append(msg)
             if item.topic == "/can/rx":
                 sensors_rx.append(msg)
@@ -497,7 +519,7 @@ def _segment_bounds(lengths: list[int], sensors: list[can.Message], recorded: li
 
 def replay_through_controller(path: str | os.PathLike[str], *, config: ControllerConfig | None = None,
                               changes: Mapping[str, Any] | None = None, contract: Contract | None = None,
-                              corner: int | None = None,
+                              corner: int | None = None, key_file: str | os.PathLike[str] | None = None,
                               segment: str | None = None) -> ControllerReplayReport:
     """Replay ``path`` through fresh Controllers and compare their commands with the recorded ones.
 
@@ -505,9 +527,10 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
     changes: settings to change on top of it ("what if", e.g. ``{"K2": 3.0}``), in every segment;
     contract: default: the DBC attached to the log (else the packaged one); corner: default the
     config's; segment: replay only the segment of this name (logs of ``mrhil hil`` hold segments,
-    each run by a fresh controller with its own gains - metadata ``segments``).
+    each run by a fresh controller with its own gains - metadata ``segments``); key_file: the run's
+    SecOC key, needed for a log recorded with authenticated frames (see the module docstring).
     Raises ControllerOperationError if the log cannot be read, holds no sensor frames or has no
-    such segment; ConfigError for a bad change.
+    such segment, or needs the key; ConfigError for a bad change.
     """
     from bridge.mcap_log import LogReader
 
@@ -527,7 +550,8 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
             config.replace(**changed)  # validate early
         if contract is None:
             contract = _contract_from_log(reader)
-        sensors, recorded, times = _corner_frames(reader, contract, config.corner)
+        secure = _replay_endpoint(path, config, contract, key_file)
+        sensors, recorded, times = _corner_frames(reader, contract, config.corner, secure)
         plan = _segments(reader, len(sensors))
         superseded = _superseded_events(reader)
     if not sensors:
@@ -569,6 +593,28 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
         identical=total.divergence is None and total.n_out == n_recorded, first_divergence=total.divergence,
         config=used, config_source=source, changed=changed, final_state=total.final_state,
         segments=[name for name, _, _ in plan], superseded=total.superseded)
+
+
+def _replay_endpoint(path: str | os.PathLike[str], config: ControllerConfig, contract: Contract,
+                     key_file: str | os.PathLike[str] | None) -> SecureEndpoint | None:
+    """The passive SecOC endpoint of a log recorded with authenticated frames (None for one without).
+
+    Raises ControllerOperationError when the log needs the key and none is given, or the key file is
+    refused (named, with the reason).
+    """
+    if config.key_file is None and key_file is None:
+        return None
+    if key_file is None:
+        raise ControllerOperationError(
+            f"{os.fspath(path)!r} was recorded with authenticated frames ([security] key_file = "
+            f"{config.key_file!r}): give the run's key (--key FILE) so that the replay drops exactly the "
+            "frames the live controller did not verify")
+    from bridge.secoc import KeyFileError, Role, SecOCError, open_endpoint
+
+    try:
+        return open_endpoint(key_file, contract, Role.CONTROLLER, config.corner, passive=True)
+    except (KeyFileError, SecOCError) as err:
+        raise ControllerOperationError(str(err)) from err
 
 
 __all__ = ["METADATA_KEY", "ControllerReplayReport", "Divergence", "config_metadata",

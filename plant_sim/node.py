@@ -19,6 +19,14 @@ raises on it, keeps sending and stepping (realtime: the actuator's own command t
 fail-safe; lockstep: periods without a link do not count towards ``lockstep_max_missing``), flags
 the fault bits in PLANT_STATUS, and records one event when the link is lost and one when it is back
 (``bridge.linkwatch.LinkMonitor``).
+
+Authenticated frames (``PlantConfig.key_file``, docs/security.md): the node holds a
+``bridge.secoc.SecureEndpoint`` (role PLANT). It answers the controller's session handshake, sends
+each SENSOR frame behind its authenticator, and verifies every DAMPER_CMD frame before the core
+(and its command gate) sees it: one that does not verify is never applied, is counted in
+``PlantMetrics.auth_rejected`` and flags E2E_ERROR in the next PLANT_STATUS. When a new session
+starts the current SENSOR frame is sent again under it (a lockstep controller that just started
+answers it).
 """
 
 from __future__ import annotations
@@ -49,6 +57,7 @@ if TYPE_CHECKING:
 
     from bridge.contract import Contract
     from bridge.mcap_log import RecordSink
+    from bridge.secoc import SecureEndpoint
 
 __all__ = [
     "PlantConfig",
@@ -87,6 +96,9 @@ class PlantMetrics:
     rejected: dict[str, int] = field(default_factory=dict)
     gated: dict[str, int] = field(default_factory=dict)
     contested_events: int = 0
+    auth_verified: int = 0
+    auth_rejected: dict[str, int] = field(default_factory=dict)
+    auth_sessions: int = 0
     fail_safe_periods: int = 0
     actuator_timeouts: int = 0
     overruns: int = 0
@@ -134,6 +146,14 @@ class PlantNode:
         self._rt: deque[int] = deque(maxlen=1 << 20)
         self._rt_max = 0
         self._sent_ns = 0
+        self.secure: SecureEndpoint | None = None
+        if config.key_file is not None:  # raises KeyFileError / SecOCError (bridge.secoc) on a bad key
+            from bridge.secoc import Role, open_endpoint
+
+            self.secure = open_endpoint(config.key_file, contract, Role.PLANT, config.corner)
+            self.secure.extend_filters(bus)
+        self._last_sensor: can.Message | None = None
+        self._sessions_seen = 0
         self._link = LinkMonitor("plant")  # link loss and recovery, recorded once per outage
 
     def run(self, *, periods: int | None = None, duration_s: float | None = None,
@@ -166,6 +186,7 @@ class PlantNode:
                     break
                 wanted = core.counter
                 msg = core.sensor_message()
+                self._last_sensor = msg
                 self._sent_ns = time.perf_counter_ns()
                 self._send(msg)
                 handshake = i == 0 and first_wait_s is not None
@@ -224,14 +245,39 @@ class PlantNode:
         return periods
 
     def _send(self, msg: can.Message) -> bool:
-        """Send ``msg``; False if it did not go out (a link loss is recorded, never raised)."""
-        event = _bus.send(self.bus, msg)
-        if event is not None:
-            self._on_bus_event(event, 0.0)
-            return False
-        if self._link.down:
-            self._link_ok()
-        return True
+        """Send ``msg`` (behind its authenticator, with SecOC); False if a frame did not go out (a link
+        loss is recorded, never raised)."""
+        ok = True
+        for frame in (msg,) if self.secure is None else self.secure.protect(msg):
+            event = _bus.send(self.bus, frame)
+            if event is not None:
+                self._on_bus_event(event, 0.0)
+                ok = False
+            elif self._link.down:
+                self._link_ok()
+        return ok
+
+    def _authentic(self, msg: can.Message) -> can.Message | None:
+        """With authentication on: a handshake or authenticator frame is handled (its answers sent;
+        a new session resends the current SENSOR frame) and gives None; a DAMPER_CMD frame gives its
+        authentic frame, or None when it does not verify (E2E_ERROR in the next status)."""
+        secure = self.secure
+        assert secure is not None
+        fid = msg.arbitration_id
+        if fid in secure.rx_ids:
+            for frame in secure.handle(msg):
+                self._send(frame)
+            if secure.sessions != self._sessions_seen:
+                self._sessions_seen = secure.sessions
+                if self._last_sensor is not None:
+                    self._send(self._last_sensor)  # the current sample again, under the new session
+            return None
+        if fid in secure.data_ids:
+            authentic = secure.verify(msg)
+            if authentic is None:
+                self._faults_since_status |= FAULT_BAD_FRAME
+            return authentic
+        return msg
 
     def _on_bus_event(self, event: _bus.BusEvent, remaining_s: float) -> None:
         """A failed send or receive, or an error frame: its fault bits go into the next PLANT_STATUS;
@@ -308,6 +354,7 @@ class PlantNode:
         got = False
         lockstep = self.mode == "lockstep" or until_echo
         m = self.metrics
+        secure = self.secure
         bus_recv = _bus.recv
         while True:
             remaining = deadline - time.perf_counter()
@@ -321,6 +368,8 @@ class PlantNode:
                 continue
             if self._link.down:
                 self._link_ok()
+            if secure is not None and (msg := self._authentic(msg)) is None:
+                continue
             frame = core.apply(msg)
             if frame is None:
                 if msg.arbitration_id == cmd_id:
@@ -350,6 +399,12 @@ class PlantNode:
         m.rejected = core.reject_counts()
         m.gated = core.gate_counts()
         m.contested_events = core.gate.contested_events
+        if self.secure is not None:
+            from bridge.secoc import AuthResult
+
+            m.auth_verified = self.secure.counts[AuthResult.OK]
+            m.auth_rejected = self.secure.rejected()
+            m.auth_sessions = self.secure.sessions
         m.round_trip_ns = _percentiles(list(self._rt))
         if m.round_trip_ns:
             m.round_trip_ns["max_ns"] = float(self._rt_max)

@@ -70,7 +70,8 @@ class PlantConfig:
     command in lockstep before counting it missing; lockstep_max_missing: consecutive missing commands
     after which a lockstep run gives up (the controller is gone); status_every: periods per PLANT_STATUS;
     gate: the damper ECU's command gate (``plant_sim.gate``: di/dt limit, expected mode, echo age,
-    second-sender detection).
+    second-sender detection); key_file: the SecOC key file (``mrhil plant --key``; docs/security.md):
+    SENSOR frames signed, DAMPER_CMD frames verified; None (the default): not authenticated.
     """
 
     params: SuspensionParams | None = None
@@ -91,8 +92,11 @@ class PlantConfig:
     lockstep_max_missing: int = 5
     status_every: int = 10
     gate: GateConfig = field(default_factory=GateConfig)
+    key_file: str | None = None
 
     def __post_init__(self) -> None:
+        if self.key_file is not None and (not isinstance(self.key_file, str) or not self.key_file):
+            raise PlantNodeInitializationError(f"`key_file` must be a file name, got {self.key_file!r}")
         if not isinstance(self.gate, GateConfig):
             raise PlantNodeInitializationError(f"`gate` must be a GateConfig, got {type(self.gate).__name__}")
         if not (math.isfinite(self.h) and self.h > 0.0):

@@ -103,7 +103,7 @@ def test_receive_filters(contract) -> None:
     assert [x["can_id"] for x in f] == [contract.frame_id("SENSOR", c) for c in range(4)]
     assert all(x["can_mask"] == 0x7FF and x["extended"] is False for x in f)
     assert contract.receive_filters("SENSOR") == f
-    assert len(contract.receive_filters()) == 16
+    assert len(contract.receive_filters()) == 16 + 20  # every kind, and the SecOC messages (a monitor's view)
     both = contract.receive_filters(["SENSOR", "PLANT_STATUS"])
     expected = {contract.frame_id(k, c) for k in ("SENSOR", "PLANT_STATUS") for c in range(4)}
     assert {x["can_id"] for x in both} == expected

@@ -28,6 +28,7 @@ from bridge.secoc import (
     new_key_file,
     open_endpoint,
 )
+from bridge.secoc.endpoint import REKEY_MIN_FAILURES
 from bridge.secoc.mac import Mac
 
 DBC = Path(__file__).resolve().parents[1] / "bridge" / "mrhil.dbc"
@@ -238,8 +239,12 @@ def test_controller_repeats_hello_and_rekeys_when_nothing_verifies() -> None:
     assert len(first) == 1 and ctl.poll(0.01) == ()
     again = ctl.poll(0.06)
     assert len(again) == 1 and bytes(again[0].data) == bytes(first[0].data)  # same nonce until a reply
-    ctl.verify(Encoder(CONTRACT).sensor(0, 0.0))  # an unverifiable sensor frame (no session)
-    new = ctl.poll(0.6)
+    enc = Encoder(CONTRACT)
+    for k in range(REKEY_MIN_FAILURES - 1):  # unverifiable sensor frames (no session) ...
+        ctl.verify(enc.sensor(k, 0.0))
+    assert bytes(ctl.poll(0.6)[0].data) == bytes(first[0].data)  # ... too few to start over
+    ctl.verify(enc.sensor(9, 0.0))
+    new = ctl.poll(0.7)
     assert len(new) == 1 and bytes(new[0].data) != bytes(first[0].data)  # a fresh nonce
 
 

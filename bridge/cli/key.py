@@ -48,3 +48,23 @@ def run(args: argparse.Namespace) -> int:
     except KeyFileError as err:
         raise UsageError(str(err)) from err
     return 0
+
+
+KEY_HELP = ("SecOC key file (mrhil key new FILE): authenticated SENSOR and DAMPER_CMD frames, "
+            "docs/security.md (default: off)")
+
+
+def check_key_option(path: str | None, flag: str = "--key") -> None:
+    """For the commands taking ``--key``: load the key file once, before anything is opened or sent.
+
+    Raises :class:`bridge.cli.UsageError` (exit 2) naming the file and the problem (missing, open to
+    the group or others, malformed). ``None``: authentication off, nothing to check.
+    """
+    if path is None:
+        return
+    from bridge.secoc.keyfile import KeyFileError, load_key
+
+    try:
+        load_key(path)
+    except KeyFileError as err:
+        raise UsageError(f"{flag}: {err}") from err

@@ -59,10 +59,14 @@ __all__ = ["AuthResult", "Role", "SecOCError", "SecureEndpoint", "open_endpoint"
 
 HELLO_PERIOD_S = 0.05
 """A controller without a working session repeats AUTH_HELLO (or AUTH_CONFIRM) this often."""
-REKEY_AFTER_S = 0.5
-"""Data frames arriving for this long with none verifying: the controller starts a new handshake."""
+REKEY_AFTER_S = 1.0
+"""Data frames arriving for this long (at least :data:`REKEY_MIN_FAILURES`) with none verifying: the
+controller starts a new handshake (the plant restarted, or the confirm was lost)."""
+REKEY_MIN_FAILURES = 5
 MAX_PENDING = 4
 """Unconfirmed sessions a plant keeps (a flood of HELLOs evicts the oldest)."""
+AUTH_DEPTH = 4
+"""Authenticators kept per data id (classical CAN): the genuine one survives three forged in between."""
 _REPLY_TAG_BYTES = 2
 _CONFIRM_TAG_BYTES = 8
 
@@ -134,20 +138,26 @@ class SecureEndpoint:
     """SecOC for ``role`` at ``corner`` with the 16-byte ``key`` (see the module docstring).
 
     hello_period_s / rekey_after_s: see :data:`HELLO_PERIOD_S`, :data:`REKEY_AFTER_S`;
-    random: the nonce source (``os.urandom``). Raises :class:`SecOCError` if the contract has no
+    random: the nonce source (``os.urandom``); passive (CONTROLLER only): a controller replayed from
+    a recording - it sends nothing and takes its nonce from its own recorded AUTH_HELLO frames (give
+    them to :meth:`handle`), so it verifies exactly the frames the live controller verified.
+    Raises :class:`SecOCError` if the contract has no
     security messages or ``corner`` is out of range.
     """
 
     def __init__(self, key: bytes, contract: Contract, role: Role, corner: int = 0, *,
                  hello_period_s: float = HELLO_PERIOD_S, rekey_after_s: float = REKEY_AFTER_S,
-                 random: Callable[[int], bytes] = os.urandom) -> None:
+                 random: Callable[[int], bytes] = os.urandom, passive: bool = False) -> None:
         layout = contract.security
         if layout is None:
             raise SecOCError(f"the DBC {contract.source!r} has no SecOC messages: authentication needs "
                              "the AUTH_* and *_AUTH messages of bridge/mrhil.dbc")
         if (("AUTH_HELLO", corner)) not in layout.handshake:
             raise SecOCError(f"corner {corner!r} out of range 0..{contract.corners - 1}")
+        if passive and role is not Role.CONTROLLER:
+            raise SecOCError(f"passive is for the CONTROLLER role (a replay), not {role.name}")
         self.role = role
+        self.passive = passive
         self.corner = corner
         self.hello_period_s = hello_period_s
         self.rekey_after_s = rekey_after_s
@@ -161,7 +171,7 @@ class SecureEndpoint:
         sensor, command = layout.auth[("SENSOR", corner)], layout.auth[("DAMPER_CMD", corner)]
         tx: AuthSpec | None
         if role is Role.CONTROLLER:
-            tx, rx, hs_rx = command, (sensor,), (self._reply,)
+            tx, rx, hs_rx = command, (sensor,), (self._reply, self._hello) if passive else (self._reply,)
         elif role is Role.PLANT:
             tx, rx, hs_rx = sensor, (command,), (self._hello, self._confirm)
         else:
@@ -179,7 +189,7 @@ class SecureEndpoint:
         self.sessions = 0
         """Sessions established so far (a plant resends its current SENSOR frame when this grows)."""
         self._session: _Session | None = None
-        self._auth_pending: dict[int, tuple[int, bytes]] = {}
+        self._auth_pending: dict[int, list[tuple[int, bytes]]] = {}  # newest last, AUTH_DEPTH deep
         # controller: its nonce, whether a frame verified in the session, the hello/rekey clocks
         self._nc: bytes | None = None
         self._verified = False
@@ -265,15 +275,19 @@ class SecureEndpoint:
             return _frame(fid, data[:8], True, msg.timestamp)
         if s is None:
             return self._count(AuthResult.NO_SESSION)
-        auth = self._auth_pending.get(fid)
-        if auth is None:
+        pending = self._auth_pending.get(fid)
+        if not pending:
             return self._count(AuthResult.MISSING)
-        result = self._check(s, fid, data, auth[0], spec.freshness.length, auth[1])
-        if result is not AuthResult.OK:
-            return self._count(result)  # the authenticator stays: the genuine frame may follow
-        del self._auth_pending[fid]
-        self.counts[AuthResult.OK] += 1
-        return msg
+        result = AuthResult.BAD_MAC
+        for trunc, mac in reversed(pending):  # newest first: one forged in between hides nothing
+            r = self._check(s, fid, data, trunc, spec.freshness.length, mac)
+            if r is AuthResult.OK:
+                del self._auth_pending[fid]
+                self.counts[AuthResult.OK] += 1
+                return msg
+            if r is AuthResult.REPLAY:
+                result = r
+        return self._count(result)  # the authenticators stay: the genuine frame may follow
 
     def _count(self, result: AuthResult) -> None:
         self.counts[result] += 1
@@ -317,8 +331,11 @@ class SecureEndpoint:
                 return ()
             word = int.from_bytes(data, "little")
             mac_f = auth.mac
-            self._auth_pending[auth.data_frame_id] = (
-                auth.freshness.get(word), mac_f.get(word).to_bytes(mac_f.length // 8, "little"))
+            entry = (auth.freshness.get(word), mac_f.get(word).to_bytes(mac_f.length // 8, "little"))
+            pending = self._auth_pending.setdefault(auth.data_frame_id, [])
+            pending.append(entry)
+            if len(pending) > AUTH_DEPTH:
+                del pending[0]
             return ()
         spec = self._hs_by_id.get(fid)
         if spec is None:
@@ -341,6 +358,11 @@ class SecureEndpoint:
         return _Session(self._k, self.corner, self._confirm.frame_id, nc, np_)
 
     def _on_hello(self, nc: bytes) -> tuple[can.Message, ...]:
+        if self.role is Role.CONTROLLER:  # passive: the live controller's own HELLO, from the log
+            if nc != self._nc:
+                self._nc, self._session, self._confirm_msg = nc, None, None
+                self._auth_pending.clear()
+            return ()
         if self.role is Role.OBSERVER:
             self._hellos = [*self._hellos[-(MAX_PENDING - 1):], nc]
             return ()
@@ -399,7 +421,7 @@ class SecureEndpoint:
         """Controller: the handshake frames due at ``now_s`` (s, any monotonic clock): the first
         HELLO, its repeats every ``hello_period_s`` until a reply, CONFIRM repeats until a frame
         verifies, and a new handshake after ``rekey_after_s`` of frames that do not verify."""
-        if self.role is not Role.CONTROLLER:
+        if self.role is not Role.CONTROLLER or self.passive:
             return ()
         if self._nc is None:
             return self._start(now_s)
@@ -412,7 +434,7 @@ class SecureEndpoint:
         if self._verified and bad == self._bad_seen:
             self._quiet_since = now_s  # nothing arrives (a quiet bus): no reason to start over
             return ()
-        if bad != self._bad_seen and now_s - self._quiet_since >= self.rekey_after_s:
+        if bad - self._bad_seen >= REKEY_MIN_FAILURES and now_s - self._quiet_since >= self.rekey_after_s:
             return self._start(now_s)
         if now_s < self._next_s or self._verified:
             return ()

@@ -18,6 +18,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TextIO
 
 from bridge.cli import HelpFormatter, show_default
+from bridge.cli.key import KEY_HELP, check_key_option
 from bridge.strict_json import dumps
 
 if TYPE_CHECKING:
@@ -132,6 +133,9 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--bus", required=True, metavar="SPEC", help="bus, e.g. virtual:hil or socketcan:vcan0")
     p.add_argument("--dbc", metavar="FILE", help="DBC contract (default: the packaged one)")
     add_config_args(p)
+    p.add_argument("--key", metavar="FILE", default=None,
+                   help=KEY_HELP.replace("(default: off)",
+                                         "(default: the config's [security] key_file, else off)"))
     p.add_argument("--listen-only", dest="cfg_listen_only_flag", action="store_true",
                    help="decode and compute but transmit nothing")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until SIGINT)")
@@ -177,6 +181,9 @@ def run(args: argparse.Namespace) -> int:
     cfg, _ = config_from_args(args)
     if args.cfg_listen_only_flag:
         cfg = cfg.replace(listen_only=True)
+    if args.key:
+        cfg = cfg.replace(key_file=args.key)
+    check_key_option(cfg.key_file, "--key" if args.key else "[security] key_file")
 
     from bridge.bus import open_bus
     from bridge.contract import load_contract

@@ -68,6 +68,10 @@ def add_subparser(subparsers: Any) -> None:
     g2.add_argument("--dbc", metavar="FILE", help="contract (default: the DBC attached to the log)")
     g2.add_argument("--segment", metavar="NAME",
                     help="replay only this segment of an mrhil hil log (default: every segment)")
+    g2.add_argument("--key", metavar="FILE", default=None,
+                    help="the run's SecOC key, for a log recorded with authenticated frames: only the SENSOR "
+                         "frames the live controller verified are replayed (docs/security.md) "
+                         "(default: none)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -130,7 +134,7 @@ def _mode_controller(args: argparse.Namespace, CommandError: type[Exception],
             raise UsageError(f"cannot load the contract: {err}") from err
     try:
         report = replay_through_controller(args.log, config=cfg, changes=changes, contract=contract,
-                                           segment=args.segment)
+                                           segment=args.segment, key_file=args.key)
     except ConfigError as err:
         raise UsageError(str(err)) from err
     except ControllerError as err:

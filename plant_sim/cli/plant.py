@@ -10,6 +10,7 @@ PLANT_STATUS; ``--record`` writes the plant state (and the frames it sees) to an
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import signal
 import sys
@@ -17,6 +18,7 @@ import threading
 from typing import TYPE_CHECKING, Any, cast
 
 from bridge.cli import HelpFormatter
+from bridge.cli.key import KEY_HELP, check_key_option
 from bridge.strict_json import dumps, finite
 from plant_sim.cli.options import (
     DEFAULT_BUS,
@@ -50,6 +52,7 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record plant state and frames (default: no recording)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    p.add_argument("--key", metavar="FILE", default=None, help=KEY_HELP)
     add_model_args(p)
     add_sensor_args(p, rate_default=1000.0)
     add_actuator_args(p)
@@ -67,6 +70,9 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.corner <= 3:
         raise UsageError(f"--corner must be in 0..3, got {args.corner!r}")
     cfg = plant_config_from_args(args, corner=args.corner, lockstep_wait_s=args.lockstep_wait)
+    if args.key:
+        check_key_option(args.key)
+        cfg = dataclasses.replace(cfg, key_file=args.key)
     contract = load_contract()
     bus = _open(args.bus, contract)
     stop = threading.Event()

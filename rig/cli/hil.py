@@ -14,11 +14,13 @@ RMS/peak of x and y, latency, deadline misses and faults; ``--json`` prints it a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from typing import TYPE_CHECKING, Any
 
 from bridge.cli import HelpFormatter
+from bridge.cli.key import KEY_HELP, check_key_option
 from bridge.strict_json import dumps
 from plant_sim.cli.options import (
     DEFAULT_BUS,
@@ -65,6 +67,9 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--rerun", default=None, metavar="spawn|connect|FILE.rrd",
                    help="Rerun output (default: a .rrd next to the MCAP; 'none' for no Rerun output)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.add_argument("--key", metavar="FILE", default=None,
+                   help=KEY_HELP.replace("(default: off)", "for both the plant and the controller "
+                                         "(default: the --config's [security] key_file, else off)"))
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar (shown on stderr in simulated seconds when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no progress lines on stderr")
@@ -136,6 +141,10 @@ def run(args: argparse.Namespace) -> int:
         args.publish_velocity = True
     plant = plant_config_from_args(args)
     controller = _controller_config(args)
+    key = args.key or controller.key_file  # one switch: the same key for the plant and the controller
+    check_key_option(key, "--key" if args.key else "[security] key_file")
+    if key is not None:
+        plant, controller = dataclasses.replace(plant, key_file=key), controller.replace(key_file=key)
     if args.rt:
         from rig.rt_profile import merge_rt, realtime_profile
 
