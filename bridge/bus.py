@@ -30,6 +30,7 @@ from typing import Any
 
 import can
 
+from bridge.bus_settings import BusSettings, check_options
 from bridge.contract import Contract
 from bridge.errors import BusInitializationError, BusSpecError
 from bridge.vocab import Fault
@@ -45,6 +46,7 @@ __all__ = [
     "parse_bus_spec",
     "recv",
     "send",
+    "settings_of",
 ]
 
 
@@ -379,45 +381,63 @@ def parse_bus_spec(spec: str) -> BusSpec:
     return BusSpec(interface, channel or None, options)
 
 
+def settings_of(spec: str | BusSettings) -> BusSettings:
+    """The :class:`bridge.bus_settings.BusSettings` of a spec string (or the settings themselves):
+    what :func:`open_bus` passes to python-can. Raises :class:`BusSpecError` (exit 2) for a malformed
+    spec or an option the interface does not take."""
+    if isinstance(spec, BusSettings):
+        return spec
+    parsed = parse_bus_spec(spec)
+    return BusSettings.from_parts(parsed.interface, parsed.channel, parsed.options, spec)
+
+
 def open_bus(
-    spec: str,
+    spec: str | BusSettings,
     contract: Contract | None = None,
     kinds: Iterable[str] | str | None = None,
     **kw: Any,
 ) -> can.BusABC:
-    """Open the python-can bus named by ``spec`` (see :func:`parse_bus_spec`).
+    """Open the python-can bus named by ``spec``: a spec string (see :func:`parse_bus_spec`) or the
+    :class:`bridge.bus_settings.BusSettings` of a configuration's ``[bus]`` table.
 
     With ``contract``, receive filters are set to its ids for ``kinds`` (default: every kind), all
     corners; ``kinds=()`` makes a send-only bus (it receives only extended id 0, which the
     contract never uses, plus error frames); an explicit ``can_filters=`` in ``kw`` replaces them.
     ``kw`` adds to or overrides the spec's options. A contract with ``fd=True`` passes ``fd=True``
-    to socketcan/virtual buses unless given. ``virtual`` buses default to
-    ``receive_own_messages=False``.
+    to socketcan/virtual buses unless given. ``receive_own_messages`` defaults to False.
 
-    Raises :class:`BusInitializationError` naming the spec for a malformed spec, ``kinds`` without
-    a contract, an unknown kind, or any failure of python-can to open the bus (``from`` the cause).
+    Nothing hidden: python-can gets exactly these options (``ignore_config=True``): its
+    ``~/.canrc`` / ``can.ini`` files and ``CAN_*`` environment variables are read only when the
+    settings say ``use_rc_files`` (then with their ``config_context``). An option the interface
+    does not take (``frobnicate=3``) is an error, not silently dropped.
+
+    Raises :class:`BusSpecError` (exit 2) for a malformed spec or an unknown option, and
+    :class:`BusInitializationError` naming the spec for ``kinds`` without a contract, an unknown
+    kind, or any failure of python-can to open the bus (``from`` the cause).
     """
-    parsed = parse_bus_spec(spec)
-    options: dict[str, Any] = {**parsed.options, **kw}
+    settings = settings_of(spec)
+    text = settings.spec()
+    options: dict[str, Any] = {**settings.kwargs(), **kw}
+    check_options(settings.interface, {k: v for k, v in kw.items() if k != "can_filters"})
     if contract is None and kinds is not None:
-        raise BusInitializationError(f"open_bus({spec!r}): kinds={kinds!r} needs a contract for the ids")
+        raise BusInitializationError(f"open_bus({text!r}): kinds={kinds!r} needs a contract for the ids")
     if contract is not None and "can_filters" not in options:
         try:
             filters = contract.receive_filters(kinds)
         except ValueError as err:
-            raise BusInitializationError(f"open_bus({spec!r}): {err}") from err
+            raise BusInitializationError(f"open_bus({text!r}): {err}") from err
         # kinds=() is a send-only bus: python-can reads [] as "no filter", so match one id the
         # contract never uses instead, and nothing piles up in the receive queue.
         options["can_filters"] = filters or list(_SEND_ONLY_FILTER)
-        if contract.fd and parsed.interface in _FD_AWARE:
+        if contract.fd and settings.interface in _FD_AWARE:
             options.setdefault("fd", True)
-    if parsed.interface == "virtual":
-        options.setdefault("receive_own_messages", False)
     try:
-        bus = can.Bus(channel=parsed.channel, interface=parsed.interface, **options)
+        bus = can.Bus(channel=settings.channel, interface=settings.interface,
+                      ignore_config=not settings.use_rc_files, config_context=settings.config_context,
+                      **options)
     except Exception as err:  # python-can raises CanError, OSError, ValueError, TypeError, ImportError
         raise BusInitializationError(
-            f"cannot open bus {spec!r} (interface {parsed.interface!r}, channel {parsed.channel!r}): "
+            f"cannot open bus {text!r} (interface {settings.interface!r}, channel {settings.channel!r}): "
             f"{type(err).__name__}: {err}"
         ) from err
     _pass_error_frames(bus)

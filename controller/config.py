@@ -32,9 +32,12 @@ import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from controller.errors import ConfigError
+
+if TYPE_CHECKING:
+    from bridge.settings import Field, Section, Settings
 
 VELOCITY_SOURCES = ("frame", "fractional", "derivative")
 FALLBACK_SOURCES = ("fractional", "derivative")
@@ -338,6 +341,15 @@ def load_config(path: str | Path, base: ControllerConfig | None = None) -> Contr
         data = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as err:  # TOMLDecodeError, or an integer of > 4300 digits
         raise ConfigError(f"{str(p)!r} is not valid TOML: {err}") from err
+    if is_vehicle_file(data):  # the sectioned vehicle file: validated whole (bridge.settings)
+        from bridge.settings import SettingsError, validate
+
+        try:
+            settings = validate(data, source=str(p))
+            cfg = config_from_settings(settings)
+        except SettingsError as err:
+            raise ConfigError(f"{p}: {err}") from err
+        return cfg if base is None else base.replace(**_changed(cfg))
     sec = data.get("security")
     if isinstance(sec, dict) and isinstance(sec.get("key_file"), str) and sec["key_file"]:
         sec["key_file"] = str(p.parent / sec["key_file"])  # relative to the TOML file (absolute stays)
@@ -349,6 +361,13 @@ def load_config(path: str | Path, base: ControllerConfig | None = None) -> Contr
         raise ConfigError(f"{p}: {err}") from err
 
 
+def _changed(cfg: ControllerConfig) -> dict[str, Any]:
+    """The fields of ``cfg`` that differ from ControllerConfig's defaults."""
+    default = ControllerConfig()
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+            if getattr(cfg, f.name) != getattr(default, f.name)}
+
+
 __all__ = [
     "FALLBACK_SOURCES",
     "FRACTIONAL_SCHEMES",
@@ -356,5 +375,175 @@ __all__ = [
     "ControllerConfig",
     "RtOptions",
     "config_from_mapping",
+    "config_from_settings",
+    "is_vehicle_file",
     "load_config",
+    "settings_sections",
+    "vehicle_document",
 ]
+
+
+# ---- the [controller] and [rt] sections of the vehicle configuration (bridge.settings) --------------
+
+_SAFETY_TEXT = {
+    "timeout_periods": "the sensor timeout",
+    "fail_safe_after": "the move to FAIL_SAFE",
+    "degrade_after": "the move to DEGRADED",
+    "stroke_m": "the displacement range check",
+    "max_step_m": "the displacement step check",
+    "max_velocity_mps": "the velocity range check",
+    "max_accel_mps2": "the velocity step check",
+    "max_velocity_mismatch_mps": "the y/z consistency check",
+    "contest_after": "second-sender detection",
+}
+
+
+def settings_sections() -> tuple[Section, ...]:
+    """``[controller]`` and ``[rt]``: every ControllerConfig / RtOptions key with its range (entry point
+    ``mrhil.settings``). Defaults are ControllerConfig's own; the sensor rate is ``[contract]``'s, the
+    corner ``[corners]``'s and the key file ``[security]``'s."""
+    from bridge.settings import Field, Section
+
+    d = ControllerConfig()
+
+    def num(key: str, doc: str, unit: str, lo: float, hi: float, *, lo_open: bool = False,
+            allow_inf: bool = False, safe_hi: float | None = None, flag: str | None = None,
+            kind: str = "float") -> Field:
+        return Field(key, kind, getattr(d, key), doc, unit, lo, hi, lo_open=lo_open,  # type: ignore[arg-type]
+                     allow_inf=allow_inf, safe_hi=safe_hi, unsafe_doc=_SAFETY_TEXT.get(key, ""), flag=flag)
+
+    fs_doc = ("commanded in INIT, FAIL_SAFE and while disarmed. 0 A: coil unpowered - a semi-active MR "
+              "damper is then at its soft, passive-viscous minimum (the hardware's own fail-safe)")
+    controller = Section("controller", "The damper controller (controller.config.ControllerConfig).", (
+        num("K1", "gain K1 of u1 = K1*y (Eq. 12)", "1/s", -1e4, 1e4, flag="--K1"),
+        num("K2", "gain K2 of u2 = K2*z (Eq. 12)", "1/s", -1e4, 1e4, flag="--K2"),
+        num("timeout_periods", "sensor timeout: periods without a frame until a timeout fault", "periods",
+            0.5, 1e6, allow_inf=True, safe_hi=100.0, flag="--timeout-periods"),
+        num("rate_limit_a_per_s", "largest |dI/dt| of a coil current", "A/s", 0.0, 1e6, lo_open=True,
+            allow_inf=True, flag="--rate-limit"),
+        Field("semi_active", "bool", d.semi_active, "clip energy-injecting feedback to zero",
+              flag="--semi-active"),
+        num("fail_safe_current1_a", f"fail-safe current of channel 1, {fs_doc}", "A", -5.0, 5.0,
+            flag="--fail-safe-current1"),
+        num("fail_safe_current2_a", "fail-safe current of channel 2 (as channel 1)", "A", -5.0, 5.0,
+            flag="--fail-safe-current2"),
+        num("degrade_after", "bad events that move ACTIVE to DEGRADED", "events", 1, 1_000_000, kind="int",
+            safe_hi=100, flag="--degrade-after"),
+        num("fail_safe_after", "bad events that move to FAIL_SAFE", "events", 1, 2**31, kind="int",
+            safe_hi=100, flag="--fail-safe-after"),
+        num("recover_after", "good frames in a row that clear the faults", "frames", 1, 1_000_000, kind="int",
+            flag="--recover-after"),
+        num("init_frames", "good frames needed to leave INIT", "frames", 1, 1_000_000, kind="int"),
+        num("stroke_m", "|y| above this is implausible", "m", 0.0, 1e3, lo_open=True, allow_inf=True,
+            safe_hi=2.62, flag="--stroke"),
+        num("max_step_m", "|y_n - y_(n-1)| per sample above this is implausible", "m", 0.0, 1e3, lo_open=True,
+            allow_inf=True, safe_hi=1.0, flag="--max-step"),
+        num("max_velocity_mps", "|z| above this is implausible", "m/s", 0.0, 1e4, lo_open=True,
+            allow_inf=True, safe_hi=32.767),
+        num("max_accel_mps2", "|z_n - z_(n-1)| / T above this is implausible", "m/s^2", 0.0, 1e7,
+            lo_open=True, allow_inf=True, safe_hi=1e4),
+        num("max_velocity_mismatch_mps", "|z - (D^q y + u1)| above this is implausible", "m/s", 0.0, 1e4,
+            lo_open=True, allow_inf=True, safe_hi=16.0),
+        num("resync_frames", "consecutive plausible frames that re-synchronise a counter jump", "frames", 1,
+            1000, kind="int"),
+        num("contest_after", "sequence conflicts that mean a second sender", "conflicts", 1, 2**31,
+            kind="int", safe_hi=100),
+        Field("velocity_source", "str", d.velocity_source, "where z comes from", choices=VELOCITY_SOURCES,
+              flag="--velocity-source"),
+        Field("fallback", "str", d.fallback, "estimator when the frame's z is invalid",
+              choices=FALLBACK_SOURCES),
+        num("q", "order of the fractional velocity estimator", "", 0.0, 1.0, lo_open=True, flag="--q"),
+        num("estimator_window", "fractional estimator memory", "samples", 2, 1 << 20, kind="int",
+            flag="--estimator-window"),
+        Field("fractional_scheme", "str", d.fractional_scheme, "gl (first order) or bdf2 (Lubich)",
+              choices=FRACTIONAL_SCHEMES, flag="--fractional-scheme"),
+        num("derivative_tau_s", "filtered derivative time constant (0: none)", "s", 0.0, 10.0,
+            flag="--derivative-tau"),
+        num("status_period_s", "CTRL_STATUS heartbeat period", "s", 1e-3, 10.0, flag="--status-period"),
+        Field("listen_only", "bool", d.listen_only, "compute and record the commands, send none",
+              flag="--listen-only"),
+        num("latency_capacity", "latency samples kept for percentiles", "samples", 16, 1 << 24, kind="int"),
+        Field("answer_newest", "bool", d.answer_newest, "when behind, command only the newest frame"),
+    ))
+    r = RtOptions()
+    rt = Section("rt", "Real-time settings of the controller loop (each falls back with a warning).", (
+        Field("sched_fifo_priority", "int", r.sched_fifo_priority, "SCHED_FIFO priority", "", 1, 99,
+              nullable=True, default_text="not set", flag="--sched-fifo", example=80),
+        Field("cpu_affinity", "ints", r.cpu_affinity, "CPUs to pin the loop to", "", 0, 4095, nullable=True,
+              default_text="not pinned", flag="--cpu", example=(1,)),
+        Field("mlockall", "bool", r.mlockall, "mlockall(MCL_CURRENT | MCL_FUTURE)", flag="--mlockall"),
+        Field("gc_freeze", "bool", r.gc_freeze, "gc.freeze() and disable the GC while running",
+              flag="--gc-freeze"),
+        Field("switch_interval_s", "float", r.switch_interval_s, "sys.setswitchinterval while running", "s",
+              1e-6, 1.0, nullable=True, default_text="unchanged", flag="--switch-interval", example=1e-4),
+        Field("cpu_dma_latency_us", "int", r.cpu_dma_latency_us, "PM QoS CPU latency request", "us", 0,
+              2_000_000_000, nullable=True, default_text="none", flag="--cpu-latency-us", example=0),
+    ))
+    return (controller, rt)
+
+
+def config_from_settings(settings: Settings, corner: str | int | None = None) -> ControllerConfig:
+    """The ControllerConfig of ``corner`` (a name or index; None: the first served) from validated
+    settings: ``[controller]``, ``[rt]``, the corner's ``[corners.X]`` values, ``[contract]
+    sensor_rate_hz`` (else the DBC's cycle time) and ``[security] key_file``.
+
+    Raises ConfigError for a corner not served or a value ControllerConfig refuses.
+    """
+    from bridge.settings import CORNER_NAMES
+
+    corners = settings.corners
+    if corner is None:
+        pick = corners[0]
+    else:
+        name = CORNER_NAMES[corner] if isinstance(corner, int) and 0 <= corner < 4 else str(corner)
+        found = [c for c in corners if c.name == name]
+        if not found:
+            raise ConfigError(f"corner {corner!r} is not served: corners.active = "
+                              f"{[c.name for c in corners]}")
+        pick = found[0]
+    values = dict(settings.section("controller"))
+    rt = {k: v for k, v in settings.section("rt").items() if v is not None}
+    values.update(K1=pick.K1, K2=pick.K2, fail_safe_current1_a=pick.fail_safe_current1_a,
+                  fail_safe_current2_a=pick.fail_safe_current2_a, rate_limit_a_per_s=pick.rate_limit_a_per_s,
+                  corner=pick.index, sensor_rate_hz=settings.sensor_rate_hz, key_file=settings.key_file)
+    try:
+        return ControllerConfig(**values, rt=_build_rt(rt, "rt"))  # type: ignore[arg-type]
+    except TypeError as err:  # pragma: no cover - a schema key ControllerConfig lacks
+        raise ConfigError(str(err)) from err
+
+
+def vehicle_document(data: dict[str, Any]) -> dict[str, Any]:
+    """A flat controller file (ControllerConfig keys at the top, ``[rt]``, ``[security]``) rewritten as
+    the sectioned vehicle document: ``sensor_rate_hz`` -> ``[contract]``, ``corner`` -> ``[corners]
+    active``, ``key_file`` -> ``[security]``, the rest -> ``[controller]``. A vehicle file is returned
+    as it is."""
+    from bridge.settings import CORNER_NAMES
+
+    if is_vehicle_file(data) or not data:
+        return data
+    flat = dict(data)
+    doc: dict[str, Any] = {}
+    for table in ("rt", "security"):
+        if table in flat:
+            doc[table] = flat.pop(table)
+    if "key_file" in flat:
+        doc.setdefault("security", {})
+        if isinstance(doc["security"], dict):
+            doc["security"]["key_file"] = flat.pop("key_file")
+    if "sensor_rate_hz" in flat:
+        doc["contract"] = {"sensor_rate_hz": flat.pop("sensor_rate_hz")}
+    if "corner" in flat:
+        c = flat.pop("corner")
+        ok = isinstance(c, int) and not isinstance(c, bool) and 0 <= c < len(CORNER_NAMES)
+        doc["corners"] = {"active": [CORNER_NAMES[c] if ok else c]}
+    doc["controller"] = flat
+    return doc
+
+
+def is_vehicle_file(data: Mapping[str, Any]) -> bool:
+    """True for the sectioned vehicle format (``[controller]``, ``[bus]``... tables), False for the
+    flat controller-only format (ControllerConfig keys at the top, ``[rt]``, ``[security]``)."""
+    from bridge.settings import SECTION_ORDER
+
+    tops = set(SECTION_ORDER) - {"rt", "security"}
+    return bool(tops & set(data)) or "allow_unsafe" in data
