@@ -5,17 +5,17 @@ The rule: a test may skip only because its *environment* lacks something it need
 ``1`` it turns the skip into a failure naming what is missing. ``./run.sh test`` sets every switch
 its lane can satisfy, so CI runs 0 skipped tests and a missing tool can never pass as a skip.
 
-=========================  ==============================================================  =========
-switch                     what must be there                                              CI lane
-=========================  ==============================================================  =========
-``MRHIL_REQUIRE_VCAN``     a CAN_RAW socket binds vcan0 (every ``vcan``-marked test)        vcan
-``MRHIL_REQUIRE_UML``      ``mrhil vcan run``'s User-Mode Linux path can be used             host
-``MRHIL_REQUIRE_GCC``      gcc (the UML ptrace shim is compiled from C)                     host
-``MRHIL_REQUIRE_AVX512``   the CPU has AVX-512 (the shim's per-thread zmm test)             host [1]
-``MRHIL_REQUIRE_ANALYSIS``     ``distributed`` (the ``analysis`` extra: Dask sweeps)            host
-``MRHIL_REQUIRE_NETNS``    ``unshare -n`` makes a private network namespace (tests/netns)   host
-``MRHIL_REQUIRE_RT``       root with SCHED_FIFO and mlockall permitted (see :func:`rt_caps`) host
-=========================  ==============================================================  =========
+==========================  ====================================================================  ========
+switch                      what must be there                                                    CI lane
+==========================  ====================================================================  ========
+``MRHIL_REQUIRE_VCAN``      a CAN_RAW socket binds vcan0 (every ``vcan``-marked test)             vcan
+``MRHIL_REQUIRE_UML``       ``mrhil vcan run``'s User-Mode Linux path can be used                 host
+``MRHIL_REQUIRE_GCC``       gcc (the UML ptrace shim is compiled from C)                          host
+``MRHIL_REQUIRE_AVX512``    the CPU has AVX-512 (the shim's per-thread zmm test)                  host [1]
+``MRHIL_REQUIRE_ANALYSIS``  the ``analysis`` extra (Dask, matplotlib): :func:`import_or_require`  host
+``MRHIL_REQUIRE_NETNS``     ``unshare -n`` makes a private network namespace (tests/netns)        host
+``MRHIL_REQUIRE_RT``        root with SCHED_FIFO and mlockall permitted (:func:`rt_caps`)         host
+==========================  ====================================================================  ========
 
 [1] run.sh sets it where ``/proc/cpuinfo`` lists ``avx512f``: on a CPU without it the shim passes every
 call through and the tested code path does not exist, so there is nothing the skip could hide.
@@ -35,6 +35,9 @@ Situations that are legitimately different are not skips at all:
   ``MRHIL_REQUIRE_RT=1`` makes "not privileged" itself a failure (CI runs as root).
 * *No /dev/cpu_dma_latency* (the UML guest, some containers): the tests assert that the PM QoS
   request is reported as refused, naming the file.
+
+* *Python 3.10* (no ``tomllib``): not an environment skip; ``tests/test_cli.py`` falls back to the
+  ``tomli`` backport, as ``controller.config`` does.
 
 Probes answer "present" or "absent" for the causes they expect (ENODEV, EAFNOSUPPORT, EPERM, ...) and
 raise on anything else, so an unexpected error fails the test instead of turning into a skip.
