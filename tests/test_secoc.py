@@ -347,3 +347,25 @@ def test_open_endpoint_refuses_an_open_key_file(tmp_path: Path) -> None:
     os.chmod(path, 0o644)
     with pytest.raises(KeyFileError, match="0644"):
         open_endpoint(path, CONTRACT, Role.PLANT)
+
+
+# ---- replay mode 2 of an authenticated log ----------------------------------------------------
+def test_replay_mode_2_of_an_authenticated_log_needs_and_uses_the_key(tmp_path: Path) -> None:
+    import uuid
+
+    from controller.errors import ControllerOperationError
+    from controller.replay import replay_through_controller
+
+    key, other = tmp_path / "rig.key", tmp_path / "other.key"
+    new_key_file(key)
+    new_key_file(other)
+    mcap = tmp_path / "auth.mcap"
+    run = _mrhil("hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "1", "--duration", "2",
+                 "--transient", "0.5", "--record", str(mcap), "--rerun", "none", "--quiet", "--key", str(key))
+    assert run.returncode == 0, run.stderr
+    with pytest.raises(ControllerOperationError, match=r"authenticated frames.*--key"):
+        replay_through_controller(mcap)
+    report = replay_through_controller(mcap, key_file=key)
+    assert report.identical and report.matched == report.recorded_commands == 300, report.summary()
+    with pytest.raises(ControllerOperationError, match="no SENSOR frames"):
+        replay_through_controller(mcap, key_file=other)  # nothing verifies under another key

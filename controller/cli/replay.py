@@ -118,6 +118,9 @@ def _mode_controller(args: argparse.Namespace, CommandError: type[Exception],
     # the flags are changes on top of the recorded configuration (config_from_args is only used to
     # validate them and collect which were given)
     _, changes = config_from_args(args)
+    from bridge.cli.key import check_key_option
+
+    check_key_option(args.key)  # a refused key file: exit 2 naming it, before the log is read
     cfg = None
     if args.config:
         from controller.config import load_config
