@@ -34,6 +34,10 @@ verified - go through the replayed controller; the payloads compared are the 8 a
 Without the key such a log is refused (the replay cannot tell a forged frame the live loop dropped
 from a genuine one).
 
+Listen-only logs (``mrhil control --listen-only``): nothing was sent, so the commands compared are
+those the live controller computed and recorded without sending (``/controller/state``, mode
+LISTEN_ONLY), encoded as the frames it would have sent: the replay shows what it would have done.
+
 Limit: a command whose transmission failed live (TX queue full) was not recorded but did advance
 the E2E alive counter; the replay then reports a divergence there.
 """
@@ -258,6 +262,27 @@ def _superseded_events(reader: LogReader) -> list[tuple[int, int]]:
     """``[(t_ns, counter_echo)]`` of the outputs the live loop did not command, in time order."""
     events = reader.controller_events([ControllerEventKind.SUPERSEDED])
     return sorted((ev.t_ns, ev.counter) for ev in events)
+
+
+def _would_have_sent(reader: LogReader, contract: Contract, corner: int) -> list[can.Message]:
+    """A listen-only log's commands: the DAMPER_CMD frames its ``/controller/state`` records (mode
+    LISTEN_ONLY, never sent) would have been, encoded in recording order by a fresh Encoder (the
+    alive counter as a replay's own), stamped with the record's input time."""
+    from bridge.codec import Encoder
+    from bridge.mcap_log.schemas import TOPIC_CONTROLLER
+    from bridge.vocab import DamperMode
+
+    enc = Encoder(contract, corner=corner)
+    out: list[can.Message] = []
+    for item in reader.messages(topics=[TOPIC_CONTROLLER]):
+        st = item.message
+        if int(getattr(st, "corner", 0)) != corner or st.mode not in DamperMode.__members__:
+            continue
+        msg = enc.damper_command(int(st.counter), float(st.current1_a), float(st.current2_a),
+                                 DamperMode[st.mode])
+        msg.timestamp = st.timestamp_ns / 1e9
+        out.append(msg)
+    return out
 
 
 class _SegmentReplay:
@@ -552,6 +577,8 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
             contract = _contract_from_log(reader)
         secure = _replay_endpoint(path, config, contract, key_file)
         sensors, recorded, times = _corner_frames(reader, contract, config.corner, secure)
+        if not recorded and config.listen_only:  # nothing was sent: compare what it would have sent
+            recorded = _would_have_sent(reader, contract, config.corner)
         plan = _segments(reader, len(sensors))
         superseded = _superseded_events(reader)
     if not sensors:

@@ -10,6 +10,7 @@ numbers as null; never a Python repr), which also stamps
 * ``segments``: name, sensor periods, K1 and K2 of each segment (the only per-segment gains);
 * the plant model's physical parameters, SI: ``q1``, ``q2``, ``omega`` (rad/s), ``A0`` (m), ``m`` (kg),
   ``k1``, ``k2``, ``c1``, ``c2``; no gains (the plant model carries none);
+* ``bus_settings``: the effective bus settings python-can got (``bridge.bus_settings.BusSettings``);
 * the run and plant-node settings: ``command``, ``bus``, ``mode``, ``no_plant``, ``sensor_rate_hz``,
   ``h_s``, ``sensor_divisor``, ``actuator``, ``publish_velocity``, ``noise_m``, ``noise_mps``, ``seed``,
   ``delay_samples``;
@@ -31,6 +32,14 @@ __all__ = ["MODEL_KEYS", "run_metadata"]
 MODEL_KEYS = ("q1", "q2", "omega", "A0", "m", "k1", "k2", "c1", "c2")
 
 
+def _bus_settings(spec: str) -> dict[str, Any]:
+    """The effective bus settings of ``spec`` (interface, channel, bit rates, FD, own messages, rc
+    files: never read)."""
+    from bridge.bus import settings_of
+
+    return settings_of(spec).effective()
+
+
 def run_metadata(cfg: HilConfig, segments: list[Segment]) -> dict[str, Any]:
     """The metadata record of the run's MCAP (see the module docstring for the keys)."""
     p = cfg.plant
@@ -46,6 +55,7 @@ def run_metadata(cfg: HilConfig, segments: list[Segment]) -> dict[str, Any]:
     # what controller.replay (mode 2) reads: the configuration of the (last) controller that ran
     ran = segments[-1].controller if segments else controller_config_for(cfg, cfg.controller)
     meta.update(config_metadata(ran))
+    meta["bus_settings"] = _bus_settings(cfg.bus)  # what python-can got, explicitly (bridge.bus_settings)
     if params is not None:
         for k in MODEL_KEYS:
             if hasattr(params, k):

@@ -121,6 +121,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--road: {err}") from err
 
     n_steps = round(args.t_end / args.h)
+    from bridge.cli.config import refuse_if_too_big
+
+    # the result (t, y, z, x, f) and the solver's history (u and F(u), 2 components each, FFT-padded):
+    # about 12 float64 per step; refused with the estimate before anything is allocated
+    refuse_if_too_big(96.0 * (n_steps + 1),
+                      f"--t-end {args.t_end:g} / --h {args.h:g} = {n_steps + 1:.3g} steps",
+                      "shorten --t-end or raise --h")
     bar = None
     progress = None
     if not args.no_progress and n_steps >= PROGRESS_MIN_STEPS:
