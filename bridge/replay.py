@@ -41,9 +41,10 @@ if TYPE_CHECKING:
 
     SendFn = Callable[[can.BusABC, can.Message], BusEvent | None]
 
-__all__ = ["ReplayError", "ReplayReport", "replay_onto_bus"]
+__all__ = ["ReplayError", "ReplayLogError", "ReplayReport", "replay_onto_bus"]
 
 _SPIN_S = 0.0002  # sleep until this long before a frame is due, then spin (CPU vs jitter)
+_STOP_POLL_S = 0.1  # longest sleep between checks of the stop event while waiting for a frame's time
 _TX_RETRIES = 20  # retries of a frame the bus refused with a full transmit queue
 _TX_RETRY_SLEEP_S = 0.0005
 _SWITCH_INTERVAL_S = 0.0001  # the interpreter's thread switch interval while replaying (see _switch_interval)
@@ -51,6 +52,10 @@ _SWITCH_INTERVAL_S = 0.0001  # the interpreter's thread switch interval while re
 
 class ReplayError(BridgeInitializationError):
     """The replay could not start: bad argument, unreadable log, bus that will not open."""
+
+
+class ReplayLogError(ReplayError):
+    """The log cannot be read (not an MCAP file, unreadable): a runtime failure, not a usage error."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,7 @@ class ReplayReport:
     frames_by_bus: dict[str, int] = field(default_factory=dict)
     lost_bytes: int = 0  # damaged log: bytes that could not be read (truncated tail, bad chunks)
     damaged_chunks: int = 0
+    stopped: bool = False  # ended early by the ``stop`` event (SIGTERM/SIGINT)
 
     def summary(self) -> str:
         rate = self.frames_sent / self.wall_s if self.wall_s > 0 else 0.0
@@ -88,22 +94,28 @@ class ReplayReport:
                 f"timing error vs log: median {self.timing_error_median_us:.1f} us, "
                 f"p99 {self.timing_error_p99_us:.1f} us, max {self.timing_error_max_us:.1f} us"
             )
+        if self.stopped:
+            lines.append("stopped early (signal): the frames after the last one sent were not replayed")
         if not self.log_complete:
             lines.append(
-                "the log had no footer (damaged or still being written): replayed what survived; "
+                "the log is damaged or has no footer (still being written): replayed what survived; "
                 f"{self.lost_bytes} bytes unreadable ({self.damaged_chunks} damaged chunk(s)); "
                 "`mrhil record --recover LOG` says more"
             )
         return "\n".join(lines)
 
 
-def _wait_until(t_due: float) -> None:
+def _wait_until(t_due: float, stop: threading.Event | None = None) -> None:
+    """Sleep, then spin, until ``perf_counter() >= t_due`` (s); returns early once ``stop`` is set."""
     while True:
         remaining = t_due - time.perf_counter()
         if remaining <= 0:
             return
         if remaining > _SPIN_S:
-            time.sleep(remaining - _SPIN_S)
+            if stop is None:
+                time.sleep(remaining - _SPIN_S)
+            elif stop.wait(min(remaining - _SPIN_S, _STOP_POLL_S)):
+                return
 
 
 def _send(bus: can.BusABC, msg: can.Message, send: SendFn) -> BusEvent | None:
@@ -131,6 +143,7 @@ def replay_onto_bus(
     *,
     directions: Iterable[str] = ("rx", "tx"),
     bus: can.BusABC | None = None,
+    stop: threading.Event | None = None,
 ) -> ReplayReport:
     """Send the raw frames of ``log_path`` onto ``bus_spec`` (see :func:`bridge.bus.open_bus`).
 
@@ -139,12 +152,14 @@ def replay_onto_bus(
     channel to another bus (the rest go to ``bus_spec``). ``id_filter``: only these (log) ids.
     ``start_s``/``end_s``: window in seconds after the first frame of the log (end exclusive).
     ``directions``: which recorded directions to send. ``bus``: an already open bus to use instead
-    of opening ``bus_spec`` (it is not shut down).
+    of opening ``bus_spec`` (it is not shut down). ``stop``: once set (SIGTERM/SIGINT,
+    ``bridge.signals``) no further frame is sent and the report says so (``stopped``).
 
     Raises
     ------
     ReplayError
-        A bad argument, an unreadable log, or a bus that will not open (the message names it).
+        A bad argument, an unreadable log (:class:`ReplayLogError`), or a bus that will not open (the
+        message names it).
     BridgeOperationError
         The bus failed in a way that is not a typed bus event.
     """
@@ -167,7 +182,7 @@ def replay_onto_bus(
     try:
         reader = LogReader(path)
     except LogError as err:
-        raise ReplayError(str(err)) from err
+        raise ReplayLogError(str(err)) from err
 
     buses: dict[str, can.BusABC] = {}
     owned: list[can.BusABC] = []
@@ -184,7 +199,7 @@ def replay_onto_bus(
 
         plan = _Plan(bus_spec, remap, routes, wanted, start_s, end_s)
         with reader:
-            return _play(reader, path, buses, speed, plan, dirs, send)
+            return _play(reader, path, buses, speed, plan, dirs, send, stop)
     finally:
         for b in owned:
             try:
@@ -341,6 +356,7 @@ def _play(
     plan: _Plan,
     dirs: tuple[str, ...],
     send: SendFn,
+    stop: threading.Event | None = None,
 ) -> ReplayReport:
     """Send the frames the reader thread prepares at their recorded offsets (see the module docstring)."""
     errors: list[float] = []
@@ -356,12 +372,16 @@ def _play(
         with _switch_interval(_SWITCH_INTERVAL_S):
             wall_start = time.perf_counter()
             for t_log, spec, msg in ahead:
+                if stop is not None and stop.is_set():
+                    break
                 if t_first_sent_log is None:
                     t_first_sent_log = t_log
                     wall0 = time.perf_counter()
                 t_due = wall0 + (t_log - t_first_sent_log) / speed if speed > 0 else 0.0
                 if speed > 0:
-                    _wait_until(t_due)
+                    _wait_until(t_due, stop)
+                    if stop is not None and stop.is_set():
+                        break
                 try:
                     event = _send(buses[spec], msg, send)
                 except Exception as err:
@@ -401,4 +421,5 @@ def _play(
         frames_by_bus=dict(by_bus),
         lost_bytes=0 if stats is None else stats.truncated_tail_bytes + stats.skipped_bytes,
         damaged_chunks=0 if stats is None else stats.damaged_chunks,
+        stopped=stop is not None and stop.is_set(),
     )

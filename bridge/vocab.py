@@ -78,6 +78,9 @@ class ControllerEventKind(enum.IntEnum):
     """Free text for a human; nothing reads it back."""
     SUPERSEDED = 1
     """A computed command was not sent because a newer sensor frame superseded it (answer_newest)."""
+    STOPPED = 2
+    """The loop stopped and sent the fail-safe command (PASSIVE) echoing ``counter``: not an output
+    of the law (``controller.loop.ControlLoop(fail_safe_on_stop=True)``); replay skips it."""
 
 
 _FAULT_ENTRY = re.compile(r"\b(\d+)\s+([A-Z][A-Z0-9_]*)\b")

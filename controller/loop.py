@@ -57,7 +57,7 @@ from bridge.bus import BusEvent, BusEventKind
 from bridge.codec import Decoder, Encoder
 from bridge.linkwatch import LinkMonitor
 from bridge.notify import NullNotifier, ServiceNotifier
-from bridge.vocab import ControllerEventKind, Fault
+from bridge.vocab import ControllerEventKind, DamperMode, Fault
 from controller.config import ControllerConfig
 from controller.core import CAUSE_SENSOR, Controller, ControlOutput
 from controller.core import warm_up as _warm_up_core
@@ -104,6 +104,7 @@ class LoopMetrics:
     faults: int = 0
     transitions: int = 0
     recorder_dropped: int = 0
+    fail_safe_on_stop: bool = False  # the stopped loop sent the fail-safe command (PASSIVE) last
     auth_verified: int = 0
     auth_rejected: dict[str, int] = field(default_factory=dict)
     auth_sessions: int = 0
@@ -131,8 +132,10 @@ class ControlLoop:
 
     def __init__(self, config: ControllerConfig, contract: Contract, bus: can.BusABC, *,
                  recorder: RecordSink | None = None, record_frames: bool = True,
-                 controller: Controller | None = None, notifier: ServiceNotifier | None = None) -> None:
+                 controller: Controller | None = None, notifier: ServiceNotifier | None = None,
+                 fail_safe_on_stop: bool = False) -> None:
         self.config = config
+        self.fail_safe_on_stop = fail_safe_on_stop  # the last command of a stopped run: PASSIVE
         self.notifier: ServiceNotifier = notifier if notifier is not None else NullNotifier()
         self.contract = contract
         self.bus = bus
@@ -320,6 +323,8 @@ class ControlLoop:
             m.frames_received, m.sensor_frames, m.commands, m.commands_sent = frames, sensors, commands, sent
             m.tx_failures, m.timeouts, m.deadline_misses = tx_fail, timeouts, misses
             m.latency_samples, m.latency_excluded, m.superseded = n_lat, early, superseded
+            if self.fail_safe_on_stop and transmit and sent:
+                self._send_fail_safe()
             self._finish(t_start, lat_sum, lat_max, foreign_ts)
         return self.metrics
 
@@ -412,6 +417,32 @@ class ControlLoop:
         text = self._link.ok()
         if text is not None and self.recorder is not None:
             self.recorder.event(time.time_ns(), "info", "controller", text)
+
+    def _send_fail_safe(self) -> None:
+        """The stopped loop's last command: PASSIVE with the fail-safe currents, echoing the last
+        output's counter, so the damper is left in its defined unpowered state (docs/safety.md).
+        Recorded as a tx frame with a STOPPED controller event (replay skips it); a failed send is
+        counted like any other (``tx_failures``)."""
+        cfg, rec = self.config, self.recorder
+        echo = int(self.controller.out.counter_echo)
+        cmd = self.encoder.damper_command(echo, cfg.fail_safe_current1_a, cfg.fail_safe_current2_a,
+                                          DamperMode.PASSIVE)
+        if self.secure is None:
+            event = _bus.send(self.bus, cmd)
+        else:
+            cmd, event = self._send_secured(cmd)
+        t_ns = time.time_ns()
+        cmd.timestamp = t_ns / 1e9
+        if event is not None:
+            self.metrics.tx_failures += 1
+            self._on_tx_event(event, t_ns)
+            return
+        self.metrics.fail_safe_on_stop = True  # not in commands_sent: that counts the law's outputs
+        if rec is not None:
+            rec.controller_event(t_ns, ControllerEventKind.STOPPED, echo,
+                                 "loop stopped: fail-safe command (PASSIVE) sent")
+            if self.record_frames:
+                rec.frame(cmd, "tx")
 
     @staticmethod
     def _record_superseded(rec: RecordSink, t_ns: int, counter: int) -> None:

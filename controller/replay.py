@@ -264,6 +264,28 @@ def _superseded_events(reader: LogReader) -> list[tuple[int, int]]:
     return sorted((ev.t_ns, ev.counter) for ev in events)
 
 
+def _without_stop_commands(reader: LogReader, recorded: list[can.Message],
+                           contract: Contract) -> list[can.Message]:
+    """``recorded`` without the fail-safe commands a stopped loop sent (STOPPED events): not outputs
+    of the law. Each event drops the last recorded command at or before it (within 0.5 s: the event is
+    stamped right after the send) when that command is PASSIVE and echoes the event's counter."""
+    from bridge.codec import DamperCommandFrame, Decoder
+    from bridge.vocab import DamperMode
+
+    stops = sorted((ev.t_ns, ev.counter) for ev in reader.controller_events([ControllerEventKind.STOPPED]))
+    out = list(recorded)
+    for t_ns, counter in stops:
+        for i in range(len(out) - 1, -1, -1):
+            if int(out[i].timestamp * 1e9) > t_ns + _SUPERSEDED_MATCH_NS:
+                continue
+            _, frame = Decoder(contract).decode(out[i])  # a fresh decoder: this frame on its own
+            if (isinstance(frame, DamperCommandFrame) and frame.counter_echo == counter
+                    and frame.mode is DamperMode.PASSIVE):
+                del out[i]
+            break
+    return out
+
+
 def _would_have_sent(reader: LogReader, contract: Contract, corner: int) -> list[can.Message]:
     """A listen-only log's commands: the DAMPER_CMD frames its ``/controller/state`` records (mode
     LISTEN_ONLY, never sent) would have been, encoded in recording order by a fresh Encoder (the
@@ -577,6 +599,7 @@ def replay_through_controller(path: str | os.PathLike[str], *, config: Controlle
             contract = _contract_from_log(reader)
         secure = _replay_endpoint(path, config, contract, key_file)
         sensors, recorded, times = _corner_frames(reader, contract, config.corner, secure)
+        recorded = _without_stop_commands(reader, recorded, contract)
         if not recorded and config.listen_only:  # nothing was sent: compare what it would have sent
             recorded = _would_have_sent(reader, contract, config.corner)
         plan = _segments(reader, len(sensors))

@@ -14,7 +14,6 @@ Both return the run's result dict (``controllers``, ``segments``, ``plant``, ``m
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -34,8 +33,9 @@ __all__ = ["run_embedded", "run_vehicle"]
 
 
 def run_embedded(cfg: HilConfig, contract: Contract, segments: list[Segment], rec: RecordSink,
-                 say: Callable[[str], None]) -> dict[str, Any]:
-    """Plant, controller and bus tap as threads of this process, segment after segment.
+                 say: Callable[[str], None], stop: threading.Event | None = None) -> dict[str, Any]:
+    """Plant, controller and bus tap as threads of this process, segment after segment; ``stop``
+    (SIGTERM/SIGINT) ends the running segment at once (fail-safe command sent) and skips the rest.
 
     Raises RigOperationError naming the part (plant or controller) that failed.
     """
@@ -56,8 +56,10 @@ def run_embedded(cfg: HilConfig, contract: Contract, segments: list[Segment], re
     out: dict[str, Any] = {"controllers": [], "segments": []}
     try:
         for seg in segments:
+            if stop is not None and stop.is_set():
+                break
             t0 = core.t_s
-            out["controllers"].append(_run_segment(cfg, contract, seg, core, node, tap, ctl_sink, say))
+            out["controllers"].append(_run_segment(cfg, contract, seg, core, node, tap, ctl_sink, say, stop))
             tap.drain()
             out["segments"].append({"name": seg.name, "t_start_s": t0, "t_stop_s": core.t_s})
         tap.drain()
@@ -71,7 +73,8 @@ def run_embedded(cfg: HilConfig, contract: Contract, segments: list[Segment], re
 
 
 def _run_segment(cfg: HilConfig, contract: Contract, seg: Segment, core: PlantCore, node: PlantNode,
-                 tap: BusTap, ctl_sink: IdleHint, say: Callable[[str], None]) -> dict[str, Any]:
+                 tap: BusTap, ctl_sink: IdleHint, say: Callable[[str], None],
+                 stop: threading.Event | None = None) -> dict[str, Any]:
     """One segment: a fresh controller thread, the plant for ``seg.periods``; returns the loop metrics.
 
     The controller is stopped first once the plant is done (a silent plant would make it send
@@ -82,7 +85,7 @@ def _run_segment(cfg: HilConfig, contract: Contract, seg: Segment, core: PlantCo
     say(f"segment {seg.name}: {seg.periods} periods, K1 = {seg.controller.K1:g}, "
         f"K2 = {seg.controller.K2:g}")
     ctl = ControllerThread(seg.controller, contract, cfg.bus, ctl_sink)
-    ctl.on_failure = dead = threading.Event()
+    ctl.on_failure = dead = stop if stop is not None else threading.Event()  # a signal ends it too
     core.resync()
     tap.resync()
     ctl.start()
@@ -91,13 +94,15 @@ def _run_segment(cfg: HilConfig, contract: Contract, seg: Segment, core: PlantCo
     except PlantNodeError as err:
         ctl.stop()
         raise RigOperationError(f"plant: {err}") from err
-    if dead.is_set():
+    if dead.is_set() and ctl.error is None:
+        ctl.loop.fail_safe_on_stop = True  # stopped by a signal: the last command is the fail-safe
+    elif dead.is_set():
         ctl.stop()  # raises RigOperationError with the controller's exception
     return ctl.stop()
 
 
 def run_vehicle(cfg: HilConfig, contract: Contract, rec: RecordSink,
-                say: Callable[[str], None]) -> dict[str, Any]:
+                say: Callable[[str], None], stop: threading.Event | None = None) -> dict[str, Any]:
     """Vehicle mode: the controller and a blocking bus tap for ``cfg.duration_s`` wall seconds.
 
     Raises RigOperationError if the controller failed.
@@ -114,7 +119,8 @@ def run_vehicle(cfg: HilConfig, contract: Contract, rec: RecordSink,
         ctl = ControllerThread(ccfg, contract, cfg.bus, rec)
         ctl.start()
         say(f"vehicle mode: controller + recorder on {cfg.bus} for {cfg.duration_s:g} s")
-        time.sleep(cfg.duration_s)
+        if (stop if stop is not None else threading.Event()).wait(cfg.duration_s):
+            ctl.loop.fail_safe_on_stop = True  # SIGTERM/SIGINT: the last command is the fail-safe
         metrics = ctl.stop()
         tap.drain()
     finally:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -200,7 +201,7 @@ class ControllerProcess:
 
 
 def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], rec: RecordSink,
-                  say: Callable[[str], None]) -> dict[str, Any]:
+                  say: Callable[[str], None], stop: threading.Event | None = None) -> dict[str, Any]:
     """The rig with separate processes (see the module docstring); returns the run's result dict.
 
     Raises RigInitializationError / RigOperationError / RigTimeoutError naming the failing process.
@@ -220,6 +221,8 @@ def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], r
         say(f"starting the plant process on {cfg.bus} ...")
         plant = PlantProcess(ctx, cfg.plant, cfg.bus, cfg.mode, rec_q)
         for seg in segments:
+            if stop is not None and stop.is_set():  # SIGTERM/SIGINT: no further segment
+                break
             say(f"segment {seg.name}: {seg.periods} periods, K1 = {seg.controller.K1:g}, "
                 f"K2 = {seg.controller.K2:g} (controller process)")
             ctl_q = ctx.Queue(maxsize=1 << 16)

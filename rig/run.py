@@ -21,6 +21,7 @@ view) and the decoded signals. The summary is computed afterwards from the MCAP 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -28,7 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rig.config import HilConfig, Segment, plan_segments
-from rig.errors import RigError, RigInitializationError
+from rig.errors import RigError, RigInitializationError, RigOperationError
 from rig.live import close_live_view, open_live_view, record_time_base, rerun_output
 from rig.metadata import run_metadata
 from rig.sinks import TeeRecorder
@@ -44,14 +45,17 @@ __all__ = ["run_hil"]
 
 
 def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None,
-            progress: bool = False) -> dict[str, Any]:
+            progress: bool = False, stop: threading.Event | None = None) -> dict[str, Any]:
     """Run the rig; returns the summary dict (printed by the CLI, JSON-friendly).
 
     ``log`` receives progress lines. ``progress``: a tqdm bar on stderr in simulated seconds
     (``before_s + duration_s``; not in vehicle mode), when stderr is a terminal
     (:mod:`rig.progress`). Raises RigError (a child class naming the failing part); the
     MCAP written so far is closed (and renamed) first. A malformed bus spec raises
-    ``bridge.errors.BusSpecError`` before any log is replaced.
+    ``bridge.errors.BusSpecError`` before any log is replaced. ``stop`` (set by SIGTERM/SIGINT,
+    ``bridge.signals``): the run ends early and cleanly - the controller sends its fail-safe command,
+    the MCAP is finalized and the summary covers what ran (embedded and vehicle topologies at once;
+    the processes topology at the end of the running segment).
     """
     from bridge.bus import parse_bus_spec
     from bridge.contract import load_contract
@@ -68,17 +72,22 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None,
     live, live_note = open_live_view(cfg, say)
     sink: RecordSink = rec if live is None else TeeRecorder(rec, live)
     bar = _progress_sink(cfg, sink) if progress else None
+    failure: RigError | None = None
     try:
         with _switch_interval(cfg.switch_interval_s):
-            result = _run_topology(cfg, contract, segments, sink if bar is None else bar, say)
+            result = _run_topology(cfg, contract, segments, sink if bar is None else bar, say, stop)
     except RigError as err:
-        raise type(err)(f"{err} (the MCAP up to the failure is {str(mcap)!r})") from err
+        failure = err
     finally:
         if bar is not None:
             bar.close()
         rec.close()
         if live is not None:
             close_live_view(live, say)
+    if failure is not None:  # what the MCAP is now, from the file system (bridge.files)
+        raise type(failure)(f"{failure}; the MCAP: {rec.disk_state()}") from failure
+    if not rec.completed:
+        raise RigOperationError(f"the run ended but its MCAP was not completed: {rec.outcome()}")
     result["recorder"] = recorder_stats(rec)
     wall = time.perf_counter() - t_wall0
     summary = build_summary(cfg, segments, result, mcap, wall)
@@ -121,19 +130,19 @@ def _switch_interval(interval_s: float | None) -> Iterator[None]:
 
 
 def _run_topology(cfg: HilConfig, contract: Contract, segments: list[Segment], sink: RecordSink,
-                  say: Callable[[str], None]) -> dict[str, Any]:
+                  say: Callable[[str], None], stop: threading.Event | None = None) -> dict[str, Any]:
     """Run the topology ``cfg`` asks for (vehicle, processes or embedded); returns its result dict."""
     if cfg.no_plant:
         from rig.embedded import run_vehicle
 
-        return run_vehicle(cfg, contract, sink, say)
+        return run_vehicle(cfg, contract, sink, say, stop)
     if cfg.use_processes:
         from rig.procs import run_processes
 
-        return run_processes(cfg, contract, segments, sink, say)
+        return run_processes(cfg, contract, segments, sink, say, stop)
     from rig.embedded import run_embedded
 
-    return run_embedded(cfg, contract, segments, sink, say)
+    return run_embedded(cfg, contract, segments, sink, say, stop)
 
 
 def recorder_stats(rec: Recorder) -> dict[str, Any]:

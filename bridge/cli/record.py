@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import threading
+import sys
 import time
 from typing import Any
 
@@ -22,16 +21,21 @@ EPILOG = """\
 modes:
   mrhil record --bus SPEC --out FILE.mcap [--duration S]
       record the contract's frames (raw, both directions as seen, plus decoded signals) from a
-      live bus until --duration elapses or Ctrl-C / SIGTERM; the DBC is attached to the log.
-      While recording the file is FILE.mcap.part; it is renamed when the recording is closed.
+      live bus until --duration elapses or Ctrl-C / SIGTERM (exit 130 / 0); the DBC is attached
+      to the log. While recording the file is FILE.mcap.part; it is renamed when the recording is
+      closed. A run that could not finish its file exits 1 and says what is on disk.
   mrhil record --recover FILE [--out REPAIRED]
       read a truncated or damaged log (e.g. FILE.mcap.part after a crash) and write a repaired
       copy (default: FILE without .part, or FILE.recovered.mcap); prints how much was lost.
+      An existing copy is never replaced without --force.
       Exit status: 0 recovered (a repaired copy written), 3 intact (a complete file: nothing to
       recover, nothing written), 4 unrecoverable (not an MCAP file, or no message survived:
-      nothing written), 1 the copy could not be written, 2 no such file.
-  mrhil record --import X.log|X.asc|X.blf --out Y.mcap
+      nothing written), 1 the copy could not be written (or exists: --force), 2 no such file.
+  mrhil record --import X.log|X.asc|X.blf --out Y.mcap [--force]
       convert a python-can log (candump, Vector ASC/BLF) to MCAP, decoding contract frames.
+      Lines that do not parse are skipped, counted and quoted (with line numbers); a file that
+      ends early is a warning with the byte offset. An existing Y.mcap is replaced only with
+      --force, and only by a complete file.
   mrhil record --export X.mcap --out Y.log|Y.asc|Y.blf
       write the raw frames of an MCAP log in a python-can format (chosen by the suffix).
 
@@ -60,6 +64,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop recording after S seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--dbc", metavar="PATH", help="DBC file of the contract (default: the packaged one)")
+    p.add_argument("--force", action="store_true",
+                   help="--import / --recover: replace an existing output file (only by a complete one)")
     p.add_argument("--all-ids", action="store_true", help="record every frame, not only the contract's ids")
     p.add_argument("--no-decode", action="store_true", help="record raw frames only")
     p.add_argument(
@@ -109,7 +115,7 @@ def _recover(args: argparse.Namespace) -> int:
         if diagnosis.condition is Condition.UNRECOVERABLE:
             print(diagnosis.summary())
             return EXIT_UNRECOVERABLE
-        report = recover(args.recover, args.out)
+        report = recover(args.recover, args.out, force=args.force)
     except LogError as err:
         raise CommandError(str(err)) from err
     print(f"{diagnosis.summary()}\n{report.summary()}")
@@ -122,24 +128,29 @@ def _import(args: argparse.Namespace) -> int:
 
     contract = None if args.no_decode else _contract(args)
     try:
-        report = import_frames(args.import_path, args.out, contract=contract)
+        report = import_frames(args.import_path, args.out, contract=contract, force=args.force)
     except (FormatError, LogError) as err:
         raise CommandError(str(err)) from err
+    for line in report.warnings():
+        print(f"mrhil record: warning: {line}", file=sys.stderr)
     print(
         f"imported {report.frames} frames from {report.source} into {report.out_path} "
-        f"({report.decoded} decoded; rejected {report.rejected or 0})"
+        f"({report.decoded} decoded; rejected {report.rejected or 0}; "
+        f"{report.bad_lines} unreadable line(s) skipped)"
     )
     return 0
 
 
 def _export(args: argparse.Namespace) -> int:
-    from bridge.formats import FormatError, export_frames
+    from bridge.formats import FormatError, export_log
 
     try:
-        n = export_frames(args.export_path, args.out)
+        report = export_log(args.export_path, args.out)
     except FormatError as err:
         raise CommandError(str(err)) from err
-    print(f"exported {n} frames from {args.export_path} to {args.out}")
+    for line in report.warnings():
+        print(f"mrhil record: warning: {line}", file=sys.stderr)
+    print(f"exported {report.frames} frames from {args.export_path} to {args.out}")
     return 0
 
 
@@ -152,6 +163,7 @@ def _record(args: argparse.Namespace) -> int:
     from bridge.linkwatch import LinkMonitor
     from bridge.mcap_log import LogInitializationError, Recorder
     from bridge.mcap_log.decoded import record_decoded
+    from bridge.signals import StopSignals
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0, got {args.duration!r}")
@@ -169,66 +181,54 @@ def _record(args: argparse.Namespace) -> int:
         raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
     decoder = None if args.no_decode else Decoder(contract)
     meta = {"mode": "record", "bus": args.bus, "dbc": contract.source, "all_ids": args.all_ids}
-    stop = False
-
-    def _on_term(signum: int, frame: object) -> None:
-        nonlocal stop
-        stop = True
-
-    old = (
-        signal.signal(signal.SIGTERM, _on_term)
-        if threading.current_thread() is threading.main_thread()
-        else None
-    )
     link = LinkMonitor("mrhil record")  # link loss: one event per outage, keep recording
     frames = 0
     t_start = time.monotonic()
-    try:
+    with StopSignals("mrhil record") as stop:
         try:
-            rec = Recorder(args.out, contract, metadata=meta)
-        except LogInitializationError as err:
-            raise CommandError(str(err)) from err
-        print(f"recording {args.bus} to {args.out} (Ctrl-C to stop)", flush=True)
-        deadline = None if args.duration is None else t_start + args.duration
-        try:
-            while not stop and not rec.failed:
-                timeout = 0.1 if deadline is None else min(0.1, max(0.0, deadline - time.monotonic()))
-                try:
-                    msg = bus.recv(timeout)
-                except (OSError, can.CanError) as err:  # the link went down: ride through it
-                    text = link.failed(f"receiving from {args.bus!r} failed: {type(err).__name__}: {err}")
-                    if text is not None:
-                        rec.event(time.time_ns(), "error", "mrhil record", text)
+            try:
+                rec = Recorder(args.out, contract, metadata=meta)
+            except LogInitializationError as err:
+                raise CommandError(str(err)) from err
+            print(f"recording {args.bus} to {args.out} (Ctrl-C to stop)", flush=True)
+            deadline = None if args.duration is None else t_start + args.duration
+            try:
+                while not stop.stopped and not rec.failed:
+                    timeout = 0.1 if deadline is None else min(0.1, max(0.0, deadline - time.monotonic()))
+                    try:
+                        msg = bus.recv(timeout)
+                    except (OSError, can.CanError) as err:  # the link went down: ride through it
+                        text = link.failed(f"receiving from {args.bus!r} failed: {type(err).__name__}: {err}")
+                        if text is not None:
+                            rec.event(time.time_ns(), "error", "mrhil record", text)
+                            print(text, flush=True)
+                        time.sleep(min(timeout, 0.05))
+                        continue
+                    if msg is not None and link.down and (text := link.ok()) is not None:
+                        rec.event(time.time_ns(), "info", "mrhil record", text)
                         print(text, flush=True)
-                    time.sleep(min(timeout, 0.05))
-                    continue
-                if msg is not None and link.down and (text := link.ok()) is not None:
-                    rec.event(time.time_ns(), "info", "mrhil record", text)
-                    print(text, flush=True)
-                if msg is None:
-                    pass
-                elif msg.is_error_frame:
-                    rec.frame(msg, args.direction)
-                    event = classify_error_frame(msg)
-                    if event is not None:
-                        text = f"{event.kind.value}: {event.detail}"
-                        rec.event(event.timestamp_ns, "warning", "bus", text)
-                else:
-                    rec.frame(msg, args.direction)
-                    frames += 1
-                    if decoder is not None:
-                        record_decoded(rec, decoder, msg)
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-        except KeyboardInterrupt:
-            pass
+                    if msg is None:
+                        pass
+                    elif msg.is_error_frame:
+                        rec.frame(msg, args.direction)
+                        event = classify_error_frame(msg)
+                        if event is not None:
+                            text = f"{event.kind.value}: {event.detail}"
+                            rec.event(event.timestamp_ns, "warning", "bus", text)
+                    else:
+                        rec.frame(msg, args.direction)
+                        frames += 1
+                        if decoder is not None:
+                            record_decoded(rec, decoder, msg)
+                    if deadline is not None and time.monotonic() >= deadline:
+                        break
+            finally:
+                rec.close()
         finally:
-            rec.close()
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGTERM, old)
-        bus.shutdown()
+            bus.shutdown()
     wall = time.monotonic() - t_start
+    if stop.stopped:
+        print(stop.note())
     print(
         f"recorded {frames} frames in {wall:.2f} s ({frames / wall if wall > 0 else 0:.0f} frames/s), "
         f"{rec.written} messages written, {rec.dropped} dropped"
@@ -239,7 +239,7 @@ def _record(args: argparse.Namespace) -> int:
         print(f"decoded {ok} frames; rejected: {rejects or 'none'}")
     if link.losses:
         print(f"link lost {link.losses} time(s) ({link.failures} failed receives): recorded as events")
-    if rec.error is not None:
-        raise CommandError(str(rec.error))
-    print(f"wrote {args.out}")
-    return 0
+    if not rec.completed:
+        raise CommandError(rec.outcome())
+    print(rec.outcome())
+    return stop.exit_code()

@@ -14,9 +14,9 @@ import signal
 import subprocess
 import tempfile
 import urllib.parse
-from types import FrameType
 
 from bridge.cli import CommandError, UsageError
+from bridge.signals import StopSignals
 
 HELP = "show an MCAP log in Rerun: write FILE.rrd, --web (browser), --spawn / --connect a viewer"
 LOOPBACK = "127.0.0.1"
@@ -138,7 +138,8 @@ def _print_report(log: str, where: str, report: object) -> None:
     if sim is not None:
         print(f"simulated time {sim[0]:.6g} .. {sim[1]:.6g} s (timeline sim_time)")
     if not getattr(report, "log_complete", True):
-        print("note: the log has no footer (damaged or still being written); shown as far as it survived")
+        print(f"note: {log} is damaged or has no footer (still being written): shown as far as it survived "
+              "(damaged chunks skipped; `mrhil record --recover` says how much was lost)")
 
 
 def _serve_web(args: argparse.Namespace) -> int:
@@ -162,25 +163,24 @@ def _serve_web(args: argparse.Namespace) -> int:
         _print_report(args.log, "the web viewer", report)
         print(f"Rerun web viewer (this machine only): {web_url(args.web_port, args.grpc_port)}", flush=True)
         print("Ctrl-C stops it", flush=True)
-        old = signal.signal(signal.SIGTERM, _interrupt)  # a SIGTERM to mrhil stops the viewer too
-        try:
-            rc = proc.wait()
-        except KeyboardInterrupt:
-            _stop_group(proc)
+        rc: int | None = None
+        with StopSignals("mrhil view") as signals:  # SIGTERM / SIGINT stop the viewer too
+            try:
+                while (rc := proc.poll()) is None and not signals.event.wait(0.2):
+                    pass
+            finally:
+                if rc is None:
+                    _stop_group(proc)
+        if signals.stopped:
             errlog.close()
-            return 0
-        finally:
-            signal.signal(signal.SIGTERM, old)
+            print(signals.note(), flush=True)
+            return signals.exit_code()
         errlog.seek(0)
         err_text = errlog.read()
         errlog.close()
         if rc != 0:
             raise CommandError(f"the web viewer exited with status {rc}: {err_text.strip()[-500:]}")
         return 0
-
-
-def _interrupt(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt
 
 
 def _stop_group(proc: subprocess.Popen[str]) -> None:

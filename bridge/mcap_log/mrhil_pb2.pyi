@@ -180,8 +180,10 @@ class ControllerEvent(_message.Message):
         __slots__ = ()
         NOTE: _ClassVar[ControllerEvent.Kind]
         SUPERSEDED: _ClassVar[ControllerEvent.Kind]
+        STOPPED: _ClassVar[ControllerEvent.Kind]
     NOTE: ControllerEvent.Kind
     SUPERSEDED: ControllerEvent.Kind
+    STOPPED: ControllerEvent.Kind
     TIMESTAMP_NS_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
     COUNTER_FIELD_NUMBER: _ClassVar[int]

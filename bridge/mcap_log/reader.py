@@ -2,26 +2,39 @@
 
 :class:`LogReader` uses the MCAP summary (index) when the file is complete and falls back to the
 record-by-record scan of :mod:`bridge.mcap_log.recover` when it is not (no footer: the recorder
-was killed), so a damaged log reads as far as it survived; :attr:`LogReader.complete` says which.
+was killed) or when one of its chunks is damaged (checked once, at open: every indexed chunk must
+decompress and pass its CRC), so a damaged log reads as far as it survived, damaged chunks skipped
+and counted (``scan_stats.damaged_chunks``); :attr:`LogReader.complete` says which.
+
+Untrusted input: a topic of mrhil's (``/can/rx``, ``/plant/state``, ...) carrying another schema (a
+foreign MCAP), a log time beyond int64 nanoseconds (after 2262: no clock wrote it) and parser
+failures raise :class:`LogOperationError` naming the file and the problem.
 """
 
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import can
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
 
 from bridge.mcap_log import schemas as S
 from bridge.mcap_log.errors import LogError, LogInitializationError, LogOperationError
 from bridge.mcap_log.recorder import DBC_ATTACHMENT_NAME, METADATA_NAME
-from bridge.mcap_log.recover import MAGIC, ScanStats, scan
+from bridge.mcap_log.recover import MAGIC, ScanStats, parse_record, scan
 from bridge.vocab import ControllerEventKind
+
+MAX_LOG_TIME_NS = 2**63 - 1
+"""Largest log time read (int64 ns, 2262-04-11): MCAP allows uint64, but no clock wrote more."""
+_RECORD_HEADER = struct.Struct("<BQ")
 
 
 @dataclass(frozen=True)
@@ -91,7 +104,7 @@ class LogReader:
             raise LogInitializationError(f"{self.path!r} is not an MCAP file (bad or missing magic)")
         self._fh.seek(0)
         self._reader = make_reader(self._fh)
-        self.complete = self._has_summary()
+        self.complete = self._has_summary() and self._chunks_intact()
         self.scan_stats: ScanStats | None = None
         self._decoders: dict[int, Any] = {}
         self._factory = DecoderFactory()
@@ -104,6 +117,21 @@ class LogReader:
             return self._reader.get_summary() is not None
         except Exception:
             return False
+
+    def _chunks_intact(self) -> bool:
+        """Every chunk the summary indexes is where it says, decompresses and passes its CRC (a
+        damaged one makes the reader scan the file instead, skipping it)."""
+        try:
+            summary = self._reader.get_summary()
+            for idx in summary.chunk_indexes if summary is not None else ():
+                self._fh.seek(idx.chunk_start_offset)
+                op, length = _RECORD_HEADER.unpack(self._fh.read(_RECORD_HEADER.size))
+                if op != Opcode.CHUNK or length + _RECORD_HEADER.size != idx.chunk_length:
+                    return False
+                breakup_chunk(parse_record(op, self._fh.read(length)), validate_crc=True)
+        except Exception:  # struct.error, zstd/lz4 errors, a CRC mismatch, an absurd length
+            return False
+        return True
 
     # ------------------------------------------------------------------ decoding
     def _damaged(self, err: Exception, what: str = "") -> LogOperationError:
@@ -155,7 +183,9 @@ class LogReader:
             return
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
+        records = 0
         for rec in self._typed(self._scan_records()):
+            records += 1
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
@@ -169,18 +199,34 @@ class LogReader:
                 if end_ns is not None and rec.log_time >= end_ns:
                     continue
                 yield schemas.get(ch.schema_id), ch, rec
+        st = self.scan_stats
+        garbage = 0 if st is None else st.skipped_bytes + st.truncated_tail_bytes
+        if not records and garbage:
+            raise LogOperationError(f"{self.path!r} holds no readable MCAP record: {garbage} bytes of "
+                                    "garbage after its magic")
 
     # ------------------------------------------------------------------ public API
     def messages(
         self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[LogMessage]:
-        """Decoded messages in log-time order (file order for a damaged log); ``end_ns`` exclusive."""
+        """Decoded messages in log-time order (file order for a damaged log); ``end_ns`` exclusive.
+
+        Raises LogOperationError for a damaged or foreign file (see the module docstring)."""
         for schema, channel, msg in self._raw(topics, start_ns, end_ns):
+            if msg.log_time > MAX_LOG_TIME_NS:
+                raise LogOperationError(f"{self.path!r}: a message on {channel.topic} has the absurd log "
+                                        f"time {msg.log_time} ns (beyond 2262, int64): not a usable log")
+            decoded = self._decode(schema, msg.data)
+            expected = S.TOPICS.get(channel.topic)
+            if expected is not None and not isinstance(decoded, expected):
+                name = "no schema" if schema is None else schema.name
+                raise LogOperationError(f"{self.path!r}: {channel.topic} carries {name!r} messages, not "
+                                        f"{expected.DESCRIPTOR.full_name}: a foreign MCAP, not an mrhil log")
             yield LogMessage(
                 topic=channel.topic,
                 log_time_ns=msg.log_time,
                 schema_name="" if schema is None else schema.name,
-                message=self._decode(schema, msg.data),
+                message=decoded,
             )
 
     __iter__ = messages

@@ -48,6 +48,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from bridge._version import __version__
+from bridge.files import fsync_dir, recording_state
 from bridge.mcap_log import schemas as S
 from bridge.mcap_log.errors import LogInitializationError, LogOperationError
 from bridge.mcap_log.timebase import SimClock, TimeBase
@@ -176,6 +177,9 @@ class Recorder(can.Listener):
             raise LogInitializationError(f"queue_size must be >= 1, got {queue_size!r}")
         self.path = os.fspath(path)
         self.part_path = self.path + PART_SUFFIX
+        if os.path.isdir(self.path):  # the rename at close could never succeed
+            raise LogInitializationError(f"{self.path!r} is a directory, not a file to record to; name one "
+                                         "(e.g. DIR/run.mcap)")
         self._queue: deque[tuple[Any, ...]] = deque()
         self._queue_size = int(queue_size)
         self._flush_interval_s = float(flush_interval_s)
@@ -191,6 +195,7 @@ class Recorder(can.Listener):
         self._closing = False
         self._stopped = False
         self._closed = False
+        self._completed = False  # set once the file was finalized and renamed to PATH
         self._wake = threading.Event()
         self._hinted = False
         self.error: BaseException | None = None
@@ -485,9 +490,7 @@ class Recorder(can.Listener):
     def _fail(self, err: BaseException) -> None:
         self._stopped = True
         self.error = LogOperationError(
-            f"recording to {self.part_path!r} stopped: {type(err).__name__}: {err}; "
-            f"the partial file is left as {self.part_path!r} (run `mrhil record --recover` on it)"
-        )
+            f"recording to {self.part_path!r} stopped: {type(err).__name__}: {err}; {self.disk_state()}")
         self.error.__cause__ = err
         self._queue.clear()
         try:  # best effort: the reason, in the log itself
@@ -495,7 +498,7 @@ class Recorder(can.Listener):
             self._writer.flush()
         except Exception:
             pass
-        _log.error("%s", self.error)
+        _log.error("recording to %r stopped: %s: %s", self.part_path, type(err).__name__, err)  # no claims
         if self._on_error is not None:
             try:
                 self._on_error(self.error)
@@ -518,8 +521,7 @@ class Recorder(can.Listener):
         if self._thread.is_alive():
             self._stopped = True
             self.error = LogOperationError(
-                f"writer of {self.part_path!r} did not drain within {timeout_s} s; file left as .part"
-            )
+                f"writer of {self.part_path!r} did not drain within {timeout_s} s; {self.disk_state()}")
             return
         if self.error is None:
             try:
@@ -528,6 +530,8 @@ class Recorder(can.Listener):
                 os.fsync(self._stream.fileno())
                 self._stream.close()
                 os.replace(self.part_path, self.path)
+                self._completed = True
+                fsync_dir(os.path.dirname(os.path.abspath(self.path)))  # the new name survives a power cut
             except OSError as err:
                 self._fail(err)
         if self.error is not None:
@@ -536,6 +540,46 @@ class Recorder(can.Listener):
             except OSError:
                 pass
         self._stopped = True
+
+    def abort(self, timeout_s: float = 30.0) -> None:
+        """Stop without finalizing: the queue is discarded, ``PATH.part`` removed, an earlier ``PATH``
+        left as it was (a failed conversion, whose source is still there)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stopped = True
+        self._queue.clear()
+        self._closing = True
+        self._wake.set()
+        self._thread.join(timeout_s)
+        try:
+            self._stream.close()
+        except OSError:
+            pass
+        try:
+            os.unlink(self.part_path)
+        except OSError:
+            pass
+
+    @property
+    def completed(self) -> bool:
+        """True once :meth:`close` finalized the file and renamed it to ``PATH`` (no error)."""
+        return self._completed
+
+    def disk_state(self) -> str:
+        """What this recording left on disk, read from the file system now
+        (:func:`bridge.files.recording_state`)."""
+        return recording_state(self.path, self.part_path, self.completed)
+
+    def outcome(self) -> str:
+        """The last line a command prints about this recording, true at the moment it is called:
+        ``"wrote PATH (N bytes)"``, else why it stopped (the cause) and :meth:`disk_state`."""
+        if self.completed:
+            return self.disk_state()
+        cause = self.error.__cause__ if self.error is not None else None
+        why = (f"{type(cause).__name__}: {cause}" if cause is not None
+               else str(self.error) if self.error is not None else "not closed yet")
+        return f"recording to {self.part_path!r} did not complete ({why}); {self.disk_state()}"
 
     def __enter__(self) -> Recorder:
         return self

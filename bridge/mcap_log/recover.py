@@ -27,7 +27,6 @@ from __future__ import annotations
 import mmap
 import os
 import struct
-import tempfile
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -42,7 +41,7 @@ from mcap.stream_reader import MAGIC_SIZE, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from bridge._version import __version__
-from bridge.files import publish_mode
+from bridge.files import OutputExistsError, atomic_output, check_not_exists
 from bridge.mcap_log.errors import LogInitializationError, LogOperationError
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
@@ -76,7 +75,9 @@ class ScanStats:
             self.last_ns = t_ns
 
 
-def _parse(opcode: int, body: bytes | memoryview) -> Any:
+def parse_record(opcode: int, body: bytes | memoryview) -> Any:
+    """One MCAP record of ``opcode`` from its ``body`` bytes, None for other opcodes (raises the MCAP
+    library's errors for a malformed body)."""
     stream = ReadDataStream(BytesIO(body))  # type: ignore[arg-type]
     if opcode == Opcode.CHUNK:
         return Chunk.read(stream)
@@ -103,7 +104,7 @@ def _resync(buf: Any, start: int, end: int) -> int | None:
         _, length = _HEADER.unpack_from(buf, pos)
         if 9 + length <= end - pos and length >= 36:
             try:
-                chunk = _parse(Opcode.CHUNK, buf[pos + 9 : pos + 9 + length])
+                chunk = parse_record(Opcode.CHUNK, buf[pos + 9 : pos + 9 + length])
                 breakup_chunk(chunk, validate_crc=True)
                 return pos
             except Exception:
@@ -171,7 +172,7 @@ def _scan_buffer(buf: Any, size: int, st: ScanStats) -> Iterator[Any]:
             return
         body = buf[pos + 9 : end]
         try:
-            record = _parse(opcode, body)
+            record = parse_record(opcode, body)
             inner = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else None
         except Exception:
             if opcode == Opcode.CHUNK:
@@ -385,16 +386,20 @@ def default_recovered_path(path: str) -> str:
     return f"{root}.recovered{ext or '.mcap'}"
 
 
-def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str] | None = None) -> RecoveryReport:
+def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str] | None = None, *,
+            force: bool = True) -> RecoveryReport:
     """Read what survived in ``path`` and write it as a complete MCAP file to ``out_path``.
 
     ``out_path=None`` uses :func:`default_recovered_path`. The copy is written to a temporary file
-    in the same folder and renamed into place, so a failure never leaves a half-written copy.
+    in the same folder, fsync-ed and renamed into place, so a failure never leaves a half-written
+    copy. ``force=False`` (``mrhil record --recover`` without ``--force``): an existing ``out_path``
+    (e.g. the complete ``run.mcap`` beside ``run.mcap.part``) is never replaced.
 
     Raises
     ------
     LogInitializationError
-        ``path`` is unreadable or not an MCAP file, or ``out_path`` is ``path`` itself.
+        ``path`` is unreadable or not an MCAP file, ``out_path`` is ``path`` itself, or ``out_path``
+        exists and ``force`` is False (nothing is written).
     LogOperationError
         Writing the repaired copy failed (the message names the file).
     """
@@ -402,18 +407,17 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str] | Non
     dst = os.fspath(out_path) if out_path is not None else default_recovered_path(src)
     if os.path.abspath(dst) == os.path.abspath(src):
         raise LogInitializationError(f"--out {dst!r} must differ from the damaged file {src!r}")
-    st = ScanStats()
-    folder = os.path.dirname(os.path.abspath(dst))
     try:
-        fd, tmp = tempfile.mkstemp(prefix=".recover-", suffix=".mcap", dir=folder)
-    except OSError as err:
-        raise LogOperationError(f"cannot create a repaired copy next to {dst!r}: {err}") from err
+        check_not_exists(dst, force, "the repaired copy's destination")
+    except OutputExistsError as err:
+        raise LogInitializationError(str(err)) from err
+    st = ScanStats()
     by_topic: Counter[str] = Counter()
     orphaned = 0
     metadata_records = 0
     attachments = 0
     try:
-        with os.fdopen(fd, "wb") as out:
+        with atomic_output(dst, force=force, prefix=".recover-") as tmp, open(tmp, "wb") as out:
             writer = Writer(out, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
             writer.start(profile=source_profile(src), library=f"mrhil/{__version__} recover")
             schema_map: dict[int, int] = {}
@@ -441,16 +445,11 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str] | Non
                     writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
                     attachments += 1
             writer.finish()
-            out.flush()
-            os.fsync(out.fileno())
-        publish_mode(tmp)  # mkstemp made it 0600: the copy gets the mode the umask allows
-        os.replace(tmp, dst)
-    except LogInitializationError:
-        _unlink(tmp)
-        raise
+            out.flush()  # atomic_output fsyncs it, gives it the umask's mode and renames it
+    except OutputExistsError as err:
+        raise LogInitializationError(str(err)) from err
     except OSError as err:
-        _unlink(tmp)
-        raise LogOperationError(f"cannot write repaired copy {dst!r}: {err}") from err
+        raise LogOperationError(f"cannot write repaired copy {dst!r}: {err}; nothing was written") from err
 
     lost = st.truncated_tail_bytes + st.skipped_bytes
     per_msg = st.chunk_bytes / st.chunk_messages if st.chunk_messages else 0.0
@@ -483,9 +482,3 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str] | Non
         had_summary=st.had_summary,
     )
 
-
-def _unlink(path: str) -> None:
-    try:
-        os.unlink(path)
-    except OSError:
-        pass

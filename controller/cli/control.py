@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
-import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TextIO
 
 from bridge.cli import HelpFormatter, show_default
 from bridge.cli.key import KEY_HELP, check_key_option
+from bridge.signals import StopSignals
 from bridge.strict_json import dumps
 
 if TYPE_CHECKING:
@@ -204,11 +203,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
     recorder: Recorder | None = None
-    stop = threading.Event()
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, lambda *_: stop.set())
+    signals = StopSignals("mrhil control").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
+    stop = signals.event
     try:
         if args.record:
             from bridge.mcap_log import Recorder
@@ -224,13 +220,13 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as err:
             raise CommandError(f"systemd notification: {err}") from err
         try:
-            loop = ControlLoop(cfg, contract, bus, recorder=recorder, notifier=notifier)
+            loop = ControlLoop(cfg, contract, bus, recorder=recorder, notifier=notifier,
+                               fail_safe_on_stop=True)  # the last command: PASSIVE (bridge.signals)
             metrics = loop.run(stop_event=stop, duration_s=args.duration)
         except ControllerError as err:
             raise CommandError(str(err)) from err
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        signals.restore()
         if recorder is not None:
             recorder.close()
         bus.shutdown()
@@ -238,6 +234,10 @@ def run(args: argparse.Namespace) -> int:
         print(dumps(metrics.as_dict(), default=str, sort_keys=True))
     else:
         _print_metrics(metrics)
-        if args.record:
-            print(f"recorded to {args.record}")
-    return 0
+    if signals.stopped:
+        print(signals.note(), file=sys.stderr if args.json else sys.stdout)
+    if recorder is not None and not recorder.completed:
+        raise CommandError(recorder.outcome())  # exit 1: the log was not written as asked
+    if recorder is not None and not args.json:
+        print(recorder.outcome())
+    return signals.exit_code()

@@ -90,23 +90,30 @@ def run(args: argparse.Namespace) -> int:
 
 def _mode_bus(args: argparse.Namespace, CommandError: type[Exception],
               UsageError: type[Exception]) -> int:
-    from bridge.replay import ReplayError, replay_onto_bus
+    from bridge.replay import ReplayError, ReplayLogError, replay_onto_bus
+    from bridge.signals import StopSignals
 
     try:
         ids = [_int(t) for t in filter(None, args.ids.split(","))] or None
     except ValueError:
         raise UsageError(f"--ids must be a comma-separated list of ids, got {args.ids!r}") from None
     id_map = _id_map(args.id_map)
-    try:
-        report = replay_onto_bus(args.log, args.bus, speed=args.speed, id_map=id_map,
-                                 id_filter=ids, start_s=args.start, end_s=args.end,
-                                 directions=tuple(filter(None, args.directions.split(","))))
-    except ReplayError as err:
-        raise UsageError(str(err)) from err
-    except Exception as err:
-        raise CommandError(str(err)) from err
+    with StopSignals("mrhil replay") as signals:  # SIGTERM -> exit 0, SIGINT -> 130, report printed
+        try:
+            report = replay_onto_bus(args.log, args.bus, speed=args.speed, id_map=id_map,
+                                     id_filter=ids, start_s=args.start, end_s=args.end,
+                                     directions=tuple(filter(None, args.directions.split(","))),
+                                     stop=signals.event)
+        except ReplayLogError as err:  # an unreadable log: a runtime failure (exit 1), not usage
+            raise CommandError(str(err)) from err
+        except ReplayError as err:
+            raise UsageError(str(err)) from err
+        except Exception as err:
+            raise CommandError(str(err)) from err
     print(dumps(report.__dict__, default=str) if args.json else report.summary())
-    return 0
+    if signals.stopped and not args.json:
+        print(signals.note())
+    return signals.exit_code()
 
 
 def _mode_controller(args: argparse.Namespace, CommandError: type[Exception],
@@ -150,14 +157,32 @@ def _mode_controller(args: argparse.Namespace, CommandError: type[Exception],
     else:
         print(report.summary())
         print(f"configuration: {report.config_source}")
+    _warn_if_damaged(args.log)
     if report.identical or changes:
         return 0
     return 1
 
 
+def _warn_if_damaged(path: str) -> None:
+    """A warning on stderr when ``path`` was not read whole (damaged chunks skipped, or no footer)."""
+    import sys
+
+    from bridge.mcap_log import LogError, LogReader
+
+    try:
+        with LogReader(path) as reader:
+            complete = reader.complete
+    except LogError:
+        return
+    if not complete:
+        print(f"mrhil replay: warning: {path} is damaged or has no footer: replayed what survived "
+              "(damaged chunks skipped; `mrhil record --recover` says how much was lost)", file=sys.stderr)
+
+
 def _mode_rerun(args: argparse.Namespace, CommandError: type[Exception],
                 UsageError: type[Exception]) -> int:
     from bridge import views, views_mcap
+    from bridge.mcap_log import LogError
 
     target = args.rerun
     try:
@@ -167,6 +192,8 @@ def _mode_rerun(args: argparse.Namespace, CommandError: type[Exception],
             rec = views.open_recording(target)
             report = views_mcap.log_mcap(rec, args.log)
             rec.flush()
+    except LogError as err:  # a damaged or foreign log: the message names the file and the problem
+        raise CommandError(str(err)) from err
     except ValueError as err:
         raise UsageError(str(err)) from err
     except Exception as err:

@@ -12,13 +12,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import signal
 import sys
-import threading
 from typing import TYPE_CHECKING, Any, cast
 
 from bridge.cli import HelpFormatter
 from bridge.cli.key import KEY_HELP, check_key_option
+from bridge.signals import StopSignals
 from bridge.strict_json import dumps, finite
 from plant_sim.cli.options import (
     DEFAULT_BUS,
@@ -75,17 +74,16 @@ def run(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, key_file=args.key)
     contract = load_contract()
     bus = _open(args.bus, contract)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    signals = StopSignals("mrhil plant").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
     rec = _recorder(args.record, contract, cfg, args)
     try:
         node = PlantNode(cfg, contract, bus, mode=args.mode, recorder=rec)
         periods = None if args.duration is None else round(args.duration / cfg.period_s)
-        metrics = node.run(periods=periods if periods is not None else 2**62, stop_event=stop)
+        metrics = node.run(periods=periods if periods is not None else 2**62, stop_event=signals.event)
     except PlantNodeError as err:
         raise CommandError(str(err)) from err
     finally:
+        signals.restore()
         bus.shutdown()
         if rec is not None:
             rec.close()
@@ -99,7 +97,13 @@ def run(args: argparse.Namespace) -> int:
               f"{out['wall_time_s']:.2f} s wall), commands ok {out['commands_ok']}, "
               f"deadline misses {out['deadline_misses']}, fail-safe periods {out['fail_safe_periods']}, "
               f"round trip p99 {rt.get('p99_ns', float('nan')) / 1e3:.1f} us")
-    return 0
+    if signals.stopped:
+        print(signals.note(), file=sys.stderr if args.json else sys.stdout)
+    if rec is not None and not rec.completed:
+        raise CommandError(rec.outcome())  # exit 1: the log was not written as asked
+    if rec is not None and not args.json:
+        print(rec.outcome())
+    return signals.exit_code()
 
 
 def _open(spec: str, contract: Contract) -> can.BusABC:

@@ -165,13 +165,19 @@ def run(args: argparse.Namespace) -> int:
 
             tqdm.write(f"mrhil hil: {text}", file=sys.stderr)
 
-    try:
-        summary = run_hil(cfg, log=say, progress=not (args.no_progress or args.quiet))
-    except RigError as err:
-        raise CommandError(str(err)) from err
+    from bridge.signals import StopSignals
+
+    with StopSignals("mrhil hil") as signals:  # SIGTERM -> exit 0, SIGINT -> 130: a clean early end
+        try:
+            summary = run_hil(cfg, log=say, progress=not (args.no_progress or args.quiet),
+                              stop=signals.event)
+        except RigError as err:
+            raise CommandError(str(err)) from err
     if args.json:
         sys.stdout.write(dumps(summary, indent=2))
         sys.stdout.write("\n")
     else:
         print(format_summary(summary))
-    return 0
+    if signals.stopped:
+        print(signals.note(), file=sys.stderr if args.json else sys.stdout)
+    return signals.exit_code()  # a log that was not completed raised above (rig.run: exit 1)
