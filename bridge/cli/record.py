@@ -53,6 +53,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: igno
     )
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--bus", metavar="SPEC", help="record from this bus (see bus SPEC below)")
+    mode.add_argument("--config", metavar="FILE.toml",
+                      help="record from the [bus] of this vehicle configuration (with its [contract]; "
+                           "--out defaults to its [record] path)")
     mode.add_argument("--recover", metavar="FILE", help="repair a truncated/damaged MCAP log")
     mode.add_argument("--import", dest="import_path", metavar="FILE", help="convert a .log/.asc/.blf to MCAP")
     mode.add_argument(
@@ -88,6 +91,13 @@ def _contract(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "config", None):  # the whole file validated before the bus is opened
+        from bridge.cli.config import load_for_command
+
+        settings = load_for_command(args.config)
+        args.bus = settings.bus.spec()
+        args.out = args.out or settings.record.path
+        args.dbc = args.dbc or settings.section("contract").get("dbc")
     if args.recover:
         return _recover(args)
     if not args.out:

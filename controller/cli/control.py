@@ -21,7 +21,10 @@ from bridge.signals import StopSignals
 from bridge.strict_json import dumps
 
 if TYPE_CHECKING:
+    from bridge.bus_settings import BusSettings
+    from bridge.contract import Contract
     from bridge.mcap_log import Recorder
+    from bridge.settings import Override, Settings
     from controller.config import ControllerConfig
     from controller.loop import LoopMetrics
 
@@ -55,7 +58,10 @@ def add_config_args(p: argparse.ArgumentParser, defaults: str = "--config's") ->
     own default, shown).
     """
     p.add_argument("--config", metavar="FILE.toml",
-                   help="controller configuration (TOML) (default: none, ControllerConfig's defaults)")
+                   help="the vehicle configuration (TOML, `mrhil config example`; a flat controller file "
+                        "works too) (default: none: every key's default)")
+    p.add_argument("--allow-unsafe", action="store_true",
+                   help="accept values that switch a safety function off (each is printed as a warning)")
     for flag, dest, typ, text in _OVERRIDES:
         action = p.add_argument(flag, dest=f"cfg_{dest}", type=typ, default=None, help=text,
                                 metavar=typ.__name__.upper())
@@ -87,9 +93,15 @@ def config_from_args(args: argparse.Namespace,
     Raises bridge.cli.UsageError naming the bad file, key or value.
     """
     from bridge.cli import UsageError
+    from bridge.settings import SettingsError, validate
     from controller.config import ControllerConfig, load_config
     from controller.errors import ConfigError
 
+    checked = {k: v for k, v in settings_overrides(args).items() if k.startswith(("controller.", "rt."))}
+    try:  # the flags' values against the configuration's ranges (exit 2 naming the flag)
+        validate({}, overrides=checked, allow_unsafe=bool(getattr(args, "allow_unsafe", False)))
+    except SettingsError as err:
+        raise UsageError(str(err)) from err
     changes: dict[str, Any] = {}
     for _, dest, _, _ in _OVERRIDES:
         v = getattr(args, f"cfg_{dest}", None)
@@ -126,20 +138,85 @@ def config_from_args(args: argparse.Namespace,
         raise UsageError(str(err)) from err
 
 
+_RT_FLAGS = (("sched_fifo", "sched_fifo_priority", "--sched-fifo"), ("switch_interval", "switch_interval_s",
+             "--switch-interval"), ("cpu_latency_us", "cpu_dma_latency_us", "--cpu-latency-us"))
+
+
+def settings_overrides(args: argparse.Namespace) -> dict[str, Override]:
+    """The command line's values as keys of the vehicle configuration (``bridge.settings``), so that
+    they are validated with the file's ranges and the messages name the flag."""
+    from bridge.cli import UsageError
+    from bridge.settings import CORNER_NAMES, Override
+
+    ov: dict[str, Override] = {}
+    for flag, dest, _, _ in _OVERRIDES:
+        v = getattr(args, f"cfg_{dest}", None)
+        if v is None:
+            continue
+        if dest == "corner":
+            name = CORNER_NAMES[v] if 0 <= v < len(CORNER_NAMES) else str(v)
+            ov["corners.active"] = Override((name,), flag)
+        elif dest == "sensor_rate_hz":
+            ov["contract.sensor_rate_hz"] = Override(v, flag)
+        else:
+            ov[f"controller.{dest}"] = Override(v, flag)
+    if getattr(args, "cfg_semi_active", None):
+        ov["controller.semi_active"] = Override(True, "--semi-active")
+    if getattr(args, "cfg_listen_only_flag", False):
+        ov["controller.listen_only"] = Override(True, "--listen-only")
+    for attr, key, flag in _RT_FLAGS:
+        if getattr(args, attr, None) is not None:
+            ov[f"rt.{key}"] = Override(getattr(args, attr), flag)
+    for attr, key, flag in (("mlockall", "mlockall", "--mlockall"),
+                            ("gc_freeze", "gc_freeze", "--gc-freeze")):
+        if getattr(args, attr, False):
+            ov[f"rt.{key}"] = Override(True, flag)
+    if getattr(args, "cpu", None):
+        try:
+            ov["rt.cpu_affinity"] = Override(tuple(int(c) for c in args.cpu.split(",")), "--cpu")
+        except ValueError:
+            raise UsageError(
+                f"--cpu must be a comma-separated list of CPU numbers, got {args.cpu!r}") from None
+    for attr, key, flag in (("key", "security.key_file", "--key"), ("dbc", "contract.dbc", "--dbc"),
+                            ("record", "record.path", "--record")):
+        if getattr(args, attr, None):
+            ov[key] = Override(getattr(args, attr), flag)
+    return ov
+
+
+def settings_from_args(args: argparse.Namespace) -> Settings:
+    """The validated vehicle configuration of ``--config`` (a vehicle file, or a flat controller
+    file) with the command line on top. Raises bridge.cli.UsageError (exit 2) naming the key, the
+    value and its range, before anything is opened."""
+    from bridge.cli.config import load_for_command
+    from controller.config import vehicle_document
+
+    return load_for_command(getattr(args, "config", None), settings_overrides(args),
+                            allow_unsafe=bool(getattr(args, "allow_unsafe", False)), adapt=vehicle_document)
+
+
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser("control", help="run the real-time damper controller on a bus",
                               description=__doc__, formatter_class=HelpFormatter)
-    p.add_argument("--bus", required=True, metavar="SPEC", help="bus, e.g. virtual:hil or socketcan:vcan0")
-    p.add_argument("--dbc", metavar="FILE", help="DBC contract (default: the packaged one)")
+    p.add_argument("--bus", metavar="SPEC",
+                   help="bus, e.g. virtual:hil or socketcan:vcan0 (default: the config's [bus], else "
+                        "virtual:mrhil-hil)")
+    p.add_argument("--dbc", metavar="FILE", help="DBC contract (default: the config's [contract] dbc, "
+                   "else the packaged one)")
     add_config_args(p)
     p.add_argument("--key", metavar="FILE", default=None,
                    help=KEY_HELP.replace("(default: off)",
                                          "(default: the config's [security] key_file, else off)"))
     p.add_argument("--listen-only", dest="cfg_listen_only_flag", action="store_true",
-                   help="decode and compute but transmit nothing")
+                   help="compute and record the commands it would send, send none (recorded with mode "
+                        "LISTEN_ONLY; replay the MCAP in mode 2 to see them)")
+    p.add_argument("--arm", action="store_true",
+                   help="armed at start: ramp from the fail-safe current to the law's output (without it, "
+                        "[arming] require_enable = true waits for SIGUSR1 or the enable frame)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until SIGINT)")
     p.add_argument("--record", metavar="FILE.mcap",
-                   help="record frames and controller state to MCAP (default: no recording)")
+                   help="record frames and controller state to MCAP (default: the config's [record] path, "
+                        "else no recording)")
     p.add_argument("--sched-fifo", type=int, metavar="PRIO",
                    help="SCHED_FIFO priority 1..99 (default: the config's [rt], else not set)")
     p.add_argument("--cpu", metavar="N[,N...]",
@@ -155,7 +232,8 @@ def add_subparser(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _print_metrics(m: LoopMetrics, out: TextIO = sys.stdout) -> None:
+def _print_metrics(m: LoopMetrics, out: TextIO | None = None) -> None:
+    out = out if out is not None else sys.stdout  # not bound at import: a test may replace sys.stdout
     def us(v: float) -> str:
         return "n/a" if math.isnan(v) else f"{v:.1f} us"
 
@@ -172,47 +250,73 @@ def _print_metrics(m: LoopMetrics, out: TextIO = sys.stdout) -> None:
         print(f"rt warning: {w}", file=out)
 
 
+def _configuration(settings: Settings, args: argparse.Namespace
+                   ) -> tuple[ControllerConfig, Contract, BusSettings]:
+    """The controller's config, the contract and the bus of validated settings (``--bus`` wins over
+    ``[bus]``). Raises bridge.cli.UsageError."""
+    from bridge.bus import settings_of
+    from bridge.cli import UsageError
+    from bridge.errors import BusSpecError
+    from controller.config import config_from_settings
+    from controller.errors import ConfigError
+
+    try:
+        cfg = config_from_settings(settings)
+    except ConfigError as err:
+        raise UsageError(str(err)) from err
+    bus = settings.bus
+    if args.bus:
+        try:
+            bus = settings_of(args.bus)
+        except BusSpecError as err:
+            raise UsageError(f"--bus: {err}") from err
+    return cfg, settings.contract(), bus
+
+
 def run(args: argparse.Namespace) -> int:
     from bridge.cli import CommandError, UsageError
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0, got {args.duration!r}")
-    cfg, _ = config_from_args(args)
-    if args.cfg_listen_only_flag:
-        cfg = cfg.replace(listen_only=True)
-    if args.key:
-        cfg = cfg.replace(key_file=args.key)
+    settings = settings_from_args(args)  # the whole file and the flags, validated before anything opens
+    cfg, contract, bus_settings = _configuration(settings, args)
     check_key_option(cfg.key_file, "--key" if args.key else "[security] key_file")
 
     from bridge.bus import open_bus
-    from bridge.contract import load_contract
+    from bridge.cli.config import print_start
+    from controller.arming import Arming
     from controller.errors import ControllerError
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
 
+    arming = Arming.from_settings(settings.arming, cfg, contract, arm=args.arm)
+    print_start(settings, "control", (cfg.fail_safe_current1_a, cfg.fail_safe_current2_a))
+    if arming is not None:
+        print(f"mrhil control: {arming.describe()}", file=sys.stderr)
+    record_path = args.record or settings.record.path
     try:
-        contract = load_contract(dbc_path=args.dbc) if args.dbc else load_contract()
-    except Exception as err:
-        raise UsageError(f"cannot load the contract: {err}") from err
-    try:
-        bus = open_bus(args.bus, contract=contract, kinds=("SENSOR",))
+        bus = open_bus(bus_settings, contract=contract, kinds=("SENSOR",))
     except Exception as err:
         from bridge.errors import BusSpecError
 
         if isinstance(err, BusSpecError):
             raise UsageError(f"--bus: {err}") from err
-        raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
+        raise CommandError(f"cannot open bus {bus_settings.spec()!r}: {err}") from err
     recorder: Recorder | None = None
     signals = StopSignals("mrhil control").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
     stop = signals.event
     try:
-        if args.record:
+        if record_path:
             from bridge.mcap_log import Recorder
 
+            meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
+                    "bus_settings": bus_settings.effective()}
             try:
-                recorder = Recorder(args.record, contract, metadata={**config_metadata(cfg), "bus": args.bus})
+                recorder = Recorder(record_path, contract, metadata=meta)
             except Exception as err:
-                raise CommandError(f"cannot record to {args.record!r}: {err}") from err
+                raise CommandError(f"cannot record to {record_path!r}: {err}") from err
+        if arming is not None:
+            arming.start(bus_settings, recorder)  # SIGUSR1 / the enable frame arm it from now on
         try:
             from bridge.notify import notifier_from_env
 
@@ -221,12 +325,15 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError(f"systemd notification: {err}") from err
         try:
             loop = ControlLoop(cfg, contract, bus, recorder=recorder, notifier=notifier,
-                               fail_safe_on_stop=True)  # the last command: PASSIVE (bridge.signals)
+                               fail_safe_on_stop=True,  # the last command: PASSIVE (bridge.signals)
+                               controller=None if arming is None else arming.controller)
             metrics = loop.run(stop_event=stop, duration_s=args.duration)
         except ControllerError as err:
             raise CommandError(str(err)) from err
     finally:
         signals.restore()
+        if arming is not None:
+            arming.stop()
         if recorder is not None:
             recorder.close()
         bus.shutdown()

@@ -10,12 +10,12 @@ PLANT_STATUS; ``--record`` writes the plant state (and the frames it sees) to an
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 from typing import TYPE_CHECKING, Any, cast
 
 from bridge.cli import HelpFormatter
+from bridge.cli.config import defer_defaults
 from bridge.cli.key import KEY_HELP, check_key_option
 from bridge.signals import StopSignals
 from bridge.strict_json import dumps, finite
@@ -24,14 +24,15 @@ from plant_sim.cli.options import (
     add_actuator_args,
     add_model_args,
     add_sensor_args,
-    plant_config_from_args,
 )
+from plant_sim.node_config import SETTINGS_KEYS
 
 if TYPE_CHECKING:
     import can
 
     from bridge.contract import Contract
     from bridge.mcap_log import Recorder
+    from bridge.settings import Settings
     from plant_sim.node_config import PlantConfig
 
 
@@ -52,27 +53,66 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
                    help="record plant state and frames (default: no recording)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     p.add_argument("--key", metavar="FILE", default=None, help=KEY_HELP)
+    p.add_argument("--config", metavar="FILE.toml", default=None,
+                   help="the vehicle configuration (TOML, `mrhil config example`): [bus], [contract], "
+                        "[corners], [plant], [security]; the flags given win (default: none)")
+    p.add_argument("--allow-unsafe", action="store_true",
+                   help="accept values that switch a safety function off (each is printed as a warning)")
     add_model_args(p)
-    add_sensor_args(p, rate_default=1000.0)
+    add_sensor_args(p, rate_default=_dbc_rate())
     add_actuator_args(p)
+    defer_defaults(p, {**SETTINGS_KEYS, "q": "plant.model.q1/q2", "corner": "corners.active",
+                       "lockstep_wait": "plant.lockstep_wait_s", "bus": "[bus]"})
     p.set_defaults(func=run)
     return p
 
 
+def _dbc_rate() -> float:
+    """1000 / the DBC's SENSOR GenMsgCycleTime (ms): the default sensor rate of every command."""
+    from bridge.contract import load_contract
+
+    return 1000.0 / float(load_contract().message("SENSOR", 0).cycle_time_ms or 1)
+
+
+def _settings(args: argparse.Namespace) -> Settings:
+    """The vehicle configuration (``--config``, else defaults) with the plant flags on top, validated
+    before anything is opened. Raises bridge.cli.UsageError (exit 2) naming the key or flag."""
+    from bridge.cli.config import load_for_command
+    from bridge.settings import CORNER_NAMES, Override
+    from plant_sim.node_config import plant_overrides
+
+    ov: dict[str, Override] = plant_overrides(args)  # type: ignore[assignment]
+    corner = args.corner if args.corner is not None else (None if args.config else 0)
+    if corner is not None:
+        name = CORNER_NAMES[corner] if 0 <= corner < len(CORNER_NAMES) else str(corner)
+        ov["corners.active"] = Override((name,), "--corner")
+    if args.lockstep_wait is not None or not args.config:
+        ov["plant.lockstep_wait_s"] = Override(1.0 if args.lockstep_wait is None else args.lockstep_wait,
+                                               "--lockstep-wait")
+    for attr, key in (("key", "security.key_file"), ("record", "record.path")):
+        if getattr(args, attr):
+            ov[key] = Override(getattr(args, attr), f"--{attr}")
+    return load_for_command(args.config, ov, allow_unsafe=args.allow_unsafe)
+
+
 def run(args: argparse.Namespace) -> int:
     from bridge.cli import CommandError, UsageError
-    from bridge.contract import load_contract
+    from bridge.cli.config import print_start
     from plant_sim.node import PlantNode, PlantNodeError
+    from plant_sim.node_config import plant_config_from_settings
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be a positive number of seconds, got {args.duration!r}")
-    if not 0 <= args.corner <= 3:
-        raise UsageError(f"--corner must be in 0..3, got {args.corner!r}")
-    cfg = plant_config_from_args(args, corner=args.corner, lockstep_wait_s=args.lockstep_wait)
-    if args.key:
-        check_key_option(args.key)
-        cfg = dataclasses.replace(cfg, key_file=args.key)
-    contract = load_contract()
+    settings = _settings(args)
+    try:
+        cfg = plant_config_from_settings(settings)
+    except PlantNodeError as err:
+        raise UsageError(str(err)) from err
+    check_key_option(cfg.key_file, "--key" if args.key else "[security] key_file")
+    args.record = args.record or settings.record.path
+    contract = settings.contract()
+    args.bus = args.bus or (settings.bus.spec() if args.config else DEFAULT_BUS)
+    print_start(settings, "plant")
     bus = _open(args.bus, contract)
     signals = StopSignals("mrhil plant").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
     rec = _recorder(args.record, contract, cfg, args)
@@ -142,10 +182,12 @@ def _recorder(path: str | None, contract: Contract, cfg: PlantConfig,
               args: argparse.Namespace) -> Recorder | None:
     if path is None:
         return None
+    from bridge.bus import settings_of
     from bridge.cli import CommandError
     from bridge.mcap_log import Recorder
 
-    meta = {"command": "mrhil plant", "mode": args.mode, "bus": args.bus, "plant": plant_metadata(cfg)}
+    meta = {"command": "mrhil plant", "mode": args.mode, "bus": args.bus,
+            "bus_settings": settings_of(args.bus).effective(), "plant": plant_metadata(cfg)}
     try:
         rec = Recorder(path, contract, metadata=meta)
         rec.__enter__()

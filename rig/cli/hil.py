@@ -14,12 +14,12 @@ RMS/peak of x and y, latency, deadline misses and faults; ``--json`` prints it a
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 from typing import TYPE_CHECKING, Any
 
 from bridge.cli import HelpFormatter
+from bridge.cli.config import defer_defaults, print_start
 from bridge.cli.key import KEY_HELP, check_key_option
 from bridge.strict_json import dumps
 from plant_sim.cli.options import (
@@ -27,10 +27,12 @@ from plant_sim.cli.options import (
     add_actuator_args,
     add_model_args,
     add_sensor_args,
-    plant_config_from_args,
 )
+from plant_sim.errors import PlantSimError
+from plant_sim.node_config import SETTINGS_KEYS, plant_config_from_settings
 
 if TYPE_CHECKING:
+    from bridge.settings import Settings
     from controller.config import ControllerConfig
 
 # Defaults of the main job: the chaos-control case of the paper's Section 5 (q = 0.98, omega = 7.78)
@@ -39,6 +41,9 @@ DEFAULT_Q = 0.98
 DEFAULT_OMEGA = 7.78
 DEFAULT_K1 = 0.0
 DEFAULT_K2 = 2.0
+# The bench's sensor rate without --config: 100 Hz, a tenth of the DBC's 1 ms SENSOR cycle (which
+# mrhil control / plant and a --config file default to), so that a default lockstep run stays short.
+DEFAULT_SENSOR_RATE = 100.0
 
 
 def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
@@ -61,8 +66,11 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--K2", type=float, default=None,
                    help=f"feedback gain K2 (default: --config's, else {DEFAULT_K2:g})")
     p.add_argument("--config", default=None, metavar="FILE.toml",
-                   help="controller configuration (TOML) (default: none: ControllerConfig's defaults with "
-                        "the gains above)")
+                   help="the vehicle configuration (TOML, `mrhil config example`; a flat controller file "
+                        "works too): [bus], [contract], [corners], [controller], [rt], [plant], [record], "
+                        "[security]; the flags given win (default: none: the defaults shown here)")
+    p.add_argument("--allow-unsafe", action="store_true",
+                   help="accept values that switch a safety function off (each is printed as a warning)")
     p.add_argument("--record", default="out/hil.mcap", metavar="FILE.mcap", help="MCAP output")
     p.add_argument("--rerun", default=None, metavar="spawn|connect|FILE.rrd",
                    help="Rerun output (default: a .rrd next to the MCAP; 'none' for no Rerun output)")
@@ -86,28 +94,46 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--no-velocity", action="store_true",
                    help="displacement-only sensor: the controller estimates z (fractional estimator)")
     add_model_args(p, q_default=DEFAULT_Q, omega_default=DEFAULT_OMEGA)
-    add_sensor_args(p, rate_default=100.0)
+    add_sensor_args(p, rate_default=DEFAULT_SENSOR_RATE)
     add_actuator_args(p)
+    defer_defaults(p, {**SETTINGS_KEYS, "q": "plant.model.q1/q2", "bus": "[bus]", "record": "[record] path"})
     p.set_defaults(func=run)
     return p
 
 
-def _controller_config(args: argparse.Namespace) -> ControllerConfig:
-    """The controller's configuration: ``--config`` (else the defaults) with ``--K1/--K2`` on top.
+def _settings(args: argparse.Namespace) -> Settings:
+    """The vehicle configuration (``--config``, else this command's defaults) with the flags on top,
+    validated before anything is opened. Raises bridge.cli.UsageError (exit 2) naming the key or flag."""
+    from bridge.cli.config import load_for_command
+    from bridge.settings import Override
+    from controller.config import vehicle_document
+    from plant_sim.node_config import plant_overrides
 
-    The feedback gains live here only (the plant model carries none). Raises UsageError.
-    """
+    ov: dict[str, Override] = plant_overrides(args)  # type: ignore[assignment]
+    for name, default in (("K1", DEFAULT_K1), ("K2", DEFAULT_K2)):
+        v = getattr(args, name)
+        if v is not None or not args.config:
+            ov[f"controller.{name}"] = Override(default if v is None else v, f"--{name}")
+    ov.pop("plant.publish_velocity", None)
+    if args.key:
+        ov["security.key_file"] = Override(args.key, "--key")
+    settings = load_for_command(args.config, ov, allow_unsafe=args.allow_unsafe, adapt=vehicle_document)
+    if args.no_velocity or not settings.is_given("plant.publish_velocity"):  # hil: z published by default
+        ov["plant.publish_velocity"] = Override(not args.no_velocity, "--no-velocity")
+        settings = load_for_command(args.config, ov, allow_unsafe=args.allow_unsafe, adapt=vehicle_document)
+    return settings
+
+
+def _controller_config(settings: Settings) -> ControllerConfig:
+    """The controller's configuration from the validated settings (the gains: ``--K1/--K2``, else the
+    file's, else this command's defaults). The feedback gains live here only (the plant model carries
+    none). Raises UsageError."""
     from bridge.cli import UsageError
-    from controller.config import ControllerConfig, load_config
+    from controller.config import config_from_settings
     from controller.errors import ConfigError
 
     try:
-        if args.config:
-            base = load_config(args.config)
-        else:
-            base = ControllerConfig(K1=DEFAULT_K1, K2=DEFAULT_K2)
-        gains = {k: float(v) for k, v in (("K1", args.K1), ("K2", args.K2)) if v is not None}
-        return base.replace(**gains) if gains else base
+        return config_from_settings(settings)
     except ConfigError as err:
         raise UsageError(str(err)) from err
 
@@ -125,6 +151,9 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--{name} must be a finite number of seconds >= 0, got {v!r}")
     if args.duration <= 0:
         raise UsageError(f"--duration must be > 0, got {args.duration!r}")
+    settings = _settings(args)  # the file and the flags, validated before anything is opened or sent
+    args.bus = args.bus or (settings.bus.spec() if args.config else DEFAULT_BUS)
+    args.record = args.record or settings.record.path or "out/hil.mcap"
     if args.no_plant and args.bus.startswith("virtual"):
         raise UsageError(f"--no-plant needs a real bus (the vehicle's), got --bus {args.bus!r}")
     target = args.rerun
@@ -137,14 +166,15 @@ def run(args: argparse.Namespace) -> int:
                          f"got {target!r}")
     if args.processes is False and not args.bus.startswith("virtual"):
         raise UsageError(f"--threads needs a virtual bus, got --bus {args.bus!r}")
-    if not args.no_velocity:
-        args.publish_velocity = True
-    plant = plant_config_from_args(args)
-    controller = _controller_config(args)
-    key = args.key or controller.key_file  # one switch: the same key for the plant and the controller
+    try:
+        plant = plant_config_from_settings(settings)
+    except PlantSimError as err:
+        raise UsageError(str(err)) from err
+    controller = _controller_config(settings)
+    key = settings.key_file  # one switch: the same key for the plant and the controller
     check_key_option(key, "--key" if args.key else "[security] key_file")
-    if key is not None:
-        plant, controller = dataclasses.replace(plant, key_file=key), controller.replace(key_file=key)
+    fail_safe = (controller.fail_safe_current1_a, controller.fail_safe_current2_a)
+    print_start(settings, "hil", None if args.quiet else fail_safe)  # --quiet: the unsafe warnings only
     if args.rt:
         from rig.rt_profile import merge_rt, realtime_profile
 
