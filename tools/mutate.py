@@ -21,9 +21,10 @@ Mutation operators (each mutant changes one node of the module's AST, which is t
 Docstrings, annotations, ``__all__``, f-strings and string constants are never mutated. A mutant
 that does not compile is dropped. Each mutant is written over the file in ``--root`` (the original is
 restored afterwards, also on Ctrl-C), bytecode caching is off (a stale ``.pyc`` of the same size and
-second would otherwise run the wrong code), Hypothesis runs derandomized and without deadlines (a
-plugin written into ``--root``: the same examples for every mutant, and no "deadline exceeded" on a
-loaded machine), and the tests run with ``-x`` under a timeout:
+second would otherwise run the wrong code), Hypothesis runs derandomized, without deadlines and
+without shrinking (a plugin written into ``--root``: the same examples for every mutant, no "deadline
+exceeded" on a loaded machine, and a failure reported at once instead of after minutes of shrinking),
+and the tests run with ``-x`` under a timeout:
 ``killed`` (the tests failed), ``survived`` (they passed), ``timeout``; a bare string statement (an
 attribute docstring) replaced by ``pass`` is reported ``equivalent`` without a run. ``--sample N``
 runs a random sample of N mutants (``--seed``) when the file has more.
@@ -54,13 +55,14 @@ BIN_SWAP: dict[type[ast.operator], type[ast.operator]] = {
     ast.BitXor: ast.BitOr, ast.LShift: ast.RShift, ast.RShift: ast.LShift,
 }
 PLUGIN = "mutate_settings"
-PLUGIN_SOURCE = '''"""pytest plugin of tools/mutate.py: Hypothesis derandomized, no deadlines."""
+PLUGIN_SOURCE = '''"""pytest plugin of tools/mutate.py: Hypothesis derandomized, no deadline or shrink."""
 try:
-    from hypothesis import settings
+    from hypothesis import Phase, settings
 except ImportError:
     pass
-else:
-    settings.register_profile("mutate", derandomize=True, deadline=None, print_blob=False)
+else:  # no shrink phase: a mutant needs a verdict, not a minimal example (shrinking took > 90 s)
+    settings.register_profile("mutate", derandomize=True, deadline=None, print_blob=False,
+                              phases=[Phase.explicit, Phase.reuse, Phase.generate])
     settings.load_profile("mutate")
 '''
 STMTS = (ast.Assign, ast.AugAssign, ast.AnnAssign, ast.Expr, ast.Raise, ast.Return, ast.Delete,
