@@ -1,45 +1,47 @@
-"""The live control loop: block on the sensor frame with a deadline, compute, send.
+"""The live control loop: block on the sensor frames with per-corner deadlines, compute, send.
 
-Per iteration::
+One loop (one thread, one bus) serves 1 to 4 corners: each is a ``controller.corners.CornerSlot``
+with its own ``controller.core.Controller`` (ids, gains, limits, state machine, fault bits), Encoder,
+deadline, latency ring and counters. Per iteration::
 
-    msg = bus.recv(timeout = deadline - now)         deadline = t_rx(last sensor frame) + timeout_periods*T
-    reject, frame = decoder.decode(msg)               (bridge.codec; never raises)
-    out = controller.on_sensor(reject, frame, t_rx)   (controller.core; pure logic)
-    bridge.bus.send(bus, encoder.damper_command(...)) (a BusEvent on failure is counted, not raised)
-    latency = t_send - t_rx                           into a preallocated int64 ring
-    no frame by the deadline -> controller.on_timeout(now); the next deadline is one period later
+    msg = bus.recv(timeout = min(deadline of each corner) - now)
+    slot = slot_of[msg.arbitration_id]                     (a dict lookup: the frame's corner, or None)
+    reject, frame = decoder.decode(msg)                    (bridge.codec; never raises)
+    out = slot.controller.on_sensor(reject, frame, t_rx)   (controller.core; pure logic)
+    bridge.bus.send(bus, slot.encoder.damper_command(...)) (a BusEvent on failure is counted, not raised)
+    latency = t_send - t_rx into the corner's int64 ring;  slot.deadline = t_rx + timeout_periods*T
+    a corner silent past its deadline -> its controller.on_timeout(now); its next deadline one period on
+
+Frames are answered in the order they arrive, each by its own corner's controller, and each
+corner's deadline is its own: a corner whose sensor fails goes to its own fail-safe and costs the
+others one decode per bad frame and one hold per period, never a wait.
 
 Falling behind (``answer_newest``): a sensor frame that waited more than a period makes the loop poll
-the bus once without blocking; if a newer frame of this corner is queued, the older one has gone
-through the controller (its checks and state updates stand) but is not commanded - the newer one
-is handled next. Without it a backlog would be answered frame by frame, each command later than the
-last, which is feedback delayed without bound. The output not commanded is recorded as a typed
-``ControllerEventKind.SUPERSEDED`` event carrying its counter echo, which ``controller.replay`` reads.
+the bus once without blocking; if a newer frame of the same corner is queued, the older one has gone
+through the controller (its checks and state updates stand) but is not commanded (a backlog answered
+frame by frame is feedback delayed without bound); a queued frame of another corner is handled next.
+The output not commanded is recorded as a ``ControllerEventKind.SUPERSEDED`` event (``controller.replay``).
 
 Nothing on that path logs or does I/O other than the bus; recording (a ``bridge.mcap_log.RecordSink``,
-non-blocking, bounded queue) happens after the command has gone out, followed by the sink's
-``wake()`` hint so that the recorder's writer thread does its work while this loop is idle.
-``ControlLoop.run`` holds that per-frame path inline; recording, the heartbeat, bus events and the
-final metrics are its methods. A CTRL_STATUS heartbeat goes out every ``status_period_s`` with the
-state, fault bits (plus LOOP_OVERRUN when a deadline was missed since the last heartbeat) and the
-deadline-miss count. Under systemd (``notifier``, ``bridge.notify``) the loop sends READY=1 once warmed
-up and live, and the heartbeat - listen-only too - pings the watchdog (WATCHDOG=1).
+non-blocking) happens after the command went out, then the sink's ``wake()`` hint. Recording, state
+changes (also logged: ``bridge.logfmt.log_event``), the heartbeat, bus events, gains reloads and the
+metrics are methods. Per corner a CTRL_STATUS heartbeat goes out every ``status_period_s`` (state,
+fault bits plus LOOP_OVERRUN after one of its deadline misses, its miss count); under systemd the loop
+sends READY=1 once live and the heartbeat pings the watchdog, listen-only too (``bridge.notify``).
+Gains reload (``request_gains``, from ``controller.corners.GainReloader`` on SIGHUP): applied between
+two frames and recorded (``controller.corners.apply_gain_update``).
 
-Authenticated frames (``config.key_file``, docs/security.md): the loop holds a
-``bridge.secoc.SecureEndpoint`` (role CONTROLLER; OBSERVER when listen-only). A SENSOR frame is
-verified before it is decoded - one that does not verify (forged, replayed, unauthenticated, another
-session) never reaches the controller and is counted in ``LoopMetrics.auth_rejected`` (and
-E2E_ERROR in the next CTRL_STATUS); a command goes out behind its authenticator. The handshake
-frames (``SecureEndpoint.handle`` / ``poll``) are handled off the per-frame path.
+Authenticated frames (``config.key_file``, docs/security.md): each corner holds a
+``bridge.secoc.SecureEndpoint`` (CONTROLLER; OBSERVER when listen-only); a SENSOR frame that does not
+verify never reaches the controller (``LoopMetrics.auth_rejected``, E2E_ERROR in the next status);
+commands go out behind their authenticator; the handshake is handled off the per-frame path.
 
-What the latency measures: ``t_rx`` is ``msg.timestamp`` of the received frame - on socketcan the
-kernel's receive timestamp; on python-can's ``virtual`` bus the *sender's* ``time.time()`` when it
-called ``send`` (the virtual bus stamps frames on send); a driver timestamp more than 1 s from the
-wall clock (a hardware clock) is replaced by the receive time - and ``t_send`` is ``time.time()``
-just after ``bus.send`` returned. So on the virtual bus it is sensor-send to command-send: the queue hand-off,
-the wake-up of this thread, decode, law and encode. A deadline miss is a latency above one sensor
-period. Frames stamped before the loop went live (queued during warm-up and the real-time setup)
-are answered but not counted as latency samples (``latency_excluded``).
+Latency: ``t_rx`` is ``msg.timestamp`` - socketcan's kernel receive timestamp; on python-can's
+``virtual`` bus the sender's ``time.time()`` at send; a timestamp more than 1 s off the wall clock is
+replaced by the receive time - and ``t_send`` is ``time.time()`` just after ``bus.send`` returned (so
+with four corners whose frames arrive together, the frames handled before it count too). A deadline
+miss is a latency above one sensor period. Frames stamped before the loop went live are answered
+but not counted (``latency_excluded``).
 """
 
 from __future__ import annotations
@@ -47,20 +49,29 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
-
-import numpy as np
 
 import bridge.bus as _bus
 from bridge.bus import BusEvent, BusEventKind
 from bridge.codec import Decoder, Encoder
 from bridge.linkwatch import LinkMonitor
+from bridge.logfmt import log_event
 from bridge.notify import NullNotifier, ServiceNotifier
 from bridge.vocab import ControllerEventKind, DamperMode, Fault
 from controller.config import ControllerConfig
 from controller.core import CAUSE_SENSOR, Controller, ControlOutput
 from controller.core import warm_up as _warm_up_core
+from controller.corners import (
+    CornerSlot,
+    GainUpdate,
+    apply_gain_update,
+    auth_totals,
+    check_corners,
+    corner_totals,
+)
+from controller.errors import ControllerInitializationError
 from controller.rt import RtGuard
 from controller.safety import State
 
@@ -77,7 +88,13 @@ _TS_SANE_S = 1.0  # a frame timestamp further than this from time.time() is not 
 
 @dataclass
 class LoopMetrics:
-    """What a run of :class:`ControlLoop` measured (``as_dict`` gives a JSON-friendly dict)."""
+    """What a run of :class:`ControlLoop` measured (``as_dict`` gives a JSON-friendly dict).
+
+    Counters are summed over the corners and the latency figures are over every corner's samples;
+    ``final_state``, ``faults``, ``transitions``, ``time_in_state_s`` and ``bad_events`` are the first
+    corner's (one corner: exactly that corner's). ``corners``: per corner name (``FL`` ...), its own
+    figures (``controller.corners.CornerSlot.metrics``).
+    """
 
     wall_s: float = 0.0
     frames_received: int = 0
@@ -104,12 +121,14 @@ class LoopMetrics:
     faults: int = 0
     transitions: int = 0
     recorder_dropped: int = 0
-    fail_safe_on_stop: bool = False  # the stopped loop sent the fail-safe command (PASSIVE) last
+    fail_safe_on_stop: bool = False  # the stopped loop sent the fail-safe command (PASSIVE) last, each corner
     auth_verified: int = 0
     auth_rejected: dict[str, int] = field(default_factory=dict)
     auth_sessions: int = 0
+    gains_reloaded: int = 0
     rt_applied: list[str] = field(default_factory=list)
     rt_warnings: list[str] = field(default_factory=list)
+    corners: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -119,60 +138,93 @@ _FAILED_RECV = (BusEventKind.RECEIVE_FAILED, BusEventKind.INTERFACE_DOWN)
 
 
 class ControlLoop:
-    """The live loop of the module docstring for one corner.
+    """The live loop of the module docstring for 1 to 4 corners.
 
-    config: the controller's configuration; contract: the loaded CAN contract; bus: an open python-can
-    bus (``bridge.bus.open_bus(spec, contract=contract, kinds=("SENSOR",))``), not closed by the loop.
-    recorder: optional sink (``bridge.mcap_log.Recorder`` or a stand-in); record_frames: also record raw
-    rx/tx frames (turn off when another listener records the bus already); controller: an existing
-    Controller (default: a new one from config and contract).
+    config: the controller's configuration, or one per corner (``controller.corners.corner_configs``;
+    the settings of the loop - rate, heartbeat, listen-only, real time, key file - must agree);
+    contract: the loaded CAN contract; bus: an open python-can bus (``bridge.bus.open_bus(spec,
+    contract=contract, kinds=("SENSOR",))``), not closed by the loop. recorder: optional sink
+    (``bridge.mcap_log.Recorder`` or a stand-in); record_frames: also record raw rx/tx frames (turn
+    off when another listener records the bus already); controller: existing Controllers, one per
+    corner in the order of ``config`` (e.g. ``controller.arming.ArmedController``; a single one for
+    a single corner; default: a new one per corner from its config and the contract);
+    fail_safe_on_stop: the stopped loop's last command at each corner that commanded is PASSIVE with
+    its fail-safe currents.
 
-    ``run()`` may be called from any thread (once); ``stop()`` ends it from another thread.
+    ``config``/``controller``/``encoder``/``secure`` are the first corner's; ``slots`` every corner's.
+    ``run()`` may be called from any thread (once); ``stop()`` and ``request_gains()`` from another.
+    Raises ConfigError for corners that do not agree, ControllerInitializationError for a
+    controller that does not fit the contract, KeyFileError / SecOCError (``bridge.secoc``) for a bad key.
     """
 
-    def __init__(self, config: ControllerConfig, contract: Contract, bus: can.BusABC, *,
-                 recorder: RecordSink | None = None, record_frames: bool = True,
-                 controller: Controller | None = None, notifier: ServiceNotifier | None = None,
-                 fail_safe_on_stop: bool = False) -> None:
-        self.config = config
+    def __init__(self, config: ControllerConfig | Sequence[ControllerConfig], contract: Contract,
+                 bus: can.BusABC, *, recorder: RecordSink | None = None, record_frames: bool = True,
+                 controller: Controller | Sequence[Controller] | None = None,
+                 notifier: ServiceNotifier | None = None, fail_safe_on_stop: bool = False) -> None:
+        configs = check_corners((config,) if isinstance(config, ControllerConfig) else tuple(config))
+        given = (controller,) if isinstance(controller, Controller) else tuple(controller or ())
+        if given and len(given) != len(configs):
+            raise ControllerInitializationError(
+                f"{len(given)} existing controllers for {len(configs)} corners: give one per corner")
+        self.configs = configs
+        self.config = configs[0]
         self.fail_safe_on_stop = fail_safe_on_stop  # the last command of a stopped run: PASSIVE
         self.notifier: ServiceNotifier = notifier if notifier is not None else NullNotifier()
         self.contract = contract
         self.bus = bus
         self.recorder = recorder
         self.record_frames = record_frames
-        self.controller = controller if controller is not None else Controller(config, contract)
         self.decoder = Decoder(contract)
-        self.encoder = Encoder(contract, corner=config.corner)
-        self.secure: SecureEndpoint | None = None
-        if config.key_file is not None:  # raises KeyFileError / SecOCError (bridge.secoc) on a bad key
-            from bridge.secoc import Role, open_endpoint
-
-            role = Role.OBSERVER if config.listen_only else Role.CONTROLLER
-            self.secure = open_endpoint(config.key_file, contract, role, config.corner)
-            self.secure.extend_filters(bus)
-        self._auth_at_status = 0
+        cap = self.config.latency_capacity
+        self.slots: tuple[CornerSlot, ...] = tuple(
+            CornerSlot(i, cfg, contract, given[i] if given else Controller(cfg, contract),
+                       self._endpoint(cfg), cap)
+            for i, cfg in enumerate(configs))
+        first = self.slots[0]
+        self.controller = first.controller
+        self.encoder = first.encoder
+        self.secure: SecureEndpoint | None = first.secure
+        self._secure_of: dict[int, SecureEndpoint] = {}
+        for s in self.slots:
+            if s.secure is not None:
+                self._secure_of.update(dict.fromkeys(s.secure.rx_ids, s.secure))
         self._stop = threading.Event()
-        self._latency = np.zeros(config.latency_capacity, dtype=np.int64)
+        self._gains: GainUpdate | None = None
         self.metrics = LoopMetrics()
         self._warm = False
         # per-run state of the cold paths (reset by _begin)
         self._bus_events: dict[str, int] = {}
         self._status_sent = 0
-        self._misses_at_status = 0
-        self._last_state = self.controller.state
+        self._gains_reloaded = 0
         self._link = LinkMonitor("controller")  # link loss and recovery, recorded once per outage
         self._frames_at_loss = 0
+
+    def _endpoint(self, cfg: ControllerConfig) -> SecureEndpoint | None:
+        """The corner's SecOC endpoint (None without a key file); its ids are added to the bus filters."""
+        if cfg.key_file is None:
+            return None
+        from bridge.secoc import Role, open_endpoint
+
+        role = Role.OBSERVER if cfg.listen_only else Role.CONTROLLER
+        secure = open_endpoint(cfg.key_file, self.contract, role, cfg.corner)
+        secure.extend_filters(self.bus)
+        return secure
 
     def stop(self) -> None:
         """Ask a running loop to return (thread-safe)."""
         self._stop.set()
 
+    def request_gains(self, update: GainUpdate) -> None:
+        """Apply ``update`` between two frames (thread-safe: the loop picks it up after its next frame
+        or within 50 ms). Gains for a corner the loop does not serve are refused at application."""
+        self._gains = update
+
     def warm_up(self) -> None:
         """Compile the numba kernels and exercise encode/decode once, before going live."""
         if self._warm:
             return
-        _warm_up_core(self.contract, self.config)
+        for cfg in self.configs:
+            _warm_up_core(self.contract, cfg)
         enc = Encoder(self.contract, corner=self.config.corner)
         Decoder(self.contract).decode(enc.sensor(0, 0.0, None))
         enc.damper_command(0, 0.0, 0.0, self.controller.out.mode)
@@ -181,50 +233,46 @@ class ControlLoop:
     def run(self, stop_event: threading.Event | None = None, duration_s: float | None = None) -> LoopMetrics:
         """Run until ``stop_event`` is set, ``stop()`` is called or ``duration_s`` elapses.
 
-        The per-frame path (receive, decode, law, encode, send, latency) is inlined here; the
-        recording, the heartbeat, bus events and the final metrics are methods off that path.
-        Returns the LoopMetrics. Bus errors and full TX queues are counted, never raised.
+        The per-frame path (receive, dispatch, decode, law, encode, send, latency) is inlined here;
+        the recording, the heartbeat, bus events, gains and the final metrics are methods off that
+        path. Returns the LoopMetrics. Bus errors and full TX queues are counted, never raised.
         """
         bus_recv = _bus.recv
         bus_send = _bus.send
         cfg = self.config
-        ctl = self.controller
+        slots = self.slots
+        slot_of = {s.sensor_id: s for s in slots}.get
+        secure_of = self._secure_of.get
         stop = stop_event if stop_event is not None else self._stop
         own_stop = self._stop
         bus = self.bus
         decode = self.decoder.decode
-        encode_cmd = self.encoder.damper_command
         rec = self.recorder
-        secure = self.secure
-        verify = secure.verify if secure is not None else None
-        secure_ids = secure.rx_ids if secure is not None else frozenset()
         transmit = not cfg.listen_only
         answer_newest = cfg.answer_newest
-        sensor_id = ctl.sensor_id
         period_s = cfg.period_s
         period_ns = cfg.period_ns
-        timeout_s = cfg.timeout_periods * period_s
-        lat = self._latency
-        cap = lat.shape[0]
+        cap = cfg.latency_capacity
+        deadlines = [math.inf] * len(slots)  # per corner (slot.index), wall s
         pending_msg: can.Message | None = None
         pending_event: BusEvent | None = None
-        stale_t_ns = stale_echo = superseded = 0
-        n_lat = lat_max = lat_sum = misses = early = foreign_ts = 0
-        frames = sensors = commands = sent = tx_fail = timeouts = 0
+        slot: CornerSlot | None = None
+        stale_t_ns = stale_echo = 0
+        frames = tx_fail = foreign_ts = 0
         clock = time.time
         guard = self._begin()
         t_start = clock()
         live_ns = int(t_start * 1e9)
-        ctl.start(live_ns)
+        for s in slots:
+            s.controller.start(live_ns)
         t_end = math.inf if duration_s is None else t_start + duration_s
-        deadline = math.inf
         next_status = t_start + cfg.status_period_s
         try:
             while not stop.is_set() and not own_stop.is_set():
                 now = clock()
                 if now >= t_end:
                     break
-                wait = deadline - now
+                wait = min(deadlines) - now
                 if wait > _STOP_POLL_S:
                     wait = _STOP_POLL_S
                 if now + wait > t_end:
@@ -243,8 +291,8 @@ class ControlLoop:
                     self._on_rx_event(bus_event, wait)  # flag it, never raise; do not spin on a dead bus
                 elif msg is None:
                     pass
-                elif msg.arbitration_id == sensor_id and (
-                        authentic := msg if verify is None else verify(msg)) is not None:
+                elif (slot := slot_of(msg.arbitration_id)) is not None and (
+                        authentic := msg if slot.verify is None else slot.verify(msg)) is not None:
                     frames += 1
                     ts = msg.timestamp
                     t_wall = clock()
@@ -253,101 +301,112 @@ class ControlLoop:
                         foreign_ts += 1
                     t_rx_ns = int(ts * 1e9)
                     reject, frame = decode(authentic)
-                    out = ctl.on_sensor(reject, frame, t_rx_ns)
+                    out = slot.on_sensor(reject, frame, t_rx_ns)
                     if out is not None:
-                        sensors += 1
+                        slot.sensors += 1
                         # a frame queued before the loop went live must not start a burst of timeouts
-                        deadline = (ts if ts > t_start else t_start) + timeout_s
+                        deadlines[slot.index] = (ts if ts > t_start else t_start) + slot.timeout_s
                         if answer_newest and t_wall - ts > period_s:
                             pending_msg, pending_event = bus_recv(bus, 0.0)
-                            if pending_msg is not None and pending_msg.arbitration_id == sensor_id:
+                            if pending_msg is not None and pending_msg.arbitration_id == slot.sensor_id:
                                 newer_queued = True  # this output is superseded by the newer frame's
-                                superseded += 1
+                                slot.superseded += 1
                                 stale_t_ns, stale_echo = out.t_ns, out.counter_echo
                                 out = None
-                elif msg.arbitration_id in secure_ids:
+                elif (sec := secure_of(msg.arbitration_id)) is not None:
                     frames += 1
-                    self._send_security(secure.handle(msg))  # type: ignore[union-attr]
+                    self._send_security(sec.handle(msg))
                 else:
-                    frames += 1  # another corner's or kind's frame (or one that did not verify): it
-                    # must not hold off the timeout
-                if out is None and not newer_queued and deadline <= clock():
-                    timeouts += 1
-                    deadline += period_s
-                    out = ctl.on_timeout(int(clock() * 1e9))
+                    frames += 1  # another kind's frame (or one that did not verify): it must not hold
+                    # off a timeout
+                if out is None and not newer_queued:
+                    first = min(deadlines)
+                    if first <= clock():  # the corner whose deadline passed first: a timeout hold
+                        slot = slots[deadlines.index(first)]
+                        slot.timeouts += 1
+                        deadlines[slot.index] = first + period_s
+                        out = slot.controller.on_timeout(int(clock() * 1e9))
                 cmd = None
                 latency_ns = -1
-                if out is not None:
-                    commands += 1
+                if out is not None and slot is not None:
+                    slot.commands += 1
                     if transmit:
-                        cmd = encode_cmd(out.counter_echo, out.current1_a, out.current2_a, out.mode)
-                        if secure is None:
+                        cmd = slot.encode_cmd(out.counter_echo, out.current1_a, out.current2_a, out.mode)
+                        if slot.secure is None:
                             event = bus_send(bus, cmd)
                         else:
-                            cmd, event = self._send_secured(cmd)
+                            cmd, event = self._send_secured(slot.secure, cmd)
                         t_tx = clock()
                         cmd.timestamp = t_tx
                         if event is None:
-                            sent += 1
-                            ctl.on_tx_ok()
+                            slot.sent += 1
+                            slot.controller.on_tx_ok()
                         else:
                             tx_fail += 1
                             self._on_tx_event(event, int(t_tx * 1e9))
                             cmd = None  # not on the bus: not recorded as tx
                         if out.cause is CAUSE_SENSOR and t_rx_ns < live_ns:
-                            early += 1  # queued while the loop was starting: not a latency of the loop
+                            slot.early += 1  # queued while the loop was starting: not a latency of the loop
                         elif out.cause is CAUSE_SENSOR:
                             latency_ns = int(t_tx * 1e9) - t_rx_ns
-                            lat[n_lat % cap] = latency_ns
-                            n_lat += 1
-                            lat_sum += latency_ns
-                            if latency_ns > lat_max:
-                                lat_max = latency_ns
+                            slot.latency[slot.n_lat % cap] = latency_ns
+                            slot.n_lat += 1
+                            slot.lat_sum += latency_ns
+                            if latency_ns > slot.lat_max:
+                                slot.lat_max = latency_ns
                             if latency_ns > period_ns:
-                                misses += 1
-                # ---- off the critical path: recording, heartbeat
-                if rec is not None:
+                                slot.misses += 1
+                # ---- off the critical path: recording, state changes, heartbeat, gains
+                if rec is not None and slot is not None:
                     if newer_queued:  # what controller.replay needs to skip this output too
                         self._record_superseded(rec, stale_t_ns, stale_echo)
-                    self._record(rec, msg, out, cmd, latency_ns)
+                    self._record(rec, slot, msg, out, cmd, latency_ns)
                     if out is not None:
                         rec.wake()  # the command is out: the recorder works now, not when a frame is due
+                if out is not None and slot is not None and out.state is not slot.last_state:
+                    self._on_state(slot, out)
                 now = clock()
-                if transmit and secure is not None:
-                    self._send_security(secure.poll(now))
+                if transmit and self._secure_of:
+                    for s in slots:
+                        if s.secure is not None:
+                            self._send_security(s.secure.poll(now))
                 if now >= next_status:  # listen-only too: the heartbeat pings the service watchdog
-                    next_status = self._heartbeat(now, next_status, misses, frames)
+                    next_status = self._heartbeat(now, next_status, frames)
+                if self._gains is not None:
+                    self._apply_gains()
+                slot = None
         finally:
             guard.restore()
-            m = self.metrics
-            m.frames_received, m.sensor_frames, m.commands, m.commands_sent = frames, sensors, commands, sent
-            m.tx_failures, m.timeouts, m.deadline_misses = tx_fail, timeouts, misses
-            m.latency_samples, m.latency_excluded, m.superseded = n_lat, early, superseded
-            if self.fail_safe_on_stop and transmit and sent:
-                self._send_fail_safe()
-            self._finish(t_start, lat_sum, lat_max, foreign_ts)
+            self.metrics.frames_received, self.metrics.tx_failures = frames, tx_fail
+            commanded = [s for s in slots if s.sent]
+            if self.fail_safe_on_stop and transmit and commanded:
+                self.metrics.fail_safe_on_stop = all([self._send_fail_safe(s) for s in commanded])
+            self._finish(t_start, foreign_ts)
         return self.metrics
 
-    # ---- cold paths: set-up, bus events, recording, heartbeat, metrics and shutdown ----------------
+    # ---- cold paths: set-up, bus events, recording, heartbeat, gains, metrics and shutdown -------
     def _begin(self) -> RtGuard:
         """Warm up, reset the per-run state of the cold paths and apply the real-time settings."""
         self.warm_up()
         self._bus_events = {}
         self._status_sent = 0
-        self._misses_at_status = 0
-        self._last_state = self.controller.state
+        self._gains_reloaded = 0
+        for s in self.slots:
+            s.reset()
         guard = RtGuard(self.config.rt).apply()
         self.metrics.rt_applied = list(guard.applied)
         self.metrics.rt_warnings = list(guard.warnings)
         mode = "listen-only" if self.config.listen_only else "transmitting"
-        self.notifier.ready(f"corner {self.config.corner} live, {mode}")  # warmed up, the loop starts now
+        names = ",".join(s.name for s in self.slots)
+        log_event("controller", "live", corners=names, mode=mode, rt_applied=list(guard.applied),
+                  rt_warnings=list(guard.warnings))
+        self.notifier.ready(f"corners {names} live, {mode}")  # warmed up, the loop starts now
         return guard
 
-    def _send_secured(self, cmd: can.Message) -> tuple[can.Message, BusEvent | None]:
+    def _send_secured(self, secure: SecureEndpoint, cmd: can.Message) -> tuple[can.Message, BusEvent | None]:
         """Send ``cmd`` behind its authenticator (classical CAN) or as its secured CAN FD frame;
         returns the data frame that went out (recorded as tx by ``_record``) and the send's BusEvent."""
-        assert self.secure is not None
-        *companions, data = self.secure.protect(cmd)
+        *companions, data = secure.protect(cmd)
         for frame in companions:
             event = _bus.send(self.bus, frame)
             if event is not None:
@@ -358,7 +417,7 @@ class ControlLoop:
         return data, event
 
     def _send_security(self, frames: tuple[can.Message, ...]) -> None:
-        """Send the handshake frames of the SecOC endpoint (a failed send is counted like any)."""
+        """Send the handshake frames of a SecOC endpoint (a failed send is counted like any)."""
         for frame in frames:
             event = _bus.send(self.bus, frame)
             if event is None:
@@ -379,20 +438,24 @@ class ControlLoop:
         return int(event.fault)
 
     def _on_rx_event(self, event: BusEvent, wait_s: float) -> None:
-        """An error frame or a failed receive: flag the fault (a recovery clears it); after a failed
-        receive sleep up to ``min(wait_s, 10 ms)`` so that a dead bus does not spin the loop."""
+        """An error frame or a failed receive: flag the fault in every corner (a recovery clears it);
+        after a failed receive sleep up to ``min(wait_s, 10 ms)`` so that a dead bus does not spin."""
         bits = self._count_event(event)
-        if bits:
-            self.controller.on_bus_event(bits, int(time.time() * 1e9))
-        else:
-            self.controller.on_tx_ok()
+        t_ns = int(time.time() * 1e9)
+        for s in self.slots:
+            if bits:
+                s.controller.on_bus_event(bits, t_ns)
+            else:
+                s.controller.on_tx_ok()
         self._note_link(event, failed=event.kind in _FAILED_RECV)
         if event.kind in _FAILED_RECV:
             time.sleep(min(max(wait_s, 0.0), 0.01))
 
     def _on_tx_event(self, event: BusEvent, t_ns: int) -> None:
-        """A failed send at ``t_ns`` (ns): count it and flag its fault bits in the controller."""
-        self.controller.on_bus_event(self._count_event(event), t_ns)
+        """A failed send at ``t_ns`` (ns): count it and flag its fault bits in every corner (one bus)."""
+        bits = self._count_event(event)
+        for s in self.slots:
+            s.controller.on_bus_event(bits, t_ns)
         self._note_link(event, failed=True)
 
     def _note_link(self, event: BusEvent, *, failed: bool) -> None:
@@ -402,8 +465,10 @@ class ControlLoop:
         text = link.failed(event) if failed else link.note(event)
         if failed and text is not None:
             self._frames_at_loss = -1  # the next heartbeat takes the frame count as the baseline
-        if text is not None and self.recorder is not None:
-            self.recorder.event(event.timestamp_ns, int(event.severity), "controller", text)
+        if text is not None:
+            log_event("controller", "link", "warning" if failed else "info", text=text)
+            if self.recorder is not None:
+                self.recorder.event(event.timestamp_ns, int(event.severity), "controller", text)
 
     def _link_back(self, frames: int, sent_ok: bool) -> None:
         """After a link loss: a send that worked, or frames received since the first heartbeat after
@@ -415,34 +480,36 @@ class ControlLoop:
             if frames <= self._frames_at_loss:
                 return
         text = self._link.ok()
-        if text is not None and self.recorder is not None:
-            self.recorder.event(time.time_ns(), "info", "controller", text)
+        if text is not None:
+            log_event("controller", "link", "info", text=text)
+            if self.recorder is not None:
+                self.recorder.event(time.time_ns(), "info", "controller", text)
 
-    def _send_fail_safe(self) -> None:
-        """The stopped loop's last command: PASSIVE with the fail-safe currents, echoing the last
-        output's counter, so the damper is left in its defined unpowered state (docs/safety.md).
-        Recorded as a tx frame with a STOPPED controller event (replay skips it); a failed send is
-        counted like any other (``tx_failures``)."""
-        cfg, rec = self.config, self.recorder
-        echo = int(self.controller.out.counter_echo)
-        cmd = self.encoder.damper_command(echo, cfg.fail_safe_current1_a, cfg.fail_safe_current2_a,
+    def _send_fail_safe(self, slot: CornerSlot) -> bool:
+        """The stopped loop's last command at ``slot``'s corner: PASSIVE with its fail-safe currents,
+        echoing its last output's counter, so the damper is left in its defined unpowered state
+        (docs/safety.md). Recorded as a tx frame with a STOPPED controller event (replay skips it); a
+        failed send is counted like any other (``tx_failures``). True when it went out."""
+        cfg, rec = slot.config, self.recorder
+        echo = int(slot.controller.out.counter_echo)
+        cmd = slot.encoder.damper_command(echo, cfg.fail_safe_current1_a, cfg.fail_safe_current2_a,
                                           DamperMode.PASSIVE)
-        if self.secure is None:
+        if slot.secure is None:
             event = _bus.send(self.bus, cmd)
         else:
-            cmd, event = self._send_secured(cmd)
+            cmd, event = self._send_secured(slot.secure, cmd)
         t_ns = time.time_ns()
         cmd.timestamp = t_ns / 1e9
         if event is not None:
             self.metrics.tx_failures += 1
             self._on_tx_event(event, t_ns)
-            return
-        self.metrics.fail_safe_on_stop = True  # not in commands_sent: that counts the law's outputs
-        if rec is not None:
+            return False
+        if rec is not None:  # not in commands_sent: that counts the law's outputs
             rec.controller_event(t_ns, ControllerEventKind.STOPPED, echo,
-                                 "loop stopped: fail-safe command (PASSIVE) sent")
+                                 f"loop stopped: fail-safe command (PASSIVE) sent, corner {slot.name}")
             if self.record_frames:
                 rec.frame(cmd, "tx")
+        return True
 
     @staticmethod
     def _record_superseded(rec: RecordSink, t_ns: int, counter: int) -> None:
@@ -450,33 +517,45 @@ class ControlLoop:
         rec.controller_event(t_ns, ControllerEventKind.SUPERSEDED, counter,
                              "behind: a newer sensor frame was queued; this output was not commanded")
 
-    def _record(self, rec: RecordSink, msg: can.Message | None, out: ControlOutput | None,
+    def _record(self, rec: RecordSink, slot: CornerSlot, msg: can.Message | None, out: ControlOutput | None,
                 cmd: can.Message | None, latency_ns: int) -> None:
-        """Record one iteration after its command went out: the controller state (``latency_ns``: -1
-        when not a latency sample; ``corner``: this loop's), the received frame, the sent command
-        (``cmd``: None when nothing was sent) and a state transition event.
+        """Record one iteration after its command went out: the controller state of ``slot``'s corner
+        (``latency_ns``: -1 when not a latency sample), the received frame and the sent command
+        (``cmd``: None when nothing was sent).
 
         The state goes first: the recorder derives the simulated time of the raw frames after it
         from the samples it has seen (``bridge.mcap_log.timebase``)."""
         frames = self.record_frames
         if out is not None:
-            rec.controller_state(out.t_ns, latency_ns=latency_ns, corner=self.config.corner,
-                                 **out.record_fields())
+            rec.controller_state(out.t_ns, latency_ns=latency_ns, corner=slot.corner, **out.record_fields())
         if frames and msg is not None:
             rec.frame(msg, "rx")
-        if out is None:
-            return
-        if frames and cmd is not None:
+        if frames and out is not None and cmd is not None:
             rec.frame(cmd, "tx")
-        last = self._last_state
-        if out.state is not last:
-            rec.event(out.t_ns, "WARNING" if out.state is State.FAIL_SAFE else "INFO", "controller",
-                      f"state {last.name} -> {out.state.name}, faults {Fault(out.faults & 0x1FF)!r}")
-        self._last_state = out.state
 
-    def _heartbeat(self, now: float, next_status: float, misses: int, frames: int = 0) -> float:
-        """Send CTRL_STATUS (state, fault bits plus LOOP_OVERRUN when a deadline was missed since the
-        last one, the deadline-miss count) at wall time ``now`` (s); return the next status time (s).
+    def _on_state(self, slot: CornerSlot, out: ControlOutput) -> None:
+        """``slot``'s controller changed state: record an event and log it."""
+        last = slot.last_state
+        slot.last_state = out.state
+        faults = Fault(out.faults & 0x1FF)
+        level = "WARNING" if out.state is State.FAIL_SAFE else "INFO"
+        if self.recorder is not None:
+            text = f"corner {slot.name}: state {last.name} -> {out.state.name}, faults {faults!r}"
+            self.recorder.event(out.t_ns, level, "controller", text)
+        log_event("controller", "state", level, corner=slot.name, previous=last.name, state=out.state.name,
+                  faults=int(out.faults))
+
+    def _apply_gains(self) -> None:
+        """Apply the pending gains update (``request_gains``) and record it
+        (``controller.corners.apply_gain_update``)."""
+        update, self._gains = self._gains, None
+        if update is not None:
+            self._gains_reloaded += apply_gain_update(self.slots, update, self.contract, self.recorder)
+
+    def _heartbeat(self, now: float, next_status: float, frames: int = 0) -> float:
+        """Send each corner's CTRL_STATUS (state, fault bits plus LOOP_OVERRUN when one of its
+        deadlines was missed since its last one, its deadline-miss count) at wall time ``now`` (s);
+        return the next status time (s).
 
         Pings the service watchdog first (``bridge.notify``; listen-only too, which sends no status):
         only a loop that gets here pings, so a hung loop is restarted by systemd. ``frames``: frames
@@ -490,69 +569,68 @@ class ControlLoop:
             if self._link.down:
                 self._link_back(frames, sent_ok=False)
             return next_status
-        ctl = self.controller
-        faults = ctl.faults
-        if misses > self._misses_at_status:
-            faults |= int(Fault.LOOP_OVERRUN)
-            self._misses_at_status = misses
-        if self.secure is not None:  # frames that did not verify since the last heartbeat
-            n_auth = sum(self.secure.rejected().values())
-            if n_auth > self._auth_at_status:
-                faults |= int(Fault.E2E_ERROR)
-                self._auth_at_status = n_auth
-        smsg = self.encoder.status("CTRL_STATUS", int(ctl.state), faults, min(misses, 0xFFFFFF))
-        event = _bus.send(self.bus, smsg)
-        if event is None:
-            if self._link.down:
-                self._link_back(frames, sent_ok=True)
-            self._status_sent += 1
-            if self.recorder is not None and self.record_frames:
-                smsg.timestamp = time.time()
-                self.recorder.frame(smsg, "tx")
-        else:
-            self._on_tx_event(event, int(now * 1e9))
+        for s in self.slots:
+            ctl = s.controller
+            faults = ctl.faults
+            if s.misses > s.misses_at_status:
+                faults |= int(Fault.LOOP_OVERRUN)
+                s.misses_at_status = s.misses
+            if s.secure is not None:  # frames that did not verify since the last heartbeat
+                n_auth = sum(s.secure.rejected().values())
+                if n_auth > s.auth_at_status:
+                    faults |= int(Fault.E2E_ERROR)
+                    s.auth_at_status = n_auth
+            smsg = s.encoder.status("CTRL_STATUS", int(ctl.state), faults, min(s.misses, 0xFFFFFF))
+            event = _bus.send(self.bus, smsg)
+            if event is None:
+                if self._link.down:
+                    self._link_back(frames, sent_ok=True)
+                self._status_sent += 1
+                if self.recorder is not None and self.record_frames:
+                    smsg.timestamp = time.time()
+                    self.recorder.frame(smsg, "tx")
+            else:
+                self._on_tx_event(event, int(now * 1e9))
         return next_status
 
-    def _finish(self, t_start: float, lat_sum: int, lat_max: int, foreign_ts: int) -> None:
+    def _finish(self, t_start: float, foreign_ts: int) -> None:
         """Close the run: time-in-state accounting, latency percentiles and the remaining metrics.
 
-        t_start: wall time (s) the run went live; lat_sum / lat_max: sum and maximum of the latency
-        samples (ns); foreign_ts: frames whose timestamp was not on the wall clock.
+        t_start: wall time (s) the run went live; foreign_ts: frames whose timestamp was not on the
+        wall clock.
         """
-        ctl = self.controller
         m = self.metrics
         t_stop = time.time()
         self.notifier.stopping("loop stopped")
-        ctl.finish(int(t_stop * 1e9))
+        for s in self.slots:
+            s.controller.finish(int(t_stop * 1e9))
+        slots = self.slots
         m.wall_s = t_stop - t_start
         m.status_sent = self._status_sent
-        n_lat = m.latency_samples
-        if n_lat:
-            kept = self._latency[: min(n_lat, self._latency.shape[0])]
-            p50, p99 = np.percentile(kept, [50.0, 99.0])
-            m.latency_p50_us = float(p50) / 1e3
-            m.latency_p99_us = float(p99) / 1e3
-            m.latency_max_us = lat_max / 1e3
-            m.latency_mean_us = lat_sum / n_lat / 1e3
+        for name, value in corner_totals(slots).items():  # sums and latency over every corner
+            setattr(m, name, value)
         m.latency_source = _latency_source(self.bus)
         if foreign_ts:
             m.latency_source += f" ({foreign_ts} frames off the wall clock: receive time used)"
         m.rejected = {k.name: int(v) for k, v in self.decoder.counts.items()
                       if getattr(k, "name", "") != "OK" and v}
+        ctl = self.controller
         m.bad_events = ctl.safety.counts_by_reason()
         m.bus_events = self._bus_events
-        if self.secure is not None:
-            from bridge.secoc import AuthResult
-
-            m.auth_verified = self.secure.counts[AuthResult.OK]
-            m.auth_rejected = self.secure.rejected()
-            m.auth_sessions = self.secure.sessions
+        for name, value in auth_totals(slots).items():
+            setattr(m, name, value)
         m.time_in_state_s = ctl.safety.time_in_state_s()
         m.final_state = ctl.state.name
         m.faults = int(ctl.faults)
         m.transitions = ctl.safety.transitions
+        m.gains_reloaded = self._gains_reloaded
+        m.corners = {s.name: s.metrics() for s in slots}
         if self.recorder is not None:
             m.recorder_dropped = int(self.recorder.dropped)
+        log_event("controller", "stopped", wall_s=m.wall_s, commands_sent=m.commands_sent,
+                  deadline_misses=m.deadline_misses,
+                  corners={k: {"final_state": v["final_state"], "deadline_misses": v["deadline_misses"]}
+                           for k, v in m.corners.items()})
 
 
 def _latency_source(bus: can.BusABC) -> str:

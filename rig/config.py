@@ -4,6 +4,11 @@ A run is a list of *segments* on one continuing plant (its fractional memory inc
 an uncontrolled segment (the controller runs with K1 = K2 = 0, so its zero commands still cross the
 bus) and then the controlled one with the configured gains. The feedback gains are the
 controller's (``ControllerConfig.K1/K2``) only; the plant model never carries them.
+
+Corners (``HilConfig.corners``, default ``(0,)``: FL alone, as before): the plant runs one quarter-car
+per corner (``plant_sim.vehicle.corner_plant_configs``: per-corner roads, the rear ones delayed by
+``wheelbase_m / speed_mps``) and one controller process serves them all
+(``controller.corners.corner_configs``; ``corner_gains`` gives a corner its own K1/K2).
 """
 
 from __future__ import annotations
@@ -15,9 +20,11 @@ from typing import Any, Literal
 from controller.config import ControllerConfig
 from plant_sim.cli.options import DEFAULT_BUS
 from plant_sim.node import PlantConfig
+from plant_sim.vehicle import DEFAULT_SPEED_MPS, DEFAULT_WHEELBASE_M, SensorFault
 from rig.errors import RigInitializationError
 
-__all__ = ["HilConfig", "RigMode", "Segment", "controller_config_for", "plan_segments"]
+__all__ = ["HilConfig", "RigMode", "Segment", "controller_config_for", "corner_controllers", "corner_plants",
+           "plan_segments"]
 
 # plant pacing: lockstep (deterministic, as fast as the loop) or realtime (the wall clock)
 RigMode = Literal["lockstep", "realtime"]
@@ -25,11 +32,17 @@ RigMode = Literal["lockstep", "realtime"]
 
 @dataclass(frozen=True)
 class Segment:
-    """One stretch of the run: ``periods`` sensor periods under controller configuration ``controller``."""
+    """One stretch of the run: ``periods`` sensor periods under controller configuration ``controller``
+    (the first corner's); ``corners``: every corner's (``(controller,)`` for one corner)."""
 
     name: str
     periods: int
     controller: ControllerConfig
+    corners: tuple[ControllerConfig, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.corners:
+            object.__setattr__(self, "corners", (self.controller,))
 
 
 @dataclass(frozen=True)
@@ -46,6 +59,12 @@ class HilConfig:
     switch_interval_s: the interpreter's thread switch interval during the run (``sys.setswitchinterval``;
     CPython's default 5 ms lets a busy thread - the recorder's writer - hold the GIL for 5 ms while the
     plant or controller thread waits; None leaves it). Restored afterwards.
+    corners: the corners run (0 FL, 1 FR, 2 RL, 3 RR; empty, the default: the plant config's corner
+    alone); corner_gains: ``{corner: (K1, K2)}`` of the controlled segment where a corner's differ
+    from ``controller``'s; wheelbase_m and speed_mps: the front-to-rear road delay
+    ``wheelbase_m / speed_mps`` (s); faults: sensor faults the plant injects
+    (``plant_sim.vehicle.SensorFault``); rotate_bytes / rotate_s: split the MCAP into numbered files
+    (``bridge.mcap_log.rotate``; None: one file).
 
     Raises RigInitializationError naming the value it rejects.
     """
@@ -64,8 +83,24 @@ class HilConfig:
     first_wait_s: float = 30.0
     switch_interval_s: float | None = 0.0002
     metadata: dict[str, Any] = field(default_factory=dict)
+    corners: tuple[int, ...] = ()
+    corner_gains: dict[int, tuple[float, float]] = field(default_factory=dict)
+    wheelbase_m: float = DEFAULT_WHEELBASE_M
+    speed_mps: float = DEFAULT_SPEED_MPS
+    faults: tuple[SensorFault, ...] = ()
+    rotate_bytes: int | None = None
+    rotate_s: float | None = None
 
     def __post_init__(self) -> None:
+        cs = tuple(self.corners) or (self.plant.corner,)
+        if not cs or len(set(cs)) != len(cs) or any(isinstance(c, bool) or not isinstance(c, int)
+                                                    or not 0 <= c <= 3 for c in cs):
+            raise RigInitializationError(f"corners must be distinct corners in 0..3, got {list(cs)!r}")
+        object.__setattr__(self, "corners", cs)
+        for c in list(self.corner_gains) + [f.corner for f in self.faults]:
+            if c not in cs:
+                raise RigInitializationError(f"corner {c!r} is given gains or a fault but is not run "
+                                             f"(corners: {list(cs)!r})")
         if getattr(self.controller, "listen_only", False) and not self.no_plant:
             raise RigInitializationError(
                 "a listen-only controller sends no commands: use it with --no-plant only")
@@ -95,20 +130,50 @@ def controller_config_for(cfg: HilConfig, base: ControllerConfig) -> ControllerC
     """
     params = cfg.plant.params
     q = float(getattr(params, "q1", 1.0)) if params is not None else 1.0
-    changes: dict[str, Any] = {"sensor_rate_hz": cfg.plant.sensor_rate_hz, "q": q, "corner": cfg.plant.corner}
+    changes: dict[str, Any] = {"sensor_rate_hz": cfg.plant.sensor_rate_hz, "q": q, "corner": cfg.corners[0]}
     if cfg.mode == "lockstep" and not cfg.no_plant:
         wide = cfg.first_wait_s * cfg.plant.sensor_rate_hz
         changes["timeout_periods"] = max(float(base.timeout_periods), wide)
     return base.replace(**changes)
 
 
+def corner_controllers(cfg: HilConfig, base: ControllerConfig,
+                       gains: dict[int, tuple[float, float]] | None = None) -> tuple[ControllerConfig, ...]:
+    """Every corner's controller configuration: :func:`controller_config_for` ``base`` per corner of
+    ``cfg.corners``, with ``gains`` (``{corner: (K1, K2)}``) where given. Raises RigInitializationError."""
+    from controller.corners import corner_configs
+    from controller.errors import ConfigError
+
+    ccfg = controller_config_for(cfg, base)
+    per = {c: {"K1": k1, "K2": k2} for c, (k1, k2) in (gains or {}).items()}
+    try:
+        return corner_configs(ccfg, cfg.corners, per)
+    except ConfigError as err:
+        raise RigInitializationError(str(err)) from err
+
+
+def corner_plants(cfg: HilConfig) -> tuple[PlantConfig, ...]:
+    """Every corner's plant configuration (``plant_sim.vehicle.corner_plant_configs``: per-corner roads,
+    the rear ones delayed by ``wheelbase_m / speed_mps``). Raises RigInitializationError."""
+    from plant_sim.node import PlantNodeError
+    from plant_sim.vehicle import corner_plant_configs
+
+    try:
+        return corner_plant_configs(cfg.plant, cfg.corners, wheelbase_m=cfg.wheelbase_m,
+                                    speed_mps=cfg.speed_mps)
+    except PlantNodeError as err:
+        raise RigInitializationError(str(err)) from err
+
+
 def plan_segments(cfg: HilConfig) -> list[Segment]:
-    """The segments of the run: ``before`` (K1 = K2 = 0) if ``before_s > 0``, then ``after``."""
-    ccfg = controller_config_for(cfg, cfg.controller)
+    """The segments of the run: ``before`` (K1 = K2 = 0 at every corner) if ``before_s > 0``, then
+    ``after`` (the configured gains, ``corner_gains`` where given)."""
     period = cfg.plant.period_s
     segs: list[Segment] = []
     n_before = round(cfg.before_s / period)
     if n_before > 0:
-        segs.append(Segment("before", n_before, ccfg.replace(K1=0.0, K2=0.0)))
-    segs.append(Segment("after", max(1, round(cfg.duration_s / period)), ccfg))
+        zero = corner_controllers(cfg, cfg.controller.replace(K1=0.0, K2=0.0))
+        segs.append(Segment("before", n_before, zero[0], zero))
+    after = corner_controllers(cfg, cfg.controller, cfg.corner_gains)
+    segs.append(Segment("after", max(1, round(cfg.duration_s / period)), after[0], after))
     return segs

@@ -8,6 +8,7 @@ rig's process (embedded and vehicle topologies); ``rig.procs`` runs one in a spa
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, cast
 
 from rig.errors import RigOperationError
@@ -26,9 +27,10 @@ if TYPE_CHECKING:
 __all__ = ["ControllerThread", "make_control_loop", "metrics_dict", "run_control_loop"]
 
 
-def make_control_loop(config: ControllerConfig, contract: Contract, bus: can.BusABC,
-                      recorder: RecordSink) -> ControlLoop:
-    """The live controller loop of ``controller.loop`` on an open bus (see :func:`run_control_loop`).
+def make_control_loop(config: ControllerConfig | Sequence[ControllerConfig], contract: Contract,
+                      bus: can.BusABC, recorder: RecordSink) -> ControlLoop:
+    """The live controller loop of ``controller.loop`` on an open bus (see :func:`run_control_loop`),
+    for one corner or, given one configuration per corner, for each of them.
 
     Raw frames are recorded by the rig's bus tap, so the loop records only its state and events.
     """
@@ -51,9 +53,11 @@ def metrics_dict(metrics: LoopMetrics | None) -> dict[str, Any]:
 
 
 class ControllerThread:
-    """One controller instance on its own bus (``spec``, SENSOR frames only) in a thread of this process."""
+    """One controller instance (1 to 4 corners: one config or one per corner) on its own bus (``spec``,
+    SENSOR frames only) in a thread of this process."""
 
-    def __init__(self, config: ControllerConfig, contract: Contract, spec: str, recorder: RecordSink) -> None:
+    def __init__(self, config: ControllerConfig | Sequence[ControllerConfig], contract: Contract, spec: str,
+                 recorder: RecordSink) -> None:
         from bridge.bus import open_bus
         from bridge.tap import enlarge_rx_buffer
 

@@ -18,7 +18,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from bridge.tap import BusTap
-from rig.config import HilConfig, Segment, controller_config_for
+from rig.config import HilConfig, Segment, corner_controllers, corner_plants
 from rig.control import ControllerThread
 from rig.errors import RigOperationError
 from rig.sinks import IdleHint
@@ -45,14 +45,17 @@ def run_embedded(cfg: HilConfig, contract: Contract, segments: list[Segment], re
     from plant_sim.plant_core import PlantCore
 
     say("warming up (JIT) ...")
-    core = PlantCore(cfg.plant, contract)  # compiles/loads the plant kernels
-    warm_up(contract, segments[0].controller)
+    cores = tuple(PlantCore(pc, contract) for pc in corner_plants(cfg))  # compiles/loads the plant kernels
+    core = cores[0]
+    for ccfg in segments[0].corners:
+        warm_up(contract, ccfg)
     tap_bus = open_bus(cfg.bus, contract=contract, kinds=None)
     plant_bus = open_bus(cfg.bus, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
     tap = BusTap(tap_bus, contract, rec, lazy=True)
     tap.start()
     ctl_sink = IdleHint(rec, tap)  # the controller's wake() drains the tap, then the writer
-    node = PlantNode(cfg.plant, contract, plant_bus, mode=cfg.mode, recorder=rec, core=core)
+    node = PlantNode(cfg.plant, contract, plant_bus, mode=cfg.mode, recorder=rec, cores=cores,
+                     faults=cfg.faults)
     out: dict[str, Any] = {"controllers": [], "segments": []}
     try:
         for seg in segments:
@@ -84,9 +87,10 @@ def _run_segment(cfg: HilConfig, contract: Contract, seg: Segment, core: PlantCo
 
     say(f"segment {seg.name}: {seg.periods} periods, K1 = {seg.controller.K1:g}, "
         f"K2 = {seg.controller.K2:g}")
-    ctl = ControllerThread(seg.controller, contract, cfg.bus, ctl_sink)
+    ctl = ControllerThread(seg.corners, contract, cfg.bus, ctl_sink)
     ctl.on_failure = dead = stop if stop is not None else threading.Event()  # a signal ends it too
-    core.resync()
+    for c in node.cores:
+        c.resync()
     tap.resync()
     ctl.start()
     try:
@@ -110,13 +114,14 @@ def run_vehicle(cfg: HilConfig, contract: Contract, rec: RecordSink,
     from bridge.bus import open_bus
     from controller.core import warm_up
 
-    ccfg = controller_config_for(cfg, cfg.controller)
-    warm_up(contract, ccfg)
+    ccfgs = corner_controllers(cfg, cfg.controller)
+    for ccfg in ccfgs:
+        warm_up(contract, ccfg)
     tap_bus = open_bus(cfg.bus, contract=contract, kinds=None)
     tap = BusTap(tap_bus, contract, rec)
     tap.start()
     try:
-        ctl = ControllerThread(ccfg, contract, cfg.bus, rec)
+        ctl = ControllerThread(ccfgs, contract, cfg.bus, rec)
         ctl.start()
         say(f"vehicle mode: controller + recorder on {cfg.bus} for {cfg.duration_s:g} s")
         if (stop if stop is not None else threading.Event()).wait(cfg.duration_s):

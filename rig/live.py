@@ -85,7 +85,8 @@ def open_live_view(cfg: HilConfig, say: Callable[[str], None],
         forcing = (2 * math.pi / omega) if omega > 0 else None
         segments = _segment_starts(cfg)
         stream = views.open_recording(target, blueprint=views.build_blueprint(
-            segments=[name for name, _ in segments] or ["all"], forcing_period_s=forcing))
+            corners=cfg.corners, segments=[name for name, _ in segments] or ["all"],
+            forcing_period_s=forcing))
         base = time_base if time_base is not None else record_time_base(cfg, load_contract())
         live = views.LiveView(stream, poincare_period_s=forcing, time_base=base, segments=segments)
     except Exception as err:

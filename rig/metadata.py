@@ -7,7 +7,10 @@ numbers as null; never a Python repr), which also stamps
 * the controller that ran (the last segment's; vehicle mode: the only one), as
   ``controller.replay.config_metadata`` writes it for a mode-2 replay: ``controller`` (its whole
   ``ControllerConfig``), ``K1``, ``K2`` (feedback gains, 1/s^q) and ``q`` (its estimator order);
-* ``segments``: name, sensor periods, K1 and K2 of each segment (the only per-segment gains);
+* ``segments``: name, sensor periods, K1 and K2 of each segment (the first corner's; ``corners``:
+  ``{corner: {K1, K2}}`` every corner's - the only per-segment gains);
+* ``corners`` (0 FL .. 3 RR), ``wheelbase_m`` and ``speed_mps`` (the rear roads' delay) and
+  ``sensor_faults`` (the faults the plant injected, ``plant_sim.vehicle.SensorFault``);
 * the plant model's physical parameters, SI: ``q1``, ``q2``, ``omega`` (rad/s), ``A0`` (m), ``m`` (kg),
   ``k1``, ``k2``, ``c1``, ``c2``; no gains (the plant model carries none);
 * ``bus_settings``: the effective bus settings python-can got (``bridge.bus_settings.BusSettings``);
@@ -49,8 +52,11 @@ def run_metadata(cfg: HilConfig, segments: list[Segment]) -> dict[str, Any]:
         "sensor_rate_hz": p.sensor_rate_hz, "h_s": p.h, "sensor_divisor": p.sensor_divisor,
         "actuator": asdict(p.actuator), "publish_velocity": p.publish_velocity,
         "noise_m": p.noise_m, "noise_mps": p.noise_mps, "seed": p.seed, "delay_samples": p.delay_samples,
-        "segments": [{"name": s.name, "periods": s.periods, "K1": s.controller.K1, "K2": s.controller.K2}
+        "segments": [{"name": s.name, "periods": s.periods, "K1": s.controller.K1, "K2": s.controller.K2,
+                      "corners": {str(c.corner): {"K1": c.K1, "K2": c.K2} for c in s.corners}}
                      for s in segments],
+        "corners": list(cfg.corners), "wheelbase_m": cfg.wheelbase_m, "speed_mps": cfg.speed_mps,
+        "sensor_faults": [asdict(f) for f in cfg.faults],
     }
     # what controller.replay (mode 2) reads: the configuration of the (last) controller that ran
     ran = segments[-1].controller if segments else controller_config_for(cfg, cfg.controller)

@@ -18,7 +18,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from bridge.tap import BusTap, enlarge_rx_buffer
-from rig.config import HilConfig, RigMode, Segment
+from rig.config import HilConfig, RigMode, Segment, corner_plants
 from rig.errors import RigInitializationError, RigOperationError, RigTimeoutError
 from rig.sinks import QueueRecorder, RecorderDrain
 
@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from bridge.mcap_log import RecordSink
     from controller.config import ControllerConfig
     from plant_sim.node import PlantConfig
+    from plant_sim.vehicle import SensorFault
 
     Connection = multiprocessing.connection.Connection
     SpawnContext = multiprocessing.context.SpawnContext
@@ -44,9 +45,10 @@ _START_TIMEOUT_S = 180.0  # spawn + imports + JIT load on a loaded 2-core CI mac
 
 
 # ----------------------------------------------------------------------------- child entry points
-def _plant_main(plant_cfg: PlantConfig, spec: str, mode: RigMode, conn: Connection,
-                rec_q: RecordQueue) -> None:
-    """The plant process: a PlantNode obeying ``("run", periods, first_wait_s)`` / ``("stop",)``."""
+def _plant_main(plant_cfgs: tuple[PlantConfig, ...], faults: tuple[SensorFault, ...], spec: str,
+                mode: RigMode, conn: Connection, rec_q: RecordQueue) -> None:
+    """The plant process: a PlantNode of one core per corner (``plant_cfgs``, sensor ``faults``
+    injected) obeying ``("run", periods, first_wait_s)`` / ``("stop",)``."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
     from plant_sim.node import PlantNode
@@ -55,11 +57,12 @@ def _plant_main(plant_cfg: PlantConfig, spec: str, mode: RigMode, conn: Connecti
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         contract = load_contract()
-        core = PlantCore(plant_cfg, contract)
+        cores = tuple(PlantCore(pc, contract) for pc in plant_cfgs)
+        core = cores[0]
         bus = open_bus(spec, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
         enlarge_rx_buffer(bus)
         rec = QueueRecorder(rec_q)
-        node = PlantNode(plant_cfg, contract, bus, mode=mode, recorder=rec, core=core)
+        node = PlantNode(plant_cfgs[0], contract, bus, mode=mode, recorder=rec, cores=cores, faults=faults)
     except Exception as err:
         conn.send(("error", f"{type(err).__name__}: {err}"))
         return
@@ -69,7 +72,8 @@ def _plant_main(plant_cfg: PlantConfig, spec: str, mode: RigMode, conn: Connecti
             cmd = conn.recv()
             if cmd[0] == "run":
                 t0 = core.t_s
-                core.resync()
+                for c in cores:
+                    c.resync()
                 try:
                     node.run(periods=int(cmd[1]), first_wait_s=cmd[2])
                 except Exception as err:
@@ -85,9 +89,10 @@ def _plant_main(plant_cfg: PlantConfig, spec: str, mode: RigMode, conn: Connecti
         bus.shutdown()
 
 
-def _controller_main(ccfg: ControllerConfig, spec: str, ready: MpEvent, stop: MpEvent, rec_q: RecordQueue,
-                     conn: Connection) -> None:
-    """A controller process: one loop until ``stop``; sends ``("done", metrics)`` or ``("error", text)``."""
+def _controller_main(ccfgs: tuple[ControllerConfig, ...], spec: str, ready: MpEvent, stop: MpEvent,
+                     rec_q: RecordQueue, conn: Connection) -> None:
+    """A controller process: one loop serving the corners of ``ccfgs`` until ``stop``; sends
+    ``("done", metrics)`` or ``("error", text)``."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
     from controller.core import warm_up
@@ -96,11 +101,12 @@ def _controller_main(ccfg: ControllerConfig, spec: str, ready: MpEvent, stop: Mp
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         contract = load_contract()
-        warm_up(contract, ccfg)
+        for ccfg in ccfgs:
+            warm_up(contract, ccfg)
         bus = open_bus(spec, contract=contract, kinds=("SENSOR",))
         enlarge_rx_buffer(bus)
         rec = QueueRecorder(rec_q)
-        loop = make_control_loop(ccfg, contract, bus, rec)
+        loop = make_control_loop(ccfgs, contract, bus, rec)
     except Exception as err:
         conn.send(("error", f"{type(err).__name__}: {err}"))
         ready.set()
@@ -119,12 +125,14 @@ def _controller_main(ccfg: ControllerConfig, spec: str, ready: MpEvent, stop: Mp
 
 # ----------------------------------------------------------------------------- parent-side handles
 class PlantProcess:
-    """The plant node in a spawned process."""
+    """The plant node (one core per corner of ``plant_cfgs``) in a spawned process."""
 
-    def __init__(self, ctx: SpawnContext, plant_cfg: PlantConfig, spec: str, mode: RigMode,
-                 rec_q: RecordQueue) -> None:
+    def __init__(self, ctx: SpawnContext, plant_cfgs: PlantConfig | tuple[PlantConfig, ...], spec: str,
+                 mode: RigMode, rec_q: RecordQueue, faults: tuple[SensorFault, ...] = ()) -> None:
+        if not isinstance(plant_cfgs, tuple):
+            plant_cfgs = (plant_cfgs,)
         self._conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_plant_main, args=(plant_cfg, spec, mode, child, rec_q),
+        self.proc = ctx.Process(target=_plant_main, args=(plant_cfgs, faults, spec, mode, child, rec_q),
                                 name="mrhil-plant", daemon=True)
         self.proc.start()
         reply = self._recv(_START_TIMEOUT_S, "start")
@@ -157,14 +165,17 @@ class PlantProcess:
 
 
 class ControllerProcess:
-    """One controller loop in a spawned process."""
+    """One controller loop (every corner of ``ccfgs``) in a spawned process."""
 
-    def __init__(self, ctx: SpawnContext, ccfg: ControllerConfig, spec: str, rec_q: RecordQueue) -> None:
+    def __init__(self, ctx: SpawnContext, ccfgs: ControllerConfig | tuple[ControllerConfig, ...], spec: str,
+                 rec_q: RecordQueue) -> None:
+        if not isinstance(ccfgs, tuple):
+            ccfgs = (ccfgs,)
         self.ready = ctx.Event()
         self.stop_event = ctx.Event()
         self._conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_controller_main,
-                                args=(ccfg, spec, self.ready, self.stop_event, rec_q, child),
+                                args=(ccfgs, spec, self.ready, self.stop_event, rec_q, child),
                                 name="mrhil-control", daemon=True)
         self.proc.start()
 
@@ -219,7 +230,7 @@ def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], r
     plant: PlantProcess | None = None
     try:
         say(f"starting the plant process on {cfg.bus} ...")
-        plant = PlantProcess(ctx, cfg.plant, cfg.bus, cfg.mode, rec_q)
+        plant = PlantProcess(ctx, corner_plants(cfg), cfg.bus, cfg.mode, rec_q, cfg.faults)
         for seg in segments:
             if stop is not None and stop.is_set():  # SIGTERM/SIGINT: no further segment
                 break
@@ -227,7 +238,7 @@ def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], r
                 f"K2 = {seg.controller.K2:g} (controller process)")
             ctl_q = ctx.Queue(maxsize=1 << 16)
             drains.append(RecorderDrain(ctl_q, rec))
-            ctl = ControllerProcess(ctx, seg.controller, cfg.bus, ctl_q)
+            ctl = ControllerProcess(ctx, seg.corners, cfg.bus, ctl_q)
             try:
                 ctl.wait_ready()
                 tap.resync()

@@ -68,7 +68,8 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None,
     segments = [] if cfg.no_plant else plan_segments(cfg)
     meta = run_metadata(cfg, segments)
     t_wall0 = time.perf_counter()
-    rec = _open_recorder(mcap, contract, meta, record_time_base(cfg, contract))
+    rec = _open_recorder(mcap, contract, meta, record_time_base(cfg, contract), cfg.rotate_bytes,
+                         cfg.rotate_s)
     live, live_note = open_live_view(cfg, say)
     sink: RecordSink = rec if live is None else TeeRecorder(rec, live)
     bar = _progress_sink(cfg, sink) if progress else None
@@ -91,7 +92,15 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None,
     result["recorder"] = recorder_stats(rec)
     wall = time.perf_counter() - t_wall0
     summary = build_summary(cfg, segments, result, mcap, wall)
-    summary["rerun"] = live_note if live_note is not None else rerun_output(cfg, mcap, say)
+    if live_note is not None:
+        summary["rerun"] = live_note
+    else:  # a rotated recording: the Rerun view of its first file
+        from bridge.mcap_log.rotate import recording_files
+
+        files = recording_files(mcap)
+        summary["rerun"] = rerun_output(cfg, files[0] if files else mcap, say)
+        if len(files) > 1 and summary["rerun"] and not str(summary["rerun"]).startswith("not written"):
+            summary["rerun"] = f"{summary['rerun']} (of {files[0].name}, the first of {len(files)} files)"
     return summary
 
 
@@ -104,14 +113,21 @@ def _progress_sink(cfg: HilConfig, sink: RecordSink) -> ProgressSink | None:
     return ProgressSink(sink, sim_progress_bar(cfg.before_s + cfg.duration_s), cfg.plant.h)
 
 
-def _open_recorder(mcap: Path, contract: Contract, meta: dict[str, Any], time_base: TimeBase) -> Recorder:
-    """The run's Recorder on ``mcap``, log times on ``time_base``.
+def _open_recorder(mcap: Path, contract: Contract, meta: dict[str, Any], time_base: TimeBase,
+                   rotate_bytes: int | None = None, rotate_s: float | None = None) -> Recorder:
+    """The run's Recorder on ``mcap``, log times on ``time_base``; with ``rotate_bytes`` / ``rotate_s``
+    a ``bridge.mcap_log.rotate.RotatingRecorder`` (files ``STEM-000.mcap``, ...).
 
     Raises RigInitializationError naming the path.
     """
     from bridge.mcap_log import Recorder
 
     try:
+        if rotate_bytes is not None or rotate_s is not None:
+            from bridge.mcap_log.rotate import RotatingRecorder
+
+            return RotatingRecorder(mcap, contract, meta, rotate_bytes=rotate_bytes, rotate_s=rotate_s,
+                                    time_base=time_base)
         return Recorder(mcap, contract, metadata=meta, time_base=time_base)
     except Exception as err:
         raise RigInitializationError(f"recorder: cannot write {str(mcap)!r}: {err}") from err

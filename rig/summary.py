@@ -7,6 +7,7 @@ from the log. The motion class comes from ``plant_sim.analysis.classify.classify
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
-    from collections.abc import Iterator
+    from collections.abc import Iterator, Sequence
 
     from bridge.mcap_log import LogReader
     from plant_sim.model import SuspensionParams
@@ -49,18 +50,23 @@ class PlantSeries:
                            self.u2[sel], self.fail_safe[sel])
 
 
-def read_plant_series(mcap_path: str | Path, h: float) -> PlantSeries:
-    """Read ``/plant/state`` back from a recorded MCAP; ``h`` is the plant's internal step (s).
+def read_plant_series(mcap_path: str | Path | Sequence[str | Path], h: float,
+                      corner: int | None = None) -> PlantSeries:
+    """Read ``/plant/state`` back from a recorded MCAP (or the files of a rotated one, in order);
+    ``h`` is the plant's internal step (s); ``corner``: that corner's states only (None: all).
 
     Raises whatever ``bridge.mcap_log.LogReader`` raises on an unreadable file.
     """
     from bridge.mcap_log import LogReader
 
+    paths = [mcap_path] if isinstance(mcap_path, (str, Path)) else list(mcap_path)
     rows: list[tuple[float, ...]] = []
-    with LogReader(mcap_path) as reader:
-        for msg in _plant_messages(reader):
-            rows.append((float(msg.step) * h, msg.y_m, msg.z_mps, msg.x_m, msg.u1, msg.u2,
-                         float(msg.fail_safe)))
+    for path in paths:
+        with LogReader(path) as reader:
+            for msg in _plant_messages(reader):
+                if corner is None or int(msg.corner) == corner:
+                    rows.append((float(msg.step) * h, msg.y_m, msg.z_mps, msg.x_m, msg.u1, msg.u2,
+                                 float(msg.fail_safe)))
     if not rows:
         arr = np.zeros((0, 7))
     else:
@@ -70,16 +76,21 @@ def read_plant_series(mcap_path: str | Path, h: float) -> PlantSeries:
                        arr[:, 4].copy(), arr[:, 5].copy(), arr[:, 6] > 0.5)
 
 
-def read_sensor_y(mcap_path: str | Path) -> tuple[FloatArray, FloatArray]:
-    """``(t_s, y_m)`` of the decoded SENSOR frames of a log (vehicle mode: no plant state recorded)."""
+def read_sensor_y(mcap_path: str | Path | Sequence[str | Path],
+                  corner: int | None = None) -> tuple[FloatArray, FloatArray]:
+    """``(t_s, y_m)`` of the decoded SENSOR frames of a log (or of a rotated log's files; ``corner``:
+    that corner's only) - vehicle mode, where no plant state is recorded."""
     from bridge.mcap_log import LogReader
 
     t: list[int] = []
     y: list[float] = []
-    with LogReader(mcap_path) as reader:
-        for item in reader.messages(topics=["/decoded/sensor"]):
-            t.append(item.log_time_ns)
-            y.append(item.message.displacement_m)
+    paths = [mcap_path] if isinstance(mcap_path, (str, Path)) else list(mcap_path)
+    for path in paths:
+        with LogReader(path) as reader:
+            for item in reader.messages(topics=["/decoded/sensor"]):
+                if corner is None or int(item.message.corner) == corner:
+                    t.append(item.log_time_ns)
+                    y.append(item.message.displacement_m)
     ta = (np.asarray(t, dtype=np.int64) - (t[0] if t else 0)) / 1e9
     return ta.astype(np.float64), np.asarray(y, dtype=np.float64)
 
@@ -124,6 +135,7 @@ def forcing_periods(span_s: float, omega: float, transient_s: float) -> int:
     return max(0, math.floor((span_s - transient_s) / period + 1e-9))
 
 
+@functools.lru_cache(maxsize=32)
 def model_lyapunov(params: SuspensionParams, y0: float = 0.0, z0: float = 0.0) -> tuple[float | None, str]:
     """Largest Lyapunov exponent (1/s) of Eq. 12 with ``params`` (its K1, K2 as continuous feedback).
 
@@ -132,7 +144,8 @@ def model_lyapunov(params: SuspensionParams, y0: float = 0.0, z0: float = 0.0) -
     (:data:`MODEL_LAMBDA_LABEL`). It stays the classifier's exponent evidence because a recorded series
     is short and quantised, and the 0-1 test alone misreads quasi-periodic motion on a few hundred
     section points; the data-driven indicators are reported beside it (:func:`data_indicators`).
-    Uses the analysis defaults (h = 0.01 s, 600 s, 200 s transient).
+    Uses the analysis defaults (h = 0.01 s, 600 s, 200 s transient); cached per parameter set (every
+    corner of a run with the same gains shares it).
     Returns (exponent or None, source description).
     """
     try:
@@ -394,9 +407,14 @@ def format_summary(s: dict[str, Any]) -> str:
         f"  deadline misses: controller {s.get('controller_deadline_misses')}, "
         f"plant {s.get('plant_deadline_misses')}; faults: {s.get('faults') or 'none'}"
     )
+    from rig.corner_summary import format_corners
+
+    lines.extend(format_corners(s))
     lines.append(f"  wall time {s.get('wall_time_s', 0.0):.1f} s for "
                  f"{s.get('sim_time_s', 0.0):g} s simulated")
-    lines.append(f"  MCAP: {s.get('mcap')}")
+    files = s.get("mcap_files")
+    rotated = f" (rotated: {len(files)} files, {files[0]} ...)" if files else ""
+    lines.append(f"  MCAP: {s.get('mcap')}{rotated}")
     lines.append(f"  Rerun: {s.get('rerun')}")
     return "\n".join(lines)
 
@@ -431,8 +449,14 @@ def build_summary(cfg: HilConfig, segments: list[Segment], result: dict[str, Any
         "segments": [],
     }
     ctrls = result.get("controllers", [])
+    from bridge.mcap_log.rotate import recording_files
+
+    files = recording_files(mcap) or [mcap]  # a rotated recording: its files in order
+    if len(files) > 1 or files[0] != mcap:
+        s["mcap_files"] = [str(f) for f in files]
+    multi = len(cfg.corners) > 1
     if not cfg.no_plant:
-        series = read_plant_series(mcap, p.h)
+        series = read_plant_series(files, p.h, corner=cfg.corners[0] if multi else None)
         s["sim_time_s"] = float(series.t_s[-1]) if series.t_s.size else 0.0
         s["segments"].extend(_segment_entries(cfg, segments, result.get("segments", []), ctrls, series,
                                               omega))
@@ -447,26 +471,35 @@ def build_summary(cfg: HilConfig, segments: list[Segment], result: dict[str, Any
     s["round_trip_ns"] = plant.get("round_trip_ns", {})
     s["plant_deadline_misses"] = plant.get("deadline_misses")
     if cfg.no_plant:  # vehicle mode: the controller alone, y from the vehicle's sensor frames
-        s["segments"].append(_vehicle_entry(cfg, mcap, ctrls))
+        s["segments"].append(_vehicle_entry(cfg, files, ctrls))
     s["controller_final_state"] = [c.get("final_state") for c in ctrls]
     s["faults"] = _faults([seg.name for seg in segments] or ["vehicle"], result)
     s["rt"] = {"applied": list(last.get("rt_applied") or []),
                "warnings": list(last.get("rt_warnings") or [])}
     s["monitor"] = result.get("monitor") or {}
     s["recorder"] = result.get("recorder") or {}
+    from rig.corner_summary import corner_summaries
+
+    def entries_of(i: int) -> list[dict[str, Any]]:
+        series = read_plant_series(files, p.h, corner=cfg.corners[i])
+        return _segment_entries(cfg, segments, result.get("segments", []), [], series, omega, i)
+
+    s["corners"] = corner_summaries(cfg, result, s["segments"], entries_of)
     return jsonable(s)
 
 
 def _segment_entries(cfg: HilConfig, segments: list[Segment], seg_times: list[dict[str, Any]],
-                     ctrls: list[dict[str, Any]], series: PlantSeries, omega: float) -> list[dict[str, Any]]:
-    """One summary entry per segment: gains, time span (s), steady-state stats, motion class."""
+                     ctrls: list[dict[str, Any]], series: PlantSeries, omega: float,
+                     corner_index: int = 0) -> list[dict[str, Any]]:
+    """One summary entry per segment: gains, time span (s), steady-state stats, motion class (of the
+    corner ``cfg.corners[corner_index]``, whose states ``series`` holds)."""
     p = cfg.plant
     params = p.params
     entries: list[dict[str, Any]] = []
     for i, seg in enumerate(segments):
         times = seg_times[i] if i < len(seg_times) else {"t_start_s": 0.0, "t_stop_s": 0.0}
-        entry: dict[str, Any] = {"name": seg.name, "K1": float(seg.controller.K1),
-                                 "K2": float(seg.controller.K2),
+        ccfg = seg.corners[corner_index] if corner_index < len(seg.corners) else seg.controller
+        entry: dict[str, Any] = {"name": seg.name, "K1": float(ccfg.K1), "K2": float(ccfg.K2),
                                  "t_start_s": float(times["t_start_s"]), "t_stop_s": float(times["t_stop_s"])}
         part = series.window(entry["t_start_s"], entry["t_stop_s"])
         # steady-state figures: the segment's transient (the switch-on response) is left out, unless
@@ -489,9 +522,10 @@ def _segment_entries(cfg: HilConfig, segments: list[Segment], seg_times: list[di
     return entries
 
 
-def _vehicle_entry(cfg: HilConfig, mcap: Path, ctrls: list[dict[str, Any]]) -> dict[str, Any]:
-    """The one entry of vehicle mode: y (m) RMS and peak from the recorded SENSOR frames."""
-    t_y, y = read_sensor_y(mcap)
+def _vehicle_entry(cfg: HilConfig, files: list[Path], ctrls: list[dict[str, Any]]) -> dict[str, Any]:
+    """The one entry of vehicle mode: y (m) RMS and peak from the recorded SENSOR frames (the first
+    corner's)."""
+    t_y, y = read_sensor_y(files, cfg.corners[0] if len(cfg.corners) > 1 else None)
     veh: dict[str, Any] = {"name": "vehicle", "K1": float(cfg.controller.K1),
                            "K2": float(cfg.controller.K2), "t_start_s": 0.0,
                            "t_stop_s": float(t_y[-1]) if t_y.size else 0.0,

@@ -1,0 +1,119 @@
+"""CPU time per sensor frame of ``controller.loop.ControlLoop``, 1 and 4 corners, on the virtual bus.
+
+N sensor frames per corner are queued on a python-can virtual bus before the loop starts; the loop
+then answers them all (decode, law, encode, send) and the loop thread's CPU time
+(``time.thread_time``) over the frames answered is reported, in us per frame - a figure that does not
+depend on how busy the machine is, unlike a latency. ``--baseline FILE.py`` loads another version of
+``controller/loop.py`` (e.g. ``git show HEAD~1:controller/loop.py > /tmp/old_loop.py``) and runs the same
+single-corner case with it, printing the ratio new/baseline.
+
+    .venv/bin/python benchmarks/corners_cpu.py [--frames 20000] [--repeat 5] [--baseline /tmp/old_loop.py]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import statistics
+import sys
+import time
+import uuid
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from bridge.bus import open_bus
+from bridge.codec import Encoder
+from bridge.contract import load_contract
+from controller.config import ControllerConfig
+
+
+def _load(path: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location("baseline_loop", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["baseline_loop"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def cpu_per_frame_us(loop_mod: ModuleType, corners: tuple[int, ...], n: int) -> dict[str, Any]:
+    """Queue ``n`` SENSOR frames per corner, run the loop until all are answered; CPU us per frame."""
+    contract = load_contract()
+    ch = f"virtual:cpu-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(ch, contract=contract, kinds=("SENSOR",))
+    sen_bus = open_bus(ch, contract=contract)
+    base = ControllerConfig(
+        K1=1.0,
+        K2=2.0,
+        sensor_rate_hz=1000.0,
+        timeout_periods=1e9,
+        answer_newest=False,
+        status_period_s=1e6,
+        velocity_source="frame",
+    )
+    cfgs = [base.replace(corner=c) for c in corners]
+    loop = loop_mod.ControlLoop(cfgs[0] if len(cfgs) == 1 else cfgs, contract, ctl_bus)
+    loop.warm_up()
+    encs = [Encoder(contract, corner=c) for c in corners]
+    for k in range(n):
+        y = 0.001 * (k % 50)
+        for enc in encs:
+            sen_bus.send(enc.sensor(k % 65536, y, None))
+    t0 = time.thread_time()
+    w0 = time.perf_counter()
+    m = loop.run(duration_s=0.05 + 2e-4 * n * len(corners))
+    cpu = time.thread_time() - t0
+    wall = time.perf_counter() - w0
+    ctl_bus.shutdown()
+    sen_bus.shutdown()
+    answered = m.commands_sent
+    return {
+        "corners": len(corners),
+        "frames": n * len(corners),
+        "answered": answered,
+        "cpu_us_per_frame": 1e6 * cpu / max(answered, 1),
+        "wall_s": wall,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=20000, help="frames per corner")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--baseline", metavar="LOOP.py", help="another controller/loop.py to compare (1 corner)")
+    args = ap.parse_args(argv)
+    import controller.loop as new
+
+    cases: list[tuple[str, ModuleType, tuple[int, ...]]] = [
+        ("new 1 corner", new, (0,)),
+        ("new 4 corners", new, (0, 1, 2, 3)),
+    ]
+    if args.baseline:
+        cases.insert(0, ("baseline 1 corner", _load(str(Path(args.baseline))), (0,)))
+    results: dict[str, list[float]] = {name: [] for name, _, _ in cases}
+    for _ in range(args.repeat):  # interleaved, so that a busy moment of the machine hits every case
+        for name, mod, corners in cases:
+            r = cpu_per_frame_us(
+                mod, corners, args.frames // len(corners) if len(corners) > 1 else args.frames
+            )
+            if r["answered"] != r["frames"]:
+                print(f"{name}: answered {r['answered']} of {r['frames']}", file=sys.stderr)
+            results[name].append(r["cpu_us_per_frame"])
+    for name, vals in results.items():
+        print(
+            f"{name:<18} CPU per frame: median {statistics.median(vals):6.2f} us  min {min(vals):6.2f} us  "
+            f"(runs: {', '.join(f'{v:.2f}' for v in vals)})"
+        )
+    if args.baseline:
+        b = statistics.median(results["baseline 1 corner"])
+        v = statistics.median(results["new 1 corner"])
+        print(
+            f"single corner new/baseline: {v / b:.3f} (median), "
+            f"{min(results['new 1 corner']) / min(results['baseline 1 corner']):.3f} (min)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
