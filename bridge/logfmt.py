@@ -29,7 +29,15 @@ from typing import Any, TextIO
 
 from bridge.strict_json import dumps
 
-__all__ = ["LOG_FORMATS", "JsonLineFormatter", "LogSetup", "TextLineFormatter", "log_event", "setup_logging"]
+__all__ = [
+    "LOG_FORMATS",
+    "JsonLineFormatter",
+    "LogSetup",
+    "TextLineFormatter",
+    "json_line",
+    "log_event",
+    "setup_logging",
+]
 
 LOG_FORMATS = ("text", "json")
 ROOT = "mrhil"
@@ -147,3 +155,18 @@ def log_event(source: str, event: str, level: str | int = "info", /, **fields: A
         logging.getLogger(f"{ROOT}.{source}").log(lvl, event, extra={"event": event, "fields": fields})
     except Exception:  # a log line must never stop a node
         pass
+
+
+def json_line(source: str, event: str, level: str = "info", /, **fields: Any) -> str:
+    """One JSON log line (no newline) stamped now, as :class:`JsonLineFormatter` writes it - for a
+    command's final result, printed after the log listener has stopped."""
+    record = logging.makeLogRecord(
+        {
+            "name": f"{ROOT}.{source}",
+            "levelname": level.upper(),
+            "msg": event,
+            "event": event,
+            "fields": fields,
+        }
+    )
+    return JsonLineFormatter().format(record)

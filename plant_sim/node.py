@@ -262,6 +262,8 @@ class PlantNode:
         missing_run = 0
         self._event("info", f"plant node start: mode={self.mode} periods={periods} T={period:g}s "
                             f"corners={','.join(c.name for c in corners)}")
+        log_event("plant", "start", "info", mode=self.mode, periods=periods, period_s=period,
+                  corners=[c.name for c in corners])
         try:
             for i in range(periods):
                 if stop():

@@ -8,7 +8,8 @@ controller's (``ControllerConfig.K1/K2``) only; the plant model never carries th
 Corners (``HilConfig.corners``, default ``(0,)``: FL alone, as before): the plant runs one quarter-car
 per corner (``plant_sim.vehicle.corner_plant_configs``: per-corner roads, the rear ones delayed by
 ``wheelbase_m / speed_mps``) and one controller process serves them all
-(``controller.corners.corner_configs``; ``corner_gains`` gives a corner its own K1/K2).
+(``controller.corners.corner_configs``; ``corner_settings`` gives a corner its own gains, fail-safe
+currents and rate limit).
 """
 
 from __future__ import annotations
@@ -60,8 +61,9 @@ class HilConfig:
     CPython's default 5 ms lets a busy thread - the recorder's writer - hold the GIL for 5 ms while the
     plant or controller thread waits; None leaves it). Restored afterwards.
     corners: the corners run (0 FL, 1 FR, 2 RL, 3 RR; empty, the default: the plant config's corner
-    alone); corner_gains: ``{corner: (K1, K2)}`` of the controlled segment where a corner's differ
-    from ``controller``'s; wheelbase_m and speed_mps: the front-to-rear road delay
+    alone); corner_settings: ``{corner: {ControllerConfig field: value}}`` where a corner's own
+    gains, fail-safe currents or rate limit differ from ``controller``'s (K1 = K2 = 0 still holds
+    in the uncontrolled segment); wheelbase_m and speed_mps: the front-to-rear road delay
     ``wheelbase_m / speed_mps`` (s); faults: sensor faults the plant injects
     (``plant_sim.vehicle.SensorFault``); rotate_bytes / rotate_s: split the MCAP into numbered files
     (``bridge.mcap_log.rotate``; None: one file).
@@ -84,7 +86,7 @@ class HilConfig:
     switch_interval_s: float | None = 0.0002
     metadata: dict[str, Any] = field(default_factory=dict)
     corners: tuple[int, ...] = ()
-    corner_gains: dict[int, tuple[float, float]] = field(default_factory=dict)
+    corner_settings: dict[int, dict[str, Any]] = field(default_factory=dict)
     wheelbase_m: float = DEFAULT_WHEELBASE_M
     speed_mps: float = DEFAULT_SPEED_MPS
     faults: tuple[SensorFault, ...] = ()
@@ -97,9 +99,9 @@ class HilConfig:
                                                     or not 0 <= c <= 3 for c in cs):
             raise RigInitializationError(f"corners must be distinct corners in 0..3, got {list(cs)!r}")
         object.__setattr__(self, "corners", cs)
-        for c in list(self.corner_gains) + [f.corner for f in self.faults]:
+        for c in list(self.corner_settings) + [f.corner for f in self.faults]:
             if c not in cs:
-                raise RigInitializationError(f"corner {c!r} is given gains or a fault but is not run "
+                raise RigInitializationError(f"corner {c!r} is given settings or a fault but is not run "
                                              f"(corners: {list(cs)!r})")
         if getattr(self.controller, "listen_only", False) and not self.no_plant:
             raise RigInitializationError(
@@ -137,17 +139,18 @@ def controller_config_for(cfg: HilConfig, base: ControllerConfig) -> ControllerC
     return base.replace(**changes)
 
 
-def corner_controllers(cfg: HilConfig, base: ControllerConfig,
-                       gains: dict[int, tuple[float, float]] | None = None) -> tuple[ControllerConfig, ...]:
+def corner_controllers(cfg: HilConfig, base: ControllerConfig, *, uncontrolled: bool = False
+                       ) -> tuple[ControllerConfig, ...]:
     """Every corner's controller configuration: :func:`controller_config_for` ``base`` per corner of
-    ``cfg.corners``, with ``gains`` (``{corner: (K1, K2)}``) where given. Raises RigInitializationError."""
+    ``cfg.corners`` with the corner's ``cfg.corner_settings``; ``uncontrolled``: K1 = K2 = 0 at every
+    corner. Raises RigInitializationError."""
     from controller.corners import corner_configs
     from controller.errors import ConfigError
 
     ccfg = controller_config_for(cfg, base)
-    per = {c: {"K1": k1, "K2": k2} for c, (k1, k2) in (gains or {}).items()}
     try:
-        return corner_configs(ccfg, cfg.corners, per)
+        cfgs = corner_configs(ccfg, cfg.corners, cfg.corner_settings)
+        return tuple(c.replace(K1=0.0, K2=0.0) for c in cfgs) if uncontrolled else cfgs
     except ConfigError as err:
         raise RigInitializationError(str(err)) from err
 
@@ -167,13 +170,13 @@ def corner_plants(cfg: HilConfig) -> tuple[PlantConfig, ...]:
 
 def plan_segments(cfg: HilConfig) -> list[Segment]:
     """The segments of the run: ``before`` (K1 = K2 = 0 at every corner) if ``before_s > 0``, then
-    ``after`` (the configured gains, ``corner_gains`` where given)."""
+    ``after`` (the configured gains, a corner's own ``corner_settings`` where given)."""
     period = cfg.plant.period_s
     segs: list[Segment] = []
     n_before = round(cfg.before_s / period)
     if n_before > 0:
-        zero = corner_controllers(cfg, cfg.controller.replace(K1=0.0, K2=0.0))
+        zero = corner_controllers(cfg, cfg.controller, uncontrolled=True)
         segs.append(Segment("before", n_before, zero[0], zero))
-    after = corner_controllers(cfg, cfg.controller, cfg.corner_gains)
+    after = corner_controllers(cfg, cfg.controller)
     segs.append(Segment("after", max(1, round(cfg.duration_s / period)), after[0], after))
     return segs

@@ -128,3 +128,70 @@ def test_bad_limits_are_named(tmp_path: Path, kw: dict[str, float], text: str) -
     with pytest.raises(LogInitializationError, match=text):
         RotatingRecorder(tmp_path / "x.mcap", None, **kw)  # type: ignore[arg-type]
     assert not list(tmp_path.iterdir())
+
+
+def _deterministic(paths: list[Path]) -> list[tuple[str, int, bytes]]:
+    """Of a lockstep run's files, in file order: the SENSOR and DAMPER_CMD frames (topic, log time =
+    simulated time, id + payload) and the plant states (their payload less the wall-clock stamp)."""
+    from bridge.mcap_log import schemas as S
+
+    contract = load_contract()
+    ids = {contract.frame_id(k, c) for k in ("SENSOR", "DAMPER_CMD") for c in range(4)}
+    out: list[tuple[str, int, bytes]] = []
+    for p in paths:
+        with LogReader(p) as r:
+            for m in r.messages(topics=[S.TOPIC_CAN_RX, S.TOPIC_PLANT]):
+                msg = m.message
+                if m.topic == S.TOPIC_CAN_RX:
+                    if msg.id in ids:
+                        out.append((m.topic, m.log_time_ns, msg.id.to_bytes(4, "little") + bytes(msg.data)))
+                else:
+                    msg.timestamp_ns = 0
+                    out.append((m.topic, m.log_time_ns, msg.SerializeToString()))
+    return out
+
+
+def test_a_rotated_lockstep_run_equals_the_unsplit_run(tmp_path: Path) -> None:
+    import uuid
+
+    from controller.config import ControllerConfig
+    from plant_sim.model import SuspensionParams
+    from plant_sim.node import PlantConfig
+    from rig.config import HilConfig
+    from rig.run import run_hil
+
+    def cfg(record: Path, rotate: int | None) -> HilConfig:
+        plant = PlantConfig(
+            params=SuspensionParams().replace(q1=0.98, q2=0.98, omega=7.78), publish_velocity=True
+        )
+        return HilConfig(
+            plant=plant,
+            controller=ControllerConfig(K2=2.0),
+            bus=f"virtual:rot-{uuid.uuid4().hex[:8]}",
+            before_s=1.0,
+            duration_s=3.0,
+            transient_s=0.5,
+            record=str(record),
+            rerun="none",
+            corners=(0, 1, 2, 3),
+            rotate_bytes=rotate,
+        )
+
+    whole = tmp_path / "whole.mcap"
+    run_hil(cfg(whole, None))
+    split = tmp_path / "split.mcap"
+    summary = run_hil(cfg(split, 60_000))
+    files = recording_files(split)
+    assert len(files) >= 3, files
+    assert summary["mcap_files"] == [str(f) for f in files]
+    ref = _deterministic([whole])
+    got = _deterministic(files)
+    assert len(ref) == 400 * 4 * 3  # 400 periods x 4 corners x (sensor, command, plant state)
+    assert sorted(got) == sorted(ref)  # no frame lost or duplicated at a boundary
+    assert len(set(got)) == len(got)
+    for f in files:
+        with LogReader(f) as r:
+            assert r.complete and r.dbc_text() == load_contract().dbc_text
+    # the summary read the split recording: every corner classified from its own states
+    assert set(summary["corners"]) == {"FL", "FR", "RL", "RR"}
+    assert summary["corners"]["RR"]["segments"][-1]["stats"]["n"] > 0

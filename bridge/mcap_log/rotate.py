@@ -35,6 +35,7 @@ from mcap.writer import Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from bridge._version import __version__
+from bridge.files import fsync_dir
 from bridge.mcap_log import schemas as S
 from bridge.mcap_log.errors import LogInitializationError
 from bridge.mcap_log.recorder import (
@@ -195,6 +196,7 @@ class RotatingRecorder(Recorder):
         os.fsync(self._stream.fileno())
         self._stream.close()
         os.replace(self.part_path, self.path)
+        fsync_dir(os.path.dirname(os.path.abspath(self.path)))  # the new name survives a power cut
         self.files.append(Path(self.path))
         self._index += 1
         self.path = os.fspath(part_path(self.series, self._index))

@@ -17,15 +17,17 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from bridge.cli import HelpFormatter, show_default
 from bridge.cli.key import KEY_HELP, check_key_option
+from bridge.cli.service import add_log_format_arg, install_sighup, rotation_from_args, start_logging
 from bridge.signals import StopSignals
 from bridge.strict_json import dumps
 
 if TYPE_CHECKING:
     from bridge.bus_settings import BusSettings
     from bridge.contract import Contract
-    from bridge.mcap_log import Recorder
+    from bridge.mcap_log import Recorder, RecordSink
     from bridge.settings import Override, Settings
     from controller.config import ControllerConfig
+    from controller.corners import GainUpdate
     from controller.loop import LoopMetrics
 
 _OVERRIDES: tuple[tuple[str, str, Any, str], ...] = (
@@ -149,11 +151,21 @@ def settings_overrides(args: argparse.Namespace) -> dict[str, Override]:
     from bridge.settings import CORNER_NAMES, Override
 
     ov: dict[str, Override] = {}
+    if getattr(args, "corners", None):
+        from controller.corners import parse_corners
+
+        try:
+            served = parse_corners(args.corners)
+        except ValueError as err:
+            raise UsageError(f"--corners: {err}") from err
+        ov["corners.active"] = Override(tuple(CORNER_NAMES[c] for c in served), "--corners")
     for flag, dest, _, _ in _OVERRIDES:
         v = getattr(args, f"cfg_{dest}", None)
         if v is None:
             continue
         if dest == "corner":
+            if "corners.active" in ov:
+                raise UsageError("give --corner or --corners, not both")
             name = CORNER_NAMES[v] if 0 <= v < len(CORNER_NAMES) else str(v)
             ov["corners.active"] = Override((name,), flag)
         elif dest == "sensor_rate_hz":
@@ -210,6 +222,9 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--listen-only", dest="cfg_listen_only_flag", action="store_true",
                    help="compute and record the commands it would send, send none (recorded with mode "
                         "LISTEN_ONLY; replay the MCAP in mode 2 to see them)")
+    p.add_argument("--corners", metavar="LIST", default=None,
+                   help="corners served by this one process, e.g. FL,FR,RL,RR or 0,3 (each its own ids, "
+                        "gains, state machine; default: the config's [corners] active, else FL)")
     p.add_argument("--arm", action="store_true",
                    help="armed at start: ramp from the fail-safe current to the law's output (without it, "
                         "[arming] require_enable = true waits for SIGUSR1 or the enable frame)")
@@ -229,6 +244,13 @@ def add_subparser(subparsers: Any) -> None:
                    help="hold a PM QoS CPU latency request while running (/dev/cpu_dma_latency; 0: idle "
                         "CPUs poll instead of sleeping; default: the config's [rt], else none)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
+                   help="split the recording into STEM-000.mcap, ... of about MB megabytes (default: the "
+                        "config's [record] rotate_bytes, else one file)")
+    p.add_argument("--rotate-s", type=float, default=None, metavar="S",
+                   help="split the recording every S seconds (default: the config's [record] rotate_s, else "
+                        "one file)")
+    add_log_format_arg(p)
     p.set_defaults(func=run)
 
 
@@ -248,6 +270,50 @@ def _print_metrics(m: LoopMetrics, out: TextIO | None = None) -> None:
     print(f"time in state: {states}", file=out)
     for w in m.rt_warnings:
         print(f"rt warning: {w}", file=out)
+    if len(m.corners) > 1:
+        for name, c in m.corners.items():
+            print(f"  {name}: {c['commands_sent']} commands, {c['timeouts']} timeouts, "
+                  f"{c['deadline_misses']} deadline misses, latency p50 {us(c['latency_p50_us'])} "
+                  f"p99 {us(c['latency_p99_us'])}, "
+                  f"final state {c['final_state']}, faults {c['faults']:#06x}", file=out)
+
+
+def _corner_configs(settings: Settings, first: ControllerConfig) -> tuple[ControllerConfig, ...]:
+    """One ControllerConfig per served corner (``first`` is the first corner's). Raises UsageError."""
+    from bridge.cli import UsageError
+    from controller.config import config_from_settings
+    from controller.corners import check_corners
+    from controller.errors import ConfigError
+
+    try:
+        return check_corners([first] + [config_from_settings(settings, c.name) for c in settings.corners[1:]])
+    except ConfigError as err:
+        raise UsageError(str(err)) from err
+
+
+def _gain_loader(args: argparse.Namespace) -> Callable[[], GainUpdate]:
+    """SIGHUP: re-read and validate ``--config`` (with the same flags on top) into a GainUpdate of
+    every served corner's K1/K2; raises (UsageError, ConfigError) when the file is not valid."""
+    from controller.corners import GainUpdate
+
+    source = f"SIGHUP: {args.config}" if args.config else "SIGHUP: no --config (the flags' gains)"
+
+    def load() -> GainUpdate:
+        settings = settings_from_args(args)
+        return GainUpdate({c.index: (c.K1, c.K2) for c in settings.corners}, source)
+
+    return load
+
+
+def _reload_failed(recorder: RecordSink | None) -> Callable[[str], None]:
+    """Record a refused reload as an error event (the old gains stay)."""
+    def note(text: str) -> None:
+        if recorder is not None:
+            import time
+
+            recorder.event(time.time_ns(), "ERROR", "controller", text)
+
+    return note
 
 
 def _configuration(settings: Settings, args: argparse.Namespace
@@ -280,16 +346,22 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0, got {args.duration!r}")
     settings = settings_from_args(args)  # the whole file and the flags, validated before anything opens
     cfg, contract, bus_settings = _configuration(settings, args)
+    cfgs = _corner_configs(settings, cfg)
     check_key_option(cfg.key_file, "--key" if args.key else "[security] key_file")
+    rotate_bytes, rotate_s = rotation_from_args(args, settings.record)
 
     from bridge.bus import open_bus
     from bridge.cli.config import print_start
     from controller.arming import Arming
+    from controller.corners import GainReloader
     from controller.errors import ControllerError
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
 
     arming = Arming.from_settings(settings.arming, cfg, contract, arm=args.arm)
+    if arming is not None and len(cfgs) > 1:
+        raise UsageError(f"arming ([arming] require_enable / --arm) serves one corner; corners.active = "
+                         f"{[c.name for c in settings.corners]}")
     print_start(settings, "control", (cfg.fail_safe_current1_a, cfg.fail_safe_current2_a))
     if arming is not None:
         print(f"mrhil control: {arming.describe()}", file=sys.stderr)
@@ -303,6 +375,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {bus_settings.spec()!r}: {err}") from err
     recorder: Recorder | None = None
+    logs = start_logging(args)  # --log-format json: JSON lines on stdout, the metrics the last one
     signals = StopSignals("mrhil control").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
     stop = signals.event
     try:
@@ -312,7 +385,13 @@ def run(args: argparse.Namespace) -> int:
             meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
                     "bus_settings": bus_settings.effective()}
             try:
-                recorder = Recorder(record_path, contract, metadata=meta)
+                if rotate_bytes is not None or rotate_s is not None:
+                    from bridge.mcap_log.rotate import RotatingRecorder
+
+                    recorder = RotatingRecorder(record_path, contract, meta, rotate_bytes=rotate_bytes,
+                                                rotate_s=rotate_s)
+                else:
+                    recorder = Recorder(record_path, contract, metadata=meta)
             except Exception as err:
                 raise CommandError(f"cannot record to {record_path!r}: {err}") from err
         if arming is not None:
@@ -324,27 +403,40 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as err:
             raise CommandError(f"systemd notification: {err}") from err
         try:
-            loop = ControlLoop(cfg, contract, bus, recorder=recorder, notifier=notifier,
+            loop = ControlLoop(cfgs, contract, bus, recorder=recorder, notifier=notifier,
                                fail_safe_on_stop=True,  # the last command: PASSIVE (bridge.signals)
                                controller=None if arming is None else arming.controller)
-            metrics = loop.run(stop_event=stop, duration_s=args.duration)
+            reloader = GainReloader(_gain_loader(args), loop.request_gains, on_error=_reload_failed(recorder))
+            unhook = install_sighup(reloader.start().trigger)  # SIGHUP: re-read --config, new gains
+            try:
+                metrics = loop.run(stop_event=stop, duration_s=args.duration)
+            finally:
+                unhook()
+                reloader.close()
         except ControllerError as err:
             raise CommandError(str(err)) from err
     finally:
         signals.restore()
+        if logs is not None:
+            logs.close()
         if arming is not None:
             arming.stop()
         if recorder is not None:
             recorder.close()
         bus.shutdown()
-    if args.json:
+    json_lines = logs is not None
+    if json_lines:
+        from bridge.logfmt import json_line
+
+        print(json_line("controller", "metrics", "info", **metrics.as_dict()))
+    elif args.json:
         print(dumps(metrics.as_dict(), default=str, sort_keys=True))
     else:
         _print_metrics(metrics)
     if signals.stopped:
-        print(signals.note(), file=sys.stderr if args.json else sys.stdout)
+        print(signals.note(), file=sys.stderr if args.json or json_lines else sys.stdout)
     if recorder is not None and not recorder.completed:
         raise CommandError(recorder.outcome())  # exit 1: the log was not written as asked
-    if recorder is not None and not args.json:
+    if recorder is not None and not (args.json or json_lines):
         print(recorder.outcome())
     return signals.exit_code()

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, cast
 from bridge.cli import HelpFormatter
 from bridge.cli.config import defer_defaults
 from bridge.cli.key import KEY_HELP, check_key_option
+from bridge.cli.service import add_log_format_arg, start_logging
 from bridge.signals import StopSignals
 from bridge.strict_json import dumps, finite
 from plant_sim.cli.options import (
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
     from bridge.mcap_log import Recorder
     from bridge.settings import Settings
     from plant_sim.node_config import PlantConfig
+    from plant_sim.plant_core import PlantCore
 
 
 def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
@@ -47,6 +49,13 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds to run (default: until SIGINT/SIGTERM)")
     p.add_argument("--corner", type=int, default=0, help="corner 0..3 (FL, FR, RL, RR)")
+    p.add_argument("--corners", metavar="LIST", default=None,
+                   help="run one quarter-car per corner, e.g. FL,FR,RL,RR (the rear roads lag the front ones "
+                        "by --wheelbase / --vehicle-speed; default: --corner alone)")
+    p.add_argument("--wheelbase", type=float, default=2.7, metavar="M", help="wheelbase (default: 2.7 m)")
+    p.add_argument("--vehicle-speed", type=float, default=20.0, metavar="MPS",
+                   help="vehicle speed for the front-to-rear delay (default: 20 m/s)")
+    add_log_format_arg(p)
     p.add_argument("--lockstep-wait", type=float, default=1.0, metavar="S",
                    help="lockstep: wall-clock wait for each command before counting it missing")
     p.add_argument("--record", default=None, metavar="FILE.mcap",
@@ -83,6 +92,16 @@ def _settings(args: argparse.Namespace) -> Settings:
 
     ov: dict[str, Override] = plant_overrides(args)  # type: ignore[assignment]
     corner = args.corner if args.corner is not None else (None if args.config else 0)
+    if getattr(args, "corners", None):
+        from bridge.cli import UsageError
+        from bridge.doctor.report import parse_corners
+
+        try:
+            served = parse_corners(args.corners)
+        except ValueError as err:
+            raise UsageError(f"--corners: {err}") from err
+        ov["corners.active"] = Override(tuple(CORNER_NAMES[c] for c in served), "--corners")
+        corner = None
     if corner is not None:
         name = CORNER_NAMES[corner] if 0 <= corner < len(CORNER_NAMES) else str(corner)
         ov["corners.active"] = Override((name,), "--corner")
@@ -116,8 +135,10 @@ def run(args: argparse.Namespace) -> int:
     bus = _open(args.bus, contract)
     signals = StopSignals("mrhil plant").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
     rec = _recorder(args.record, contract, cfg, args)
+    logs = start_logging(args)  # --log-format json: JSON lines on stdout, the metrics the last one
     try:
-        node = PlantNode(cfg, contract, bus, mode=args.mode, recorder=rec)
+        cores = _cores(cfg, settings, args, contract)
+        node = PlantNode(cfg, contract, bus, mode=args.mode, recorder=rec, cores=cores)
         periods = None if args.duration is None else round(args.duration / cfg.period_s)
         metrics = node.run(periods=periods if periods is not None else 2**62, stop_event=signals.event)
     except PlantNodeError as err:
@@ -127,8 +148,14 @@ def run(args: argparse.Namespace) -> int:
         bus.shutdown()
         if rec is not None:
             rec.close()
+        if logs is not None:
+            logs.close()
     out = metrics.as_dict()
-    if args.json:
+    if logs is not None:
+        from bridge.logfmt import json_line
+
+        print(json_line("plant", "metrics", "info", **out))
+    elif args.json:
         sys.stdout.write(dumps(out, indent=2))
         sys.stdout.write("\n")
     else:
@@ -137,13 +164,30 @@ def run(args: argparse.Namespace) -> int:
               f"{out['wall_time_s']:.2f} s wall), commands ok {out['commands_ok']}, "
               f"deadline misses {out['deadline_misses']}, fail-safe periods {out['fail_safe_periods']}, "
               f"round trip p99 {rt.get('p99_ns', float('nan')) / 1e3:.1f} us")
+    quiet = args.json or logs is not None
     if signals.stopped:
-        print(signals.note(), file=sys.stderr if args.json else sys.stdout)
+        print(signals.note(), file=sys.stderr if quiet else sys.stdout)
     if rec is not None and not rec.completed:
         raise CommandError(rec.outcome())  # exit 1: the log was not written as asked
-    if rec is not None and not args.json:
+    if rec is not None and not quiet:
         print(rec.outcome())
     return signals.exit_code()
+
+
+def _cores(cfg: PlantConfig, settings: Settings, args: argparse.Namespace, contract: Contract
+           ) -> tuple[PlantCore, ...]:
+    """One PlantCore per served corner (``plant_sim.vehicle.corner_plant_configs``). Raises UsageError."""
+    from bridge.cli import UsageError
+    from plant_sim.node import PlantNodeError
+    from plant_sim.plant_core import PlantCore
+    from plant_sim.vehicle import corner_plant_configs
+
+    try:
+        cfgs = corner_plant_configs(cfg, [c.index for c in settings.corners], wheelbase_m=args.wheelbase,
+                                    speed_mps=args.vehicle_speed)
+        return tuple(PlantCore(c, contract) for c in cfgs)
+    except PlantNodeError as err:
+        raise UsageError(str(err)) from err
 
 
 def _open(spec: str, contract: Contract) -> can.BusABC:

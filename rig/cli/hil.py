@@ -4,11 +4,19 @@
     mrhil hil --q 0.98 --omega 7.78 --K1 0 --K2 0 --duration 300
     mrhil hil --bus socketcan:vcan0 --mode realtime --sensor-rate 1000 --duration 30
     mrhil hil --bus socketcan:can0 --no-plant --record out/vehicle.mcap --duration 60   # vehicle mode
+    mrhil hil --corners FL,FR,RL,RR --sensor-fault FR:8:10 --before 0 --duration 40   # four corners
+    mrhil hil --rotate-mb 64 --log-format json     # MCAP split every 64 MB; JSON lines on stdout
 
 The run is an uncontrolled segment (``--before`` seconds, K1 = K2 = 0, through the bus) followed by
 the controlled one (``--duration`` seconds with ``--K1/--K2``) on the same plant. The summary gives the
 motion class of each segment from the recorded MCAP (plant_sim.analysis.classify.classify_series),
 RMS/peak of x and y, latency, deadline misses and faults; ``--json`` prints it as JSON on stdout.
+
+Four corners (``--corners``): one quarter-car per corner in the plant node (the rear roads are the
+front ones delayed by ``--wheelbase / --vehicle-speed``), one controller process for all of them
+(each corner its own gains, ``[corners.X]`` of ``--config``), and the summary, MCAP (the ``corner``
+field of every state) and Rerun view (a tab per corner) per corner. ``--sensor-fault`` makes the
+plant corrupt a corner's SENSOR frames over a window of simulated time (the HIL fault test).
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 from bridge.cli import HelpFormatter
 from bridge.cli.config import defer_defaults, print_start
 from bridge.cli.key import KEY_HELP, check_key_option
+from bridge.cli.service import add_log_format_arg, rotation_from_args, start_logging
 from bridge.strict_json import dumps
 from plant_sim.cli.options import (
     DEFAULT_BUS,
@@ -30,10 +39,12 @@ from plant_sim.cli.options import (
 )
 from plant_sim.errors import PlantSimError
 from plant_sim.node_config import SETTINGS_KEYS, plant_config_from_settings
+from rig.cli.corners import add_corner_args, corner_overrides, hil_corner_settings
 
 if TYPE_CHECKING:
     from bridge.settings import Settings
     from controller.config import ControllerConfig
+    from rig.config import HilConfig
 
 # Defaults of the main job: the chaos-control case of the paper's Section 5 (q = 0.98, omega = 7.78)
 # and gains that bring it to period-1 through the bus (see tests/test_hil_virtual.py for how found).
@@ -93,6 +104,14 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
                         "refused settings warn)")
     p.add_argument("--no-velocity", action="store_true",
                    help="displacement-only sensor: the controller estimates z (fractional estimator)")
+    add_corner_args(p)
+    p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
+                   help="split the MCAP into STEM-000.mcap, STEM-001.mcap, ... of about MB megabytes "
+                        "(default: the config's [record] rotate_bytes, else one file)")
+    p.add_argument("--rotate-s", type=float, default=None, metavar="S",
+                   help="split the MCAP every S wall seconds (default: the config's [record] rotate_s, else "
+                        "one file)")
+    add_log_format_arg(p)
     add_model_args(p, q_default=DEFAULT_Q, omega_default=DEFAULT_OMEGA)
     add_sensor_args(p, rate_default=DEFAULT_SENSOR_RATE)
     add_actuator_args(p)
@@ -115,6 +134,7 @@ def _settings(args: argparse.Namespace) -> Settings:
         if v is not None or not args.config:
             ov[f"controller.{name}"] = Override(default if v is None else v, f"--{name}")
     ov.pop("plant.publish_velocity", None)
+    ov.update(corner_overrides(args))
     if args.key:
         ov["security.key_file"] = Override(args.key, "--key")
     settings = load_for_command(args.config, ov, allow_unsafe=args.allow_unsafe, adapt=vehicle_document)
@@ -139,11 +159,9 @@ def _controller_config(settings: Settings) -> ControllerConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bridge.cli import CommandError, UsageError
+    from bridge.cli import UsageError
     from rig.config import HilConfig
     from rig.errors import RigError
-    from rig.run import run_hil
-    from rig.summary import format_summary
 
     for name in ("duration", "before", "transient"):
         v = getattr(args, name)
@@ -179,18 +197,37 @@ def run(args: argparse.Namespace) -> int:
         from rig.rt_profile import merge_rt, realtime_profile
 
         controller = controller.replace(rt=merge_rt(controller.rt, realtime_profile()))
+    corners = hil_corner_settings(settings, args)
+    rotate_bytes, rotate_s = rotation_from_args(args, settings.record)
     try:
         cfg = HilConfig(
             plant=plant, controller=controller, bus=args.bus, mode=args.mode,
             before_s=0.0 if args.no_plant else args.before, duration_s=args.duration,
             transient_s=args.transient, record=args.record, rerun=args.rerun, no_plant=args.no_plant,
-            processes=args.processes,
+            processes=args.processes, rotate_bytes=rotate_bytes, rotate_s=rotate_s, **corners,
         )
     except RigError as err:
         raise UsageError(str(err)) from err
+    logs = start_logging(args)
+    try:
+        return _run(args, cfg, logs is not None and logs.json)
+    finally:
+        if logs is not None:
+            logs.close()
+
+
+def _run(args: argparse.Namespace, cfg: HilConfig, json_lines: bool) -> int:
+    """Run ``cfg`` and print its summary (``json_lines``: as the last JSON line on stdout)."""
+    from bridge.cli import CommandError
+    from bridge.logfmt import log_event
+    from rig.errors import RigError
+    from rig.run import run_hil
+    from rig.summary import format_summary
 
     def say(text: str) -> None:
-        if not args.quiet:
+        if json_lines:
+            log_event("hil", "progress", "info", text=text)
+        elif not args.quiet:
             from tqdm import tqdm  # write() keeps a progress bar below the line intact
 
             tqdm.write(f"mrhil hil: {text}", file=sys.stderr)
@@ -199,15 +236,17 @@ def run(args: argparse.Namespace) -> int:
 
     with StopSignals("mrhil hil") as signals:  # SIGTERM -> exit 0, SIGINT -> 130: a clean early end
         try:
-            summary = run_hil(cfg, log=say, progress=not (args.no_progress or args.quiet),
+            summary = run_hil(cfg, log=say, progress=not (args.no_progress or args.quiet or json_lines),
                               stop=signals.event)
         except RigError as err:
             raise CommandError(str(err)) from err
-    if args.json:
+    if json_lines:
+        log_event("hil", "summary", "info", **summary)
+    elif args.json:
         sys.stdout.write(dumps(summary, indent=2))
         sys.stdout.write("\n")
     else:
         print(format_summary(summary))
     if signals.stopped:
-        print(signals.note(), file=sys.stderr if args.json else sys.stdout)
+        print(signals.note(), file=sys.stderr if args.json or json_lines else sys.stdout)
     return signals.exit_code()  # a log that was not completed raised above (rig.run: exit 1)
