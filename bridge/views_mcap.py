@@ -118,12 +118,26 @@ class _Stream:
     values: list[tuple[float, ...]] = field(default_factory=list)
 
 
-def _read(reader: Any) -> tuple[dict[tuple[str, int], _Stream], _Stream, list[tuple[str, str]]]:
+ProgressCallback = Callable[[int, int], None]
+"""``progress(done, total)``: messages read so far and the log's count of them (0 when unknown)."""
+
+PROGRESS_EVERY = 2048  # messages between progress calls (the callback costs nothing per message)
+
+
+def _read(reader: Any, progress: ProgressCallback | None = None,
+          ) -> tuple[dict[tuple[str, int], _Stream], _Stream, list[tuple[str, str]]]:
     """``({(topic, corner): rows}, event rows, [(level, text)])`` of a LogReader."""
     streams: dict[tuple[str, int], _Stream] = {}
     events = _Stream()
     texts: list[tuple[str, str]] = []
-    for m in reader.messages(topics=[*_PROTO_COLS, "/events"]):
+    topics = [*_PROTO_COLS, "/events"]
+    total = 0
+    if progress is not None:
+        counts = reader.topics()
+        total = sum(counts.get(t, 0) for t in topics)
+    for done, m in enumerate(reader.messages(topics=topics), 1):
+        if progress is not None and done % PROGRESS_EVERY == 0:
+            progress(done, total)
         msg = m.message
         if m.topic == "/events":
             events.log.append(m.log_time_ns)
@@ -134,6 +148,8 @@ def _read(reader: Any) -> tuple[dict[tuple[str, int], _Stream], _Stream, list[tu
         s.wall.append(int(msg.timestamp_ns))
         s.log.append(m.log_time_ns)
         s.values.append(tuple(getattr(msg, f) for f in _PROTO_COLS[m.topic]))
+    if progress is not None:
+        progress(total, total)
     return streams, events, texts
 
 
@@ -194,8 +210,10 @@ class LoadedLog:
                                  plane=self.plane)
 
 
-def load_log(log_path: str | os.PathLike[str], poincare_period_s: float | None = None) -> LoadedLog:
-    """Read a log for the views. ``poincare_period_s`` defaults to ``2 pi / omega`` from the metadata.
+def load_log(log_path: str | os.PathLike[str], poincare_period_s: float | None = None,
+             progress: ProgressCallback | None = None) -> LoadedLog:
+    """Read a log for the views. ``poincare_period_s`` defaults to ``2 pi / omega`` from the metadata;
+    ``progress(done, total)`` is called every :data:`PROGRESS_EVERY` messages read and at the end.
 
     Raises :class:`bridge.mcap_log.LogInitializationError` for an unreadable log.
     """
@@ -204,7 +222,7 @@ def load_log(log_path: str | os.PathLike[str], poincare_period_s: float | None =
     with LogReader(log_path) as reader:
         metadata = reader.metadata()
         run = reader.run_metadata()
-        streams, events, texts = _read(reader)
+        streams, events, texts = _read(reader, progress)
         complete = reader.complete
     period = poincare_period_s
     if period is None:
@@ -312,14 +330,15 @@ def _extent(streams: Mapping[tuple[str, int], _Stream]) -> tuple[float, float] |
 
 
 def mcap_to_rrd(log_path: str | os.PathLike[str], out_rrd: str | os.PathLike[str], app_id: str = V.APP_ID,
-                poincare_period_s: float | None = None) -> ViewReport:
+                poincare_period_s: float | None = None,
+                progress: ProgressCallback | None = None) -> ViewReport:
     """Write the views of an MCAP log to ``out_rrd`` (temp file + rename), blueprint included.
 
     The file is created with the process umask (0644 typically). Raises
     :class:`bridge.mcap_log.LogInitializationError` for an unreadable log and ``OSError`` naming
     ``out_rrd`` when it cannot be written.
     """
-    log = load_log(log_path, poincare_period_s)
+    log = load_log(log_path, poincare_period_s, progress)
     dst = os.fspath(out_rrd)
     folder = os.path.dirname(os.path.abspath(dst))
     fd, tmp = tempfile.mkstemp(prefix=".view-", suffix=".rrd", dir=folder)

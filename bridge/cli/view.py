@@ -12,8 +12,11 @@ import argparse
 import os
 import signal
 import subprocess
+import sys
 import tempfile
 import urllib.parse
+from collections.abc import Callable
+from typing import IO
 
 from bridge.cli import CommandError, UsageError
 from bridge.signals import StopSignals
@@ -58,7 +61,31 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: igno
         help="strobe period of the Poincaré section in seconds (default: 2 pi / omega from the log metadata)",
     )
     p.add_argument("--app-id", default="mrhil", help="Rerun application id")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (it is shown on stderr only when stderr is a terminal)")
     p.set_defaults(func=run)
+
+
+def progress_bar(args: argparse.Namespace, stream: IO[str] | None = None,
+                 ) -> tuple[Callable[[int, int], None] | None, Callable[[], None]]:
+    """``(progress, close)``: a tqdm bar over the messages read from the log, on ``stream``
+    (default stderr) when it is a terminal and --no-progress is not given; else ``(None, no-op)``."""
+    out = sys.stderr if stream is None else stream
+    isatty = getattr(out, "isatty", None)
+    if args.no_progress or isatty is None or not isatty():
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=0, unit="msg", unit_scale=True, file=out, desc="mrhil view: reading", leave=False)
+
+    def progress(done: int, total: int) -> None:
+        if total and bar.total != total:
+            bar.total = total
+        bar.update(done - bar.n)
+        if total and done >= total:
+            bar.refresh()  # tqdm draws at most every mininterval: show the end
+
+    return progress, bar.close
 
 
 def web_url(web_port: int, grpc_port: int) -> str:
@@ -106,7 +133,11 @@ def run(args: argparse.Namespace) -> int:
             return _serve_web(args)
         if args.spawn or args.connect is not None:
             target = "spawn" if args.spawn else ("connect=" + args.connect if args.connect else "connect")
-            log = load_log(args.log, args.poincare_period)
+            progress, close = progress_bar(args)
+            try:
+                log = load_log(args.log, args.poincare_period, progress)
+            finally:
+                close()
             rec = open_recording(target, app_id=args.app_id, blueprint=log.blueprint())
             report = log_loaded(rec, log)
             rec.flush()
@@ -115,7 +146,12 @@ def run(args: argparse.Namespace) -> int:
             out = args.out or os.path.splitext(args.log)[0] + ".rrd"
             if not out.endswith(".rrd"):
                 raise UsageError(f"--out {out!r} must end in .rrd")
-            report = mcap_to_rrd(args.log, out, app_id=args.app_id, poincare_period_s=args.poincare_period)
+            progress, close = progress_bar(args)
+            try:
+                report = mcap_to_rrd(args.log, out, app_id=args.app_id,
+                                     poincare_period_s=args.poincare_period, progress=progress)
+            finally:
+                close()
             where = out
     except LogError as err:
         raise CommandError(str(err)) from err
