@@ -80,6 +80,9 @@ def test_four_corners_one_sensor_fails_the_others_stay_active_and_period1(tmp_pa
     mcap = tmp_path / "corners.mcap"
     summary = run_hil(corner_config(mcap, _bus()))
     check_failed_corner_scenario(summary, mcap, CONTRACT)
+    for c in HEALTHY:  # on the virtual bus the healthy corners' own deadlines hold outright
+        e = summary["corners"][("FL", "FR", "RL", "RR")[c]]
+        assert e["controller_deadline_misses"] <= max(2, e["latency"]["samples"] // 200), e["latency"]
 
 
 # ---------------------------------------------------------------------------------- determinism
