@@ -78,22 +78,48 @@ def latencies(mcap: Path) -> dict[int, list[tuple[float, int]]]:
 
 def check_misses_not_attributable(mcap: Path, period_ns: int) -> dict[str, float]:
     """The healthy corners' deadline misses (latency above one period) are not caused by the failing
-    one: their rate while it fails (its fault window and the 2 s of recovery after it) is no higher
-    than over the rest of the run, within 2 percentage points (a host stall of the VM takes every
-    corner late for a few periods, wherever it falls). Returns the two rates."""
+    one: no more miss *episodes* while it fails (its fault window and the 2 s of recovery after it)
+    than the rest of the run predicts. An episode is a stretch of periods in which some healthy
+    corner was late, consecutive late periods (< 50 ms apart) merged: a host stall of a loaded VM
+    makes every corner late for a few periods at once, so single late commands are not independent,
+    episodes are (Poisson). Attributable misses would add episodes, or lateness that lasts, while it
+    fails: allowed are ``expected + 3 sqrt(expected) + 1``. Returns the rates and episode counts."""
     lo, hi = FAULT.start_s, FAULT.stop_s + 2.0
-    inside = [0, 0]
-    outside = [0, 0]
+    late: list[float] = []
+    n_in = n_out = 0
+    t_first, t_last = float("inf"), 0.0
     for c in HEALTHY:
         for t, lat in latencies(mcap)[c]:
-            bucket = inside if lo <= t < hi else outside
-            bucket[0] += 1
-            bucket[1] += lat > period_ns
-    assert inside[0] >= 3 * (hi - lo) * 90 and outside[0] >= 3 * 20 * 90, (inside, outside)
-    rate_in, rate_out = inside[1] / inside[0], outside[1] / outside[0]
-    assert rate_in <= rate_out + 0.02, f"healthy corners late in {rate_in:.2%} of periods while FR fails, " \
-                                       f"{rate_out:.2%} otherwise"
-    return {"miss_rate_while_failing": rate_in, "miss_rate_otherwise": rate_out}
+            t_first, t_last = min(t_first, t), max(t_last, t)
+            if lo <= t < hi:
+                n_in += 1
+            else:
+                n_out += 1
+            if lat > period_ns:
+                late.append(t)
+    assert n_in >= 3 * (hi - lo) * 90 and n_out >= 3 * 20 * 90, (n_in, n_out)
+    episodes: list[float] = []
+    for t in sorted(late):
+        if not episodes or t - episodes[-1] >= 0.05:
+            episodes.append(t)
+        else:
+            episodes[-1] = t  # the episode goes on; keep its last late period
+    ep_in = sum(1 for t in episodes if lo <= t < hi)
+    ep_out = len(episodes) - ep_in
+    late_in = sum(1 for t in late if lo <= t < hi)
+    late_out = len(late) - late_in
+    span_out = (t_last - t_first) - (hi - lo)
+    expected = ep_out / span_out * (hi - lo)  # episodes
+    size = late_out / ep_out if ep_out else 1.0  # late commands per episode
+    expected_late = late_out / span_out * (hi - lo)
+    out = {"miss_rate_while_failing": late_in / n_in, "miss_rate_otherwise": late_out / n_out,
+           "episodes_while_failing": ep_in, "episodes_expected": expected, "late_while_failing": late_in,
+           "late_expected": expected_late}
+    assert ep_in <= expected + 3.0 * expected**0.5 + 1.0, f"more late episodes while FR fails: {out}"
+    # and no lateness that lasts (episodes of the usual size): compound Poisson, sigma ~ size sqrt(n)
+    allowed = expected_late + 3.0 * size * (expected + 1.0) ** 0.5 + size
+    assert late_in <= allowed, f"late while FR fails: {out}"
+    return out
 
 
 def status_states(mcap: Path, contract: Any) -> dict[int, set[int]]:
