@@ -2,9 +2,9 @@
 
 ``Controller`` is the same object live (``controller.loop``), offline (the HIL rig's lockstep
 reference) and in replay (``controller.replay``). Its output is a function only of the sequence of
-calls ``on_sensor(reject, frame, t_rx_ns)`` / ``on_timeout(t_ns)``: timestamps feed the metrics and
-the time-in-state accounting, never the commands (the rate limit and the estimators run on the
-nominal sensor period).
+calls ``on_sensor(reject, frame, t_rx_ns)`` / ``on_timeout(t_ns)``: timestamps feed the metrics, the
+time-in-state accounting, the period grid of holds and the silence test of step 1 - never the law
+(the rate limit and the estimators run on the nominal sensor period).
 
 Per good sensor frame of this corner (counter k, displacement y_k, velocity z_k if valid):
 
@@ -17,12 +17,18 @@ Per good sensor frame of this corner (counter k, displacement y_k, velocity z_k 
    plausible frames (a real frame in the old sequence drops it). After a repeated or skipped alive
    counter (another sender may share the id) ``resync_frames`` in-sequence frames must pass before
    one is acted on again. ``contest_after`` conflicts without a run of ``recover_after`` good frames
-   between them mean a second sender: ``Fault.CONTESTED`` and FAIL_SAFE (``controller.safety``);
+   between them mean a second sender: ``Fault.CONTESTED`` and FAIL_SAFE (``controller.safety``).
+   After a silence of at least half the counter range (2^15 sensor periods since the last adopted
+   sample, a timeout between: a long link loss) the counter may have wrapped: the frame is never
+   compared with that stale sample, nor called stale for being "behind" - the sequence
+   re-synchronises (a run of ``resync_frames``, as after a jump) and the estimator restarts;
 2. plausibility (``ControllerConfig``): |y_k| <= stroke_m, |y_k - y_ref| <= max_step_m against the last
    *adopted* sample (never scaled by a counter jump), |z_k| <= max_velocity_mps and
    |z_k - z_ref| <= max_accel_mps2 * T for two consecutive frame velocities, and - when the law uses
    z_k - |z_k - (D^q y + u1_applied)| <= max_velocity_mismatch_mps (y and z must tell one motion,
-   Eq. 12); each failure a bad event.
+   Eq. 12); each failure a bad event. A displacement or velocity step failure starts (or goes on
+   with) a re-synchronisation run of ``resync_frames`` mutually plausible frames (a real
+   discontinuity; the estimator keeps its memory, so the y/z check stays on).
    The counter, y and z are adopted (become the reference) only from a frame that passed every check;
 3. velocity: z = z_k (source "frame" and valid), else z = D^q y + u1_applied (fractional estimator,
    Eq. 12) or z = dy/dt + u1_applied (filtered derivative), with u1_applied the K1 feedback term of
@@ -216,6 +222,7 @@ class Controller:
         self._recover_after = config.recover_after
         self._period_ns = config.period_ns
         self._half_period_ns = config.period_ns // 2
+        self._wrap_ns = (self.counter_modulo // 2) * config.period_ns  # a silence the counter may wrap in
         self.out = ControlOutput(DamperMode.PASSIVE)
         self._seq = -1
         self._have_sample = False
@@ -228,6 +235,9 @@ class Controller:
         self._zf_valid = False
         self._z_prev = 0.0
         self._lost_since_good = False
+        self._t_adopted_ns = 0  # rx time of the last adopted sample
+        self._timed_out = False  # a timeout was counted since the last adopted sample
+        self._restart = False  # after a silence the counter may have wrapped in: re-synchronising
         self._missed = 0  # frames rejected by the decoder since the last adopted one
         self._resync_left = 0  # in-sequence plausible frames still needed after a sequence conflict
         self._chain_len = 0  # re-synchronisation candidate: consecutive plausible out-of-sequence frames
@@ -290,6 +300,8 @@ class Controller:
             self._have_sample = True
             self._est_counter = (counter - 1) % m
             self._t_anchor_ns = t_rx_ns
+        elif self._timed_out and (self._restart or t_rx_ns - self._t_adopted_ns >= self._wrap_ns):
+            return self._silence(counter, y, zf, reason, t_rx_ns)  # the counter may have wrapped
         elif (counter - self._expected) % m > self._missed:
             return self._out_of_sequence(counter, y, zf, reason, t_rx_ns)
         else:  # this period's sample (after at most as many samples as frames rejected since the
@@ -324,6 +336,8 @@ class Controller:
             self._lost_since_good = True
             return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
         self._last_counter = counter  # adopted: the reference of the step checks and of the echo
+        self._t_adopted_ns = t_rx_ns
+        self._timed_out = False
         self._missed = 0
         self._y_prev = y
         if zf is None:
@@ -397,9 +411,12 @@ class Controller:
         self.suppressed += 1
         return None
 
-    def _adopt(self, counter: int, y: float, zf: float | None) -> None:
+    def _adopt(self, counter: int, y: float, zf: float | None, t_rx_ns: int) -> None:
         """Make (counter, y, zf) the reference of the step checks and of the echo; drop any chain."""
         self._last_counter = counter
+        self._t_adopted_ns = t_rx_ns
+        self._timed_out = False
+        self._restart = False
         self._missed = 0
         self._y_prev = y
         if zf is None:
@@ -457,7 +474,9 @@ class Controller:
             self._t_anchor_ns = t_rx_ns
             self._hold_slot = 0
             return self._hold(t_rx_ns, CAUSE_IMPLAUSIBLE)
-        if (counter - self._expected) % self.counter_modulo >= self.counter_modulo // 2:
+        if self._restart:
+            self.safety.good(t_rx_ns)  # after the silence the counter may have moved anywhere, wrapped too
+        elif (counter - self._expected) % self.counter_modulo >= self.counter_modulo // 2:
             self.safety.bad(_STALE_COUNTER, t_rx_ns)  # behind: a repeat, a replay or another sender
             self._conflict(t_rx_ns)
         elif not self._lost_since_good:
@@ -491,16 +510,21 @@ class Controller:
 
     def _adopt_chain(self, counter: int, y: float, zf: float | None, t_rx_ns: int) -> ControlOutput | None:
         """Re-synchronise to the chain ending with this frame: its earlier samples go to the
-        estimator (after holding the gap before it), then this frame is acted on."""
+        estimator (after holding the gap before it; into a restarted one after a silence the counter
+        may have wrapped in), then this frame is acted on."""
         n = self._chain_len
         first = self._chain_first
+        if self._restart:  # the samples before the silence are no history of the run's: start afresh
+            self.estimator.reset()
+            self._est_n = 0
+            self._est_counter = (first - 1) % self.counter_modulo
         for i in range(n - 1):
             self._feed((first + i) % self.counter_modulo, self._chain_ys[i])
         self._expected = (counter + 1) % self.counter_modulo
         self._t_anchor_ns = t_rx_ns
         self._hold_slot = 0
         self._resync_left = 0
-        self._adopt(counter, y, zf)
+        self._adopt(counter, y, zf, t_rx_ns)
         return self._act(counter, y, zf, self._feed(counter, y), t_rx_ns)
 
     def _conflict(self, t_ns: int) -> None:
@@ -512,6 +536,18 @@ class Controller:
                 self._contest_slot = -1
             self.contested_events += 1
             self.safety.contested(t_ns)
+
+    def _silence(self, counter: int, y: float, zf: float | None, reason: Reason | None,
+                 t_rx_ns: int) -> ControlOutput | None:
+        """A frame at least half the counter range of sensor periods after the last adopted sample,
+        a timeout between (``t_rx - t_adopted >= (2^16 / 2) T``): its counter may have wrapped, so
+        it is ahead, behind or "the next one" by chance. The last adopted sample is then no
+        reference (no step check against it, no stale-counter conflict) and no estimator history:
+        the sequence re-synchronises (``resync_frames``, as after a jump) and the estimator restarts."""
+        if not self._restart:
+            self._restart = True
+            self._chain_len = 0  # a run begun before the silence does not go on across it
+        return self._out_of_sequence(counter, y, zf, reason, t_rx_ns)
 
     def _hold_if_due(self, t_ns: int, cause: str) -> ControlOutput | None:
         """The hold for a frame that brought no new sample: only when the next sample is overdue by
@@ -530,6 +566,7 @@ class Controller:
         self.safety.bad(Reason.TIMEOUT, t_ns)
         if self.safety.state is not State.INIT:
             self._lost_since_good = True
+        self._timed_out = self._have_sample
         return self._hold(t_ns, CAUSE_TIMEOUT)
 
     def on_bus_event(self, bits: int, t_ns: int) -> None:

@@ -1,8 +1,11 @@
 """Link loss on a real vcan0 (VM lane): ``ip link set vcan0 down; sleep 2; ip link set vcan0 up`` while
 the plant node (``mrhil plant``), the controller (``mrhil control``) and the recorder (``mrhil record``,
 and the rig's in-process bus tap) run on it. Each survives, records the loss and the recovery in its
-MCAP /events, and frames flow again after the link is back. (Bus-off cannot be made on vcan, which
-has no CAN controller: tests/test_link_loss.py fakes it with error frames on the virtual bus.)"""
+MCAP /events, and frames flow again after the link is back; the controller is ACTIVE again within
+resync_frames + recover_after + 2 sensor periods of the first frame after the outage and commands the
+law from then on (read from its MCAP: ``test_link_loss.recovery_from_log``). (Bus-off cannot be made
+on vcan, which has no CAN controller: tests/test_link_loss.py fakes it with error frames on the
+virtual bus.)"""
 
 from __future__ import annotations
 
@@ -16,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from test_link_loss import EventSink
+from test_link_loss import EventSink, recovery_from_log
 
 from bridge.bus import open_bus, recv
 from bridge.codec import DamperCommandFrame, Decoder, SensorFrame
@@ -109,8 +112,8 @@ def test_plant_controller_and_recorder_ride_through_vcan0_down(tmp_path: Path) -
     tap.start()
     procs = {
         "record": _start(["record", "--bus", spec, "--out", str(rec_log)]),
-        "control": _start(["control", "--bus", spec, "--sensor-rate", "100", "--record", str(ctl_log),
-                           "--json"]),
+        "control": _start(["control", "--bus", spec, "--sensor-rate", "100", "--K2", "2.0",
+                           "--record", str(ctl_log), "--json"]),
         "plant": _start(["plant", "--bus", spec, "--mode", "realtime", "--sensor-rate", "100",
                          "--record", str(plant_log), "--json"]),
     }
@@ -151,10 +154,15 @@ def test_plant_controller_and_recorder_ride_through_vcan0_down(tmp_path: Path) -
     control = json.loads(results["control"][1])
     assert plant["periods"] > 0 and control["commands_sent"] > 0
     assert control["bus_events"].get("INTERFACE_DOWN", 0) >= 1
-    # whether the controller is ACTIVE again is the core's re-adoption after a gap (reported, not
-    # asserted here: the brief's requirement is survive, record, resume)
-    print(json.dumps({k: control[k] for k in ("final_state", "sensor_frames", "timeouts", "rejected",
-                                              "bad_events", "time_in_state_s", "transitions")}))
+    # the controller is ACTIVE again after the outage and commands the law: from what it recorded. Its
+    # final state is no evidence - the plant is stopped first, so the controller ends FAIL_SAFE on its
+    # silent sensor (timeout_periods + fail_safe_after periods later) before it is stopped itself.
+    summary = {k: control.get(k) for k in ("final_state", "sensor_frames", "timeouts", "rejected",
+                                           "bad_events", "time_in_state_s", "transitions", "latency")}
+    rec = recovery_from_log(ctl_log)
+    assert rec.gap_s >= OUTAGE_S * 0.9, (rec, summary)
+    assert rec.law_commands >= 100 and rec.law_commands >= 0.9 * rec.answers, (rec, summary)
+    print(json.dumps({"recovery": rec.__dict__, **summary}))
     sensor_ids = {CONTRACT.frame_id("SENSOR", c) for c in range(CONTRACT.corners)}
     with LogReader(rec_log) as log:
         recorded = sum(m.arbitration_id in sensor_ids for _, m in log.frames(("rx",)))
