@@ -77,12 +77,81 @@ def cpu_per_frame_us(loop_mod: ModuleType, corners: tuple[int, ...], n: int) -> 
     }
 
 
+def paced_latency(corners: tuple[int, ...], rate_hz: float, duration_s: float) -> dict[str, Any]:
+    """A sender thread paces SENSOR frames of ``corners`` at ``rate_hz`` (all corners' frames of a
+    period back to back, as a plant sends them) for ``duration_s``; the loop answers them. Returns
+    the loop's per-corner latency figures (us) and deadline misses."""
+    import threading
+
+    contract = load_contract()
+    ch = f"virtual:lat-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(ch, contract=contract, kinds=("SENSOR",))
+    sen_bus = open_bus(ch, contract=contract, kinds=())
+    base = ControllerConfig(
+        K1=0.0, K2=2.0, sensor_rate_hz=rate_hz, timeout_periods=10.0, max_velocity_mismatch_mps=8.0
+    )
+    import controller.loop as new
+
+    loop = new.ControlLoop([base.replace(corner=c) for c in corners], contract, ctl_bus)
+    loop.warm_up()
+    encs = [Encoder(contract, corner=c) for c in corners]
+    stop = threading.Event()
+    th = threading.Thread(target=loop.run, kwargs={"stop_event": stop}, daemon=True)
+    th.start()
+    time.sleep(0.2)
+    period = 1.0 / rate_hz
+    t0 = time.perf_counter()
+    k = 0
+    import math
+
+    while time.perf_counter() - t0 < duration_s:
+        y = 0.01 * math.sin(2 * math.pi * k * period)
+        z = 0.02 * math.pi * math.cos(2 * math.pi * k * period)
+        for enc in encs:
+            sen_bus.send(enc.sensor(k % 65536, y, z))
+        k += 1
+        delay = t0 + k * period - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    time.sleep(0.005)
+    stop.set()
+    th.join(10.0)
+    ctl_bus.shutdown()
+    sen_bus.shutdown()
+    return {
+        name: {
+            "p50_us": c["latency_p50_us"],
+            "p99_us": c["latency_p99_us"],
+            "max_us": c["latency_max_us"],
+            "misses": c["deadline_misses"],
+            "samples": c["latency_samples"],
+        }
+        for name, c in loop.metrics.corners.items()
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=20000, help="frames per corner")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--baseline", metavar="LOOP.py", help="another controller/loop.py to compare (1 corner)")
+    ap.add_argument(
+        "--latency",
+        type=float,
+        metavar="HZ",
+        default=None,
+        help="instead: paced sensor frames at HZ for --duration s, per-corner latency, 1 and 4 corners",
+    )
+    ap.add_argument("--duration", type=float, default=10.0)
     args = ap.parse_args(argv)
+    if args.latency:
+        for corners in ((0,), (0, 1, 2, 3)):
+            for name, r in paced_latency(corners, args.latency, args.duration).items():
+                print(
+                    f"{len(corners)} corner(s) {name}: p50 {r['p50_us']:.1f} us  p99 {r['p99_us']:.1f} us  "
+                    f"max {r['max_us']:.1f} us  misses {r['misses']} of {r['samples']}"
+                )
+        return 0
     import controller.loop as new
 
     cases: list[tuple[str, ModuleType, tuple[int, ...]]] = [
