@@ -225,6 +225,7 @@ class PlantNode:
         self._rt_max = 0
         self._sent_ns = 0
         self._link = LinkMonitor("plant")  # link loss and recovery, recorded once per outage
+        self._lost_ns = 0  # wall time (ns) the link was lost: frames received before it are no recovery
 
     @staticmethod
     def _endpoint(cfg: PlantConfig, contract: Contract, bus: can.BusABC) -> SecureEndpoint | None:
@@ -367,6 +368,8 @@ class PlantNode:
         kind = event.kind
         failed = kind in _LINK_FAILURES
         text = self._link.failed(event) if failed else self._link.note(event)
+        if failed and text is not None:
+            self._lost_ns = event.timestamp_ns
         if text is not None:
             log_event("plant", "link", "warning" if failed else "info", text=text)
             if self.recorder is not None:
@@ -476,7 +479,7 @@ class PlantNode:
                 continue
             if msg is None:
                 continue
-            if self._link.down:
+            if self._link.down and msg.timestamp * 1e9 >= self._lost_ns:  # not a frame queued before
                 self._link_ok()
             fid = msg.arbitration_id
             sec = by_secure(fid)

@@ -116,6 +116,43 @@ class LinkDown:
         return th
 
 
+class SocketcanLinkDown:
+    """While :attr:`down` is set, ``bus`` behaves as a SocketCAN socket on an interface that is down:
+    every send fails with ENETDOWN, the first receive fails with ENETDOWN (the socket's error) and
+    the next ones return the frames queued before the interface went down (``queued``), then
+    nothing (no frame can arrive on a down interface)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.down = threading.Event()
+        self.queued: list[can.Message] = []
+        self._error_pending = False
+        real_send, real_recv = bus.send, bus.recv
+
+        def send(msg: can.Message, timeout: float | None = None) -> None:
+            if self.down.is_set():
+                raise can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN)
+            real_send(msg, timeout)
+
+        def recv(timeout: float | None = None) -> can.Message | None:
+            if not self.down.is_set():
+                return real_recv(timeout=timeout)
+            if self._error_pending:
+                self._error_pending = False
+                raise can.CanOperationError("Error receiving: Network is down", errno.ENETDOWN)
+            if self.queued:
+                return self.queued.pop(0)
+            time.sleep(min(timeout or 0.0, 0.005))
+            return None
+
+        bus.send = send  # type: ignore[method-assign]
+        bus.recv = recv  # type: ignore[method-assign]
+
+    def go_down(self, queued: Sequence[can.Message] = ()) -> None:
+        self.queued = list(queued)
+        self._error_pending = True
+        self.down.set()
+
+
 def _error_frames(spec: str, *plan: tuple[float, int]) -> threading.Thread:
     """Send error frames (class ``ident`` at ``t`` s from now) on ``spec`` from a thread."""
     def run() -> None:
@@ -320,6 +357,38 @@ def test_plant_rides_through_a_link_that_is_down(mode: str) -> None:
     assert sensors_after, "no SENSOR frame after the link came back"
     status = [f for _, f in seen if isinstance(f, StatusFrame) and f.kind == "PLANT_STATUS"]
     assert any(f.faults & int(Fault.BUS_ERROR) for f in status)
+
+
+def test_a_frame_queued_before_the_link_went_down_is_no_recovery() -> None:
+    """SocketCAN keeps the frames queued in a socket when its interface goes down: the plant reads
+    them after its first failure. Such a frame (a command received before the outage) must not end
+    the outage: one "link lost" and one "link back" per outage, the recovery at the end of it."""
+    from bridge.codec import DamperMode, Encoder
+
+    spec, sink = _spec(), EventSink()
+    bus = open_bus(spec, contract=CONTRACT, kinds=("DAMPER_CMD", "CTRL_STATUS"))
+    node = PlantNode(PlantConfig(sensor_divisor=10, status_every=5), CONTRACT, bus, mode="realtime",
+                     recorder=sink)  # type: ignore[arg-type]
+    link = SocketcanLinkDown(bus)
+    stale = Encoder(CONTRACT, 0).damper_command(3, 0.0, 0.0, DamperMode.ACTIVE)
+    stale.timestamp = time.time()  # received before the outage, read after it began
+
+    def outage() -> None:
+        time.sleep(0.1)
+        link.go_down([stale])
+        time.sleep(0.3)
+        link.down.clear()
+
+    th = threading.Thread(target=outage, daemon=True)
+    th.start()
+    try:
+        node.run(periods=70)
+    finally:
+        th.join()
+        bus.shutdown()
+    lost, back = sink.texts("plant: link lost"), sink.texts("plant: link back")
+    assert len(lost) == 1 and len(back) == 1, sink.events
+    assert float(back[0].rsplit(", ", 1)[1].removesuffix(" s")) >= 0.2, back  # the outage, not the frame
 
 
 def test_plant_records_a_faked_bus_off_and_the_restart() -> None:
