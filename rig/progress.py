@@ -11,13 +11,12 @@ from __future__ import annotations
 import sys
 from typing import IO, TYPE_CHECKING, Any
 
+from rig.sinks import ForwardingSink
+
 if TYPE_CHECKING:
-    import can
     from tqdm import tqdm
 
-    from bridge.codec import DamperCommandFrame, SensorFrame, StatusFrame
     from bridge.mcap_log import RecordSink
-    from bridge.vocab import ControllerEventKind
 
 __all__ = ["ProgressSink", "progress_enabled", "sim_progress_bar"]
 
@@ -43,11 +42,11 @@ def sim_progress_bar(total_s: float, stream: IO[str] | None = None) -> tqdm:
                            "[{elapsed}<{remaining}, {rate_fmt}]")
 
 
-class ProgressSink:
+class ProgressSink(ForwardingSink):
     """The recorder, plus a progress bar moved by the plant's simulated time (``step * h_s``, s)."""
 
     def __init__(self, recorder: RecordSink, bar: tqdm, h_s: float, min_step_s: float = 0.1) -> None:
-        self.recorder = recorder
+        super().__init__(recorder)
         self.bar = bar
         self.h_s = float(h_s)
         self.min_step_s = float(min_step_s)
@@ -62,36 +61,8 @@ class ProgressSink:
         """Close the bar (the recorder is the caller's to close)."""
         self.bar.close()
 
-    def frame(self, msg: can.Message, direction: str = "rx") -> None:
-        self.recorder.frame(msg, direction)
-
-    def sensor(self, t_ns: int, frame: SensorFrame) -> None:
-        self.recorder.sensor(t_ns, frame)
-
-    def command(self, t_ns: int, frame: DamperCommandFrame) -> None:
-        self.recorder.command(t_ns, frame)
-
-    def status(self, t_ns: int, frame: StatusFrame) -> None:
-        self.recorder.status(t_ns, frame)
-
     def plant_state(self, t_ns: int, **fields: Any) -> None:
         self.recorder.plant_state(t_ns, **fields)
         step = fields.get("step")
         if step is not None:
             self._advance(int(step) * self.h_s)
-
-    def controller_state(self, t_ns: int, **fields: Any) -> None:
-        self.recorder.controller_state(t_ns, **fields)
-
-    def event(self, t_ns: int, level: str | int, source: str, text: str) -> None:
-        self.recorder.event(t_ns, level, source, text)
-
-    def controller_event(self, t_ns: int, kind: ControllerEventKind, counter: int, text: str) -> None:
-        self.recorder.controller_event(t_ns, kind, counter, text)
-
-    def wake(self) -> None:
-        self.recorder.wake()
-
-    @property
-    def dropped(self) -> int:
-        return self.recorder.dropped
