@@ -15,7 +15,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from bridge.tap import BusTap, enlarge_rx_buffer
 from rig.config import HilConfig, RigMode, Segment, corner_plants
@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from bridge.contract import Contract
     from bridge.mcap_log import RecordSink
     from controller.config import ControllerConfig
+    from controller.loop import ControlLoop
     from plant_sim.node import PlantConfig
     from plant_sim.vehicle import SensorFault
 
@@ -42,13 +43,15 @@ if TYPE_CHECKING:
 __all__ = ["ControllerProcess", "PlantProcess", "run_processes"]
 
 _START_TIMEOUT_S = 180.0  # spawn + imports + JIT load on a loaded 2-core CI machine
+_STOP_GRACE_S = 30.0  # a stopped plant reports its segment within this (one lockstep wait at most)
 
 
 # ----------------------------------------------------------------------------- child entry points
 def _plant_main(plant_cfgs: tuple[PlantConfig, ...], faults: tuple[SensorFault, ...], spec: str,
-                mode: RigMode, conn: Connection, rec_q: RecordQueue) -> None:
+                mode: RigMode, conn: Connection, rec_q: RecordQueue, stop_now: MpEvent) -> None:
     """The plant process: a PlantNode of one core per corner (``plant_cfgs``, sensor ``faults``
-    injected) obeying ``("run", periods, first_wait_s)`` / ``("stop",)``."""
+    injected) obeying ``("run", periods, first_wait_s)`` / ``("stop",)``; ``stop_now`` (set by the
+    rig on SIGTERM/SIGINT) ends a running segment early."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
     from plant_sim.node import PlantNode
@@ -75,7 +78,8 @@ def _plant_main(plant_cfgs: tuple[PlantConfig, ...], faults: tuple[SensorFault, 
                 for c in cores:
                     c.resync()
                 try:
-                    node.run(periods=int(cmd[1]), first_wait_s=cmd[2])
+                    node.run(periods=int(cmd[1]), first_wait_s=cmd[2],
+                             stop_event=cast("threading.Event", stop_now))
                 except Exception as err:
                     rec.flush()
                     conn.send(("error", f"{type(err).__name__}: {err}"))
@@ -89,10 +93,30 @@ def _plant_main(plant_cfgs: tuple[PlantConfig, ...], faults: tuple[SensorFault, 
         bus.shutdown()
 
 
+class _StopWithFailSafe:
+    """The controller process's stop event: when the rig asked for a fail-safe stop (``fail_safe``
+    set before ``stop``), the loop's last command is the fail-safe one (``fail_safe_on_stop``)."""
+
+    def __init__(self, stop: MpEvent, fail_safe: MpEvent, loop: ControlLoop) -> None:
+        self._stop, self._fail_safe, self._loop = stop, fail_safe, loop
+
+    def is_set(self) -> bool:
+        if not self._stop.is_set():
+            return False
+        if self._fail_safe.is_set():
+            self._loop.fail_safe_on_stop = True
+        return True
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self._stop.wait(timeout)
+        return self.is_set()
+
+
 def _controller_main(ccfgs: tuple[ControllerConfig, ...], spec: str, ready: MpEvent, stop: MpEvent,
-                     rec_q: RecordQueue, conn: Connection) -> None:
+                     rec_q: RecordQueue, conn: Connection, fail_safe: MpEvent) -> None:
     """A controller process: one loop serving the corners of ``ccfgs`` until ``stop``; sends
-    ``("done", metrics)`` or ``("error", text)``."""
+    ``("done", metrics)`` or ``("error", text)``. ``fail_safe`` set before ``stop``: the loop's last
+    command is the fail-safe one (SIGTERM/SIGINT of the rig)."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
     from controller.core import warm_up
@@ -113,7 +137,7 @@ def _controller_main(ccfgs: tuple[ControllerConfig, ...], spec: str, ready: MpEv
         return
     ready.set()
     try:
-        metrics = run_control_loop(loop, stop)
+        metrics = run_control_loop(loop, cast("MpEvent", _StopWithFailSafe(stop, fail_safe, loop)))
         rec.flush()
         conn.send(("done", metrics_dict(metrics)))
     except Exception as err:
@@ -132,7 +156,9 @@ class PlantProcess:
         if not isinstance(plant_cfgs, tuple):
             plant_cfgs = (plant_cfgs,)
         self._conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_plant_main, args=(plant_cfgs, faults, spec, mode, child, rec_q),
+        self.stop_now = ctx.Event()
+        self.proc = ctx.Process(target=_plant_main,
+                                args=(plant_cfgs, faults, spec, mode, child, rec_q, self.stop_now),
                                 name="mrhil-plant", daemon=True)
         self.proc.start()
         reply = self._recv(_START_TIMEOUT_S, "start")
@@ -147,8 +173,17 @@ class PlantProcess:
     def start_segment(self, periods: int, first_wait_s: float) -> None:
         self._conn.send(("run", int(periods), float(first_wait_s)))
 
-    def wait_segment(self, timeout_s: float) -> tuple[float, float, dict[str, Any]]:
-        reply = self._recv(timeout_s, "run")
+    def wait_segment(self, timeout_s: float, stop: threading.Event | None = None,
+                     ) -> tuple[float, float, dict[str, Any]]:
+        """Wait for the running segment's result; ``stop`` set (SIGTERM/SIGINT) ends it early: the
+        plant ends the segment at its next period and has ``_STOP_GRACE_S`` to report it."""
+        deadline = time.monotonic() + timeout_s
+        while stop is not None and not self._conn.poll(0.1) and time.monotonic() < deadline:
+            if stop.is_set():
+                self.stop_now.set()
+                deadline = time.monotonic() + _STOP_GRACE_S
+                break
+        reply = self._recv(max(0.0, deadline - time.monotonic()), "run")
         if reply[0] != "done":
             raise RigOperationError(f"plant: {reply[1]}")
         return float(reply[1]), float(reply[2]), reply[3]
@@ -173,9 +208,11 @@ class ControllerProcess:
             ccfgs = (ccfgs,)
         self.ready = ctx.Event()
         self.stop_event = ctx.Event()
+        self.fail_safe_event = ctx.Event()
         self._conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_controller_main,
-                                args=(ccfgs, spec, self.ready, self.stop_event, rec_q, child),
+                                args=(ccfgs, spec, self.ready, self.stop_event, rec_q, child,
+                                      self.fail_safe_event),
                                 name="mrhil-control", daemon=True)
         self.proc.start()
 
@@ -193,7 +230,10 @@ class ControllerProcess:
             os.kill(self.proc.pid, signal.SIGKILL)
         self.proc.join(timeout=10.0)
 
-    def stop(self, timeout_s: float = 30.0) -> dict[str, Any]:
+    def stop(self, timeout_s: float = 30.0, fail_safe: bool = False) -> dict[str, Any]:
+        """Stop the loop and return its metrics; ``fail_safe``: its last command is the fail-safe one."""
+        if fail_safe:
+            self.fail_safe_event.set()  # before the stop: the child reads it when it sees the stop
         self.stop_event.set()
         metrics: dict[str, Any] = {}
         if self._conn.poll(timeout_s):
@@ -245,9 +285,9 @@ def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], r
                 plant.start_segment(seg.periods, cfg.first_wait_s)
                 per_period = cfg.plant.lockstep_wait_s + 2 * cfg.plant.period_s
                 budget = cfg.first_wait_s + seg.periods * per_period + 60
-                t0, t1, pm = plant.wait_segment(budget)
+                t0, t1, pm = plant.wait_segment(budget, stop)
             finally:
-                metrics = ctl.stop()
+                metrics = ctl.stop(fail_safe=stop is not None and stop.is_set())
                 tap.drain()
             out["controllers"].append(metrics)
             out["segments"].append({"name": seg.name, "t_start_s": t0, "t_stop_s": t1})
