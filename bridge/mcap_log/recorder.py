@@ -60,6 +60,30 @@ if TYPE_CHECKING:
 _log = logging.getLogger(__name__)
 
 PART_SUFFIX = ".part"
+
+
+def _keep_leftover(part_path: str) -> str | None:
+    """Move a non-empty ``PATH.part`` left by an earlier, killed run aside to ``PATH.part.N`` (the
+    first free N) so a new recording never truncates it (``mrhil record --recover`` can still salvage
+    it). Returns the new name, or None when there was nothing to keep."""
+    try:
+        if os.path.getsize(part_path) == 0:
+            return None
+    except OSError:
+        return None
+    n = 1
+    while os.path.exists(f"{part_path}.{n}"):
+        n += 1
+    kept = f"{part_path}.{n}"
+    try:
+        os.rename(part_path, kept)
+    except OSError as err:
+        raise LogInitializationError(
+            f"{part_path!r} is left from an earlier run and cannot be moved aside ({err}); recover or "
+            "remove it first (mrhil record --recover)") from err
+    _log.warning("%r was left by an earlier run: kept as %r (mrhil record --recover can salvage it)",
+                 part_path, kept)
+    return kept
 METADATA_NAME = "mrhil"
 DBC_ATTACHMENT_NAME = "mrhil.dbc"
 DBC_MEDIA_TYPE = "text/x-dbc"
@@ -201,6 +225,7 @@ class Recorder(can.Listener):
         self.error: BaseException | None = None
         self.writer_cpu_s = 0.0  # CPU time of the writer thread, set when it ends
         self.first_rejection: str | None = None
+        self.kept_leftover = _keep_leftover(self.part_path)  # a crashed run's PATH.part is never truncated
         try:
             self._stream = open(self.part_path, "wb")
         except OSError as err:
