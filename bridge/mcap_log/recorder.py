@@ -62,6 +62,22 @@ _log = logging.getLogger(__name__)
 PART_SUFFIX = ".part"
 
 
+def register_channels(writer: Writer) -> dict[str, int]:
+    """Register every protobuf schema once and one channel per topic of ``schemas.TOPICS`` on a
+    started ``writer``; returns ``{topic: channel id}``."""
+    channels: dict[str, int] = {}
+    schema_ids: dict[str, int] = {}
+    for topic, cls in S.TOPICS.items():
+        name = cls.DESCRIPTOR.full_name
+        if name not in schema_ids:
+            fds = build_file_descriptor_set(cls)
+            schema_ids[name] = writer.register_schema(name=name, encoding="protobuf",
+                                                      data=fds.SerializeToString())
+        channels[topic] = writer.register_channel(topic=topic, message_encoding=MessageEncoding.Protobuf,
+                                                  schema_id=schema_ids[name])
+    return channels
+
+
 def _keep_leftover(part_path: str) -> str | None:
     """Move a non-empty ``PATH.part`` left by an earlier, killed run aside to ``PATH.part.N`` (the
     first free N) so a new recording never truncates it (``mrhil record --recover`` can still salvage
@@ -233,18 +249,7 @@ class Recorder(can.Listener):
         try:
             self._writer = Writer(self._stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
             self._writer.start(profile="x-mrhil", library=f"mrhil/{__version__}")  # a custom profile: x-
-            self._channels: dict[str, int] = {}
-            schema_ids: dict[str, int] = {}
-            for topic, cls in S.TOPICS.items():
-                name = cls.DESCRIPTOR.full_name
-                if name not in schema_ids:
-                    fds = build_file_descriptor_set(cls)
-                    schema_ids[name] = self._writer.register_schema(
-                        name=name, encoding="protobuf", data=fds.SerializeToString()
-                    )
-                self._channels[topic] = self._writer.register_channel(
-                    topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_ids[name]
-                )
+            self._channels: dict[str, int] = register_channels(self._writer)
             self._writer.add_metadata(METADATA_NAME, _metadata_strings(metadata, self.time_base))
             text = dbc_text if dbc_text is not None else (None if contract is None else contract.dbc_text)
             if text is not None:

@@ -30,13 +30,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mcap.well_known import MessageEncoding
 from mcap.writer import Writer
-from mcap_protobuf.schema import build_file_descriptor_set
 
 from bridge._version import __version__
 from bridge.files import fsync_dir
-from bridge.mcap_log import schemas as S
 from bridge.mcap_log.errors import LogInitializationError
 from bridge.mcap_log.recorder import (
     _COMPRESSION,
@@ -46,6 +43,7 @@ from bridge.mcap_log.recorder import (
     PART_SUFFIX,
     Recorder,
     _metadata_strings,
+    register_channels,
 )
 
 if TYPE_CHECKING:
@@ -210,19 +208,7 @@ class RotatingRecorder(Recorder):
             self._stream, chunk_size=self._chunk_size, compression=_COMPRESSION[self._compression]
         )
         self._writer.start(profile="x-mrhil", library=f"mrhil/{__version__}")
-        channels: dict[str, int] = {}
-        schema_ids: dict[str, int] = {}
-        for topic, cls in S.TOPICS.items():
-            name = cls.DESCRIPTOR.full_name
-            if name not in schema_ids:
-                fds = build_file_descriptor_set(cls)
-                schema_ids[name] = self._writer.register_schema(
-                    name=name, encoding="protobuf", data=fds.SerializeToString()
-                )
-            channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding=MessageEncoding.Protobuf, schema_id=schema_ids[name]
-            )
-        self._channels = channels
+        self._channels = register_channels(self._writer)
         self._writer.add_metadata(METADATA_NAME, _metadata_strings(metadata, self.time_base))
         if self._dbc_text is not None:
             now = time.time_ns()
