@@ -259,10 +259,13 @@ def test_loop_pings_from_its_heartbeat_and_stops_when_it_hangs_or_stops(
         stop.set()
         th.join(timeout=10.0)
     assert not th.is_alive()
-    t_stop = time.monotonic()
     time.sleep(0.3)
-    assert notify_socket.lines("WATCHDOG=1", since=t_stop) == []
-    assert len(notify_socket.lines("STOPPING=1")) == 1
+    # datagrams arrive in the order they were sent (the reader's arrival stamps may lag under load):
+    # once the loop said STOPPING=1 it sends nothing more, no ping in particular
+    order = [text for _, text in list(notify_socket.messages)]
+    stopping = [i for i, text in enumerate(order) if "STOPPING=1" in text.splitlines()]
+    assert len(stopping) == 1, order
+    assert order[stopping[0] + 1:] == [], order
     statuses = []
     while (msg := monitor.recv(0.0)) is not None:
         if msg.arbitration_id == CONTRACT.frame_id("CTRL_STATUS", 0):
