@@ -9,12 +9,13 @@ import json
 import os
 import subprocess
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import can
 import pytest
-from doctor_traffic import SensorSource
+from doctor_traffic import ProcessSensorSource
 
 from bridge.bus import open_bus
 from bridge.cli import main
@@ -107,10 +108,25 @@ def test_vcan_up_no_traffic(capsys: pytest.CaptureFixture[str], sniffer: Sniffer
     assert sniffer.close() == []  # doctor sent nothing
 
 
+GOOD_TRAFFIC_LAG_S = 0.05  # the source's schedule lag that still makes "good traffic" (2.5 % of 2 s)
+
+
 def test_vcan_good_traffic(capsys: pytest.CaptureFixture[str]) -> None:
+    """Good traffic gets PASS. "Good" is checked, not assumed: a source starved by a loaded 1-CPU VM
+    (CI once sent 748 frames/s) is not good traffic, so such an attempt is repeated (at most 3); the
+    doctor's verdict is asserted on the first attempt whose source held its schedule."""
     ch = _vcan()  # no sniffer here: on a 1-CPU VM a third receiver costs the 1 kHz source its rate
-    with SensorSource(f"socketcan:{ch}", CONTRACT, RATE_HZ):
-        rc, checks = _doctor("good-traffic", capsys, "--bus", f"socketcan:{ch}", "--listen-s", "2")
+    lags = []
+    for _ in range(3):
+        with ProcessSensorSource(f"socketcan:{ch}", RATE_HZ) as src:
+            t0 = time.time()
+            rc, checks = _doctor("good-traffic", capsys, "--bus", f"socketcan:{ch}", "--listen-s", "2")
+            t1 = time.time()
+        lags.append(src.max_lag_s(t0, t1 + 1.0))  # a starved wake-up is logged late
+        if lags[-1] <= GOOD_TRAFFIC_LAG_S:
+            break
+    else:
+        pytest.fail(f"the 1 kHz source could not hold its schedule on this machine: lags {lags} s")
     assert checks["sensor-FL-rate"]["verdict"] == "PASS", checks["sensor-FL-rate"]
     assert checks["sensor-FL-e2e"]["verdict"] == "PASS"
     assert checks["sensor-FL-counters"]["verdict"] in ("PASS", "WARN"), checks["sensor-FL-counters"]
@@ -120,7 +136,7 @@ def test_vcan_good_traffic(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_vcan_bad_crc(capsys: pytest.CaptureFixture[str]) -> None:
     ch = _vcan()
-    with SensorSource(f"socketcan:{ch}", CONTRACT, RATE_HZ, corrupt_crc=True):
+    with ProcessSensorSource(f"socketcan:{ch}", RATE_HZ, corrupt_crc=True):
         rc, checks = _doctor("bad-crc", capsys, "--bus", f"socketcan:{ch}", "--listen-s", "1")
     e2e = checks["sensor-FL-e2e"]
     assert rc == 1 and e2e["verdict"] == "FAIL"

@@ -57,8 +57,12 @@ def test_replay_onto_vcan_reproduces_frames_and_order(tmp_path: Path) -> None:
     ]
     assert report.wall_s >= 0.95 * (N - 1) * DT_S
     assert report.timing_error_median_us is not None and report.timing_error_p99_us is not None
-    # kernel receive timestamps: the recorded spacing was waited out (never early; a loaded 1-CPU VM
-    # may run late, so the upper bound is loose)
+    # kernel receive timestamps: the recorded spacing was waited out, every frame no earlier than its
+    # recorded offset from the first. No upper bound: a stalled 1-CPU CI VM ran a 0.3 s log in 3.3 s;
+    # lateness is what report.timing_error_*_us measure, not a pass/fail property.
+    early_s = [(m.timestamp - frames[0].timestamp) - (g.timestamp - got[0].timestamp)
+               for m, g in zip(frames, got, strict=True)]
+    assert max(early_s) <= 1e-3, f"frame {early_s.index(max(early_s))} sent {max(early_s) * 1e3:.2f} ms early"
     span = got[-1].timestamp - got[0].timestamp
-    assert 0.95 * (N - 1) * DT_S <= span <= 3.0 * (N - 1) * DT_S
+    assert span >= 0.95 * (N - 1) * DT_S
     print(report.summary())
