@@ -15,12 +15,23 @@ in the loop: the ``controller.core.Controller`` with a gate on its outputs.
 
 A fail-safe output of the core (INIT / FAIL_SAFE: mode PASSIVE) always passes at once (a transition
 *to* the fail-safe current is never rate limited) and makes the next active output ramp again from
-it. ``disarm()`` (the enable frame with ``data[0] = 0``) returns to DISARMED. Listen-only outputs
-pass unchanged (nothing is sent anyway). The core's held currents (``u1_applied`` of the velocity
-estimate, the law's rate-limit reference) are the gated ones: what the actuator really holds.
+it. A hold output (a sensor timeout or a rejected frame: the core repeats the currents it holds,
+``z_source = "hold"``) repeats the ramp's current and never ends the ramp: only the law's own output
+reached is ``ramp done``. ``disarm()`` (the enable frame with ``data[0] = 0``) returns to DISARMED.
+Listen-only outputs pass unchanged (nothing is sent anyway). The core's held currents (``u1_applied``
+of the velocity estimate, the law's rate-limit reference) are the gated ones: what the actuator
+really holds.
 
 The node state in CTRL_STATUS is the safety machine's; a disarmed command is told apart by its
-mode (PASSIVE) and by the recorded events (``armed``, ``ramp done``, ``disarmed``).
+mode (PASSIVE) and by the recorded events (``corner FL: armed``, ``ramp done``, ``disarmed``).
+
+Corners: a loop serving 1 to 4 corners (``controller.loop.ControlLoop``) gets one gate per corner
+(:class:`Arming` holds one :class:`ArmedController` per served corner, in the loop's order). Each
+corner ramps on its own: its own fail-safe currents, its own ``r_c`` (its law's current range), its
+own state. A corner whose core goes fail-safe during its ramp commands its fail-safe current at once
+and ramps again from it when it recovers; the other corners' gates never see it. ``--arm``, SIGUSR1
+and the enable frame arm every served corner; an enable frame with a second byte ``data[1] != 0``
+arms (or disarms) only the corners whose bit is set (bit c: corner c, 0 FL ... 3 RR).
 """
 
 from __future__ import annotations
@@ -29,12 +40,16 @@ import enum
 import math
 import signal
 import threading
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from bridge.vocab import DamperMode
 from controller.core import Controller, ControlOutput
+from controller.corners import corner_name
 
 if TYPE_CHECKING:
+    import can
+
     from bridge.bus_settings import BusSettings
     from bridge.codec import Frame, Reject
     from bridge.contract import Contract
@@ -100,7 +115,8 @@ class ArmedController(Controller):
         self.arm_state = state
         self.transitions.append((t_ns, state))
         if self.sink is not None:
-            self.sink.event(t_ns, "warning" if state is ArmState.DISARMED else "info", "controller", text)
+            self.sink.event(t_ns, "warning" if state is ArmState.DISARMED else "info", "controller",
+                            f"corner {corner_name(self.config.corner)}: {text}")
 
     def _gate(self, out: ControlOutput) -> ControlOutput:
         """Apply the arming gate to the core's output ``out`` (in place)."""
@@ -115,7 +131,7 @@ class ArmedController(Controller):
                          f"armed: ramp to the law's output over {self.ramp_s:g} s")
         if out.mode is not DamperMode.ACTIVE:
             if out.mode is DamperMode.PASSIVE and self.arm_state is ArmState.ARMED:
-                self.arm_state = ArmState.RAMPING  # after a fail-safe, ramp up again from it
+                self._to(ArmState.RAMPING, out.t_ns, "fail-safe: the return ramps from the fail-safe current")
             if out.mode is DamperMode.PASSIVE:
                 self._last1, self._last2 = out.current1_a, out.current2_a
             return out
@@ -127,8 +143,8 @@ class ArmedController(Controller):
             s1, s2 = self.ramp_step1_a, self.ramp_step2_a
             i1 = t1 if abs(t1 - self._last1) <= s1 else self._last1 + math.copysign(s1, t1 - self._last1)
             i2 = t2 if abs(t2 - self._last2) <= s2 else self._last2 + math.copysign(s2, t2 - self._last2)
-            if i1 == t1 and i2 == t2:
-                self._to(ArmState.ARMED, out.t_ns, "ramp done: the law's output")
+            if i1 == t1 and i2 == t2 and out.z_source != "hold":  # a hold (timeout, bad frame) repeats
+                self._to(ArmState.ARMED, out.t_ns, "ramp done: the law's output")  # the ramp: not done
         else:
             self._last1, self._last2 = out.current1_a, out.current2_a
             return out
@@ -139,28 +155,69 @@ class ArmedController(Controller):
 
 
 class Arming:
-    """The arming of one ``mrhil control`` run: the gated controller, SIGUSR1 and the enable frame.
+    """The arming of one ``mrhil control`` run: a gated controller per served corner, SIGUSR1 and the
+    enable frame.
 
-    Build it with :meth:`from_settings`; :meth:`start` installs the SIGUSR1 handler (main thread)
-    and the enable-frame listener (its own bus handle, receiving only that id, sending nothing);
-    :meth:`stop` removes them.
+    ``controllers``: one :class:`ArmedController` per corner, in the loop's corner order (give them to
+    ``ControlLoop(controller=arming.controllers)``); ``controller``: the first one. Build it with
+    :meth:`from_settings`; :meth:`start` installs the SIGUSR1 handler (main thread) and the
+    enable-frame listener (its own bus handle, receiving only that id, sending nothing); :meth:`stop`
+    removes them. ``enable_frames``: enable frames received; ``ignored_frames``: those with an unknown
+    ``data[0]`` or a corner mask that names no served corner.
     """
 
-    def __init__(self, controller: ArmedController, settings: ArmingSettings) -> None:
-        self.controller = controller
+    def __init__(self, controllers: ArmedController | Sequence[ArmedController],
+                 settings: ArmingSettings) -> None:
+        ctls = (controllers,) if isinstance(controllers, ArmedController) else tuple(controllers)
+        if not 1 <= len(ctls) <= 4:
+            raise ValueError(f"arming serves 1 to 4 corners, got {len(ctls)} controllers")
+        corners = [c.config.corner for c in ctls]
+        if len(set(corners)) != len(corners):
+            raise ValueError(f"arming: corners must be distinct, got {[corner_name(c) for c in corners]!r}")
+        self.controllers = ctls
+        self.controller = ctls[0]
         self.settings = settings
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._old_handler: object = None
         self.enable_frames = 0
+        self.ignored_frames = 0
 
     @classmethod
-    def from_settings(cls, settings: ArmingSettings, config: ControllerConfig, contract: Contract, *,
-                      arm: bool = False) -> Arming | None:
-        """None when arming is not used (no ``require_enable`` and no ``--arm``): the plain controller."""
+    def from_settings(cls, settings: ArmingSettings, config: ControllerConfig | Sequence[ControllerConfig],
+                      contract: Contract, *, arm: bool = False) -> Arming | None:
+        """None when arming is not used (no ``require_enable`` and no ``--arm``): the plain controllers.
+        ``config``: the served corners' configurations (one, or one per corner in the loop's order);
+        each corner gets its own gate with ``settings.ramp_s``. Raises ValueError for a bad ``ramp_s``
+        or a corner given twice."""
         if not (settings.require_enable or arm):
             return None
-        return cls(ArmedController(config, contract, settings.ramp_s, armed=arm), settings)
+        cfgs = (config,) if not isinstance(config, Sequence) else tuple(config)
+        return cls([ArmedController(c, contract, settings.ramp_s, armed=arm) for c in cfgs], settings)
+
+    @property
+    def corners(self) -> tuple[str, ...]:
+        """The served corners' names (``FL`` ...), in the loop's order."""
+        return tuple(corner_name(c.config.corner) for c in self.controllers)
+
+    def states(self) -> dict[str, ArmState]:
+        """Each corner's gate state, by corner name."""
+        return {corner_name(c.config.corner): c.arm_state for c in self.controllers}
+
+    def arm(self, mask: int = 0) -> None:
+        """Arm the corners whose bit is set in ``mask`` (bit c: corner c; 0: every served corner)."""
+        for c in self._selected(mask):
+            c.arm()
+
+    def disarm(self, mask: int = 0) -> None:
+        """Disarm the corners of ``mask`` (as :meth:`arm`): fail-safe currents with their next output."""
+        for c in self._selected(mask):
+            c.disarm()
+
+    def _selected(self, mask: int) -> tuple[ArmedController, ...]:
+        if not mask:
+            return self.controllers
+        return tuple(c for c in self.controllers if mask >> c.config.corner & 1)
 
     def describe(self) -> str:
         c = self.controller
@@ -168,14 +225,17 @@ class Arming:
             "DISARMED: fail-safe currents until SIGUSR1" + (
                 f" or an enable frame on id {self.settings.enable_frame_id:#x}"
                 if self.settings.enable_frame_id is not None else ""))
-        return (f"arming: {state}; ramp {c.ramp_s:g} s over the DBC current range "
+        corners = "" if len(self.controllers) == 1 else (
+            f"corners {','.join(self.corners)}, each its own ramp; ")
+        return (f"arming: {corners}{state}; ramp {c.ramp_s:g} s over the DBC current range "
                 f"({c.ramp_step1_a:g} / {c.ramp_step2_a:g} A per sample)")
 
     def start(self, bus: BusSettings, sink: RecordSink | None = None) -> None:
         """Install SIGUSR1 (main thread only) and, with an ``enable_frame_id``, the frame listener."""
-        self.controller.sink = sink
+        for c in self.controllers:
+            c.sink = sink
         if threading.current_thread() is threading.main_thread():
-            self._old_handler = signal.signal(signal.SIGUSR1, lambda *_: self.controller.arm())
+            self._old_handler = signal.signal(signal.SIGUSR1, lambda *_: self.arm())
         if self.settings.enable_frame_id is not None:
             from bridge.bus import open_bus
 
@@ -185,21 +245,31 @@ class Arming:
                                             daemon=True)
             self._thread.start()
 
-    def _listen(self, bus: object, fid: int) -> None:
+    def on_enable_frame(self, data: bytes) -> bool:
+        """Act on an enable frame's payload: ``data[0]`` 1 arms, 0 disarms; ``data[1]`` (optional, 0:
+        every corner) the corner mask. False (counted in ``ignored_frames``) for another ``data[0]``
+        or a mask naming no served corner."""
+        self.enable_frames += 1
+        mask = data[1] if len(data) > 1 else 0
+        if data[0] not in (0, 1) or (mask and not self._selected(mask)):
+            self.ignored_frames += 1
+            return False
+        (self.arm if data[0] == 1 else self.disarm)(mask)
+        return True
+
+    def _listen(self, bus: can.BusABC, fid: int) -> None:
         import bridge.bus as _bus
 
         try:
             while not self._stop.is_set():
-                msg, _ = _bus.recv(bus, 0.1)  # type: ignore[arg-type]
+                msg, event = _bus.recv(bus, 0.1)
+                if event is not None:  # link lost (the bus reopens itself after an unplug): no spin
+                    self._stop.wait(0.05)
                 if msg is None or msg.arbitration_id != fid or msg.is_extended_id or not msg.data:
                     continue
-                self.enable_frames += 1
-                if msg.data[0] == 1:
-                    self.controller.arm()
-                elif msg.data[0] == 0:
-                    self.controller.disarm()
+                self.on_enable_frame(bytes(msg.data))
         finally:
-            bus.shutdown()  # type: ignore[attr-defined]
+            bus.shutdown()
 
     def stop(self) -> None:
         """Remove the SIGUSR1 handler and stop the listener (waits up to 1 s)."""

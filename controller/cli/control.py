@@ -226,8 +226,9 @@ def add_subparser(subparsers: Any) -> None:
                    help="corners served by this one process, e.g. FL,FR,RL,RR or 0,3 (each its own ids, "
                         "gains, state machine; default: the config's [corners] active, else FL)")
     p.add_argument("--arm", action="store_true",
-                   help="armed at start: ramp from the fail-safe current to the law's output (without it, "
-                        "[arming] require_enable = true waits for SIGUSR1 or the enable frame)")
+                   help="armed at start: each served corner ramps from its fail-safe current to the law's "
+                        "output (without it, [arming] require_enable = true waits for SIGUSR1 or the enable "
+                        "frame)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until SIGINT)")
     p.add_argument("--record", metavar="FILE.mcap",
                    help="record frames and controller state to MCAP (default: the config's [record] path, "
@@ -358,10 +359,10 @@ def run(args: argparse.Namespace) -> int:
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
 
-    arming = Arming.from_settings(settings.arming, cfg, contract, arm=args.arm)
-    if arming is not None and len(cfgs) > 1:
-        raise UsageError(f"arming ([arming] require_enable / --arm) serves one corner; corners.active = "
-                         f"{[c.name for c in settings.corners]}")
+    try:  # one gate per served corner, each its own ramp (controller.arming)
+        arming = Arming.from_settings(settings.arming, cfgs, contract, arm=args.arm)
+    except ValueError as err:
+        raise UsageError(f"[arming]: {err}") from err
     print_start(settings, "control", (cfg.fail_safe_current1_a, cfg.fail_safe_current2_a))
     if arming is not None:
         print(f"mrhil control: {arming.describe()}", file=sys.stderr)
@@ -405,7 +406,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             loop = ControlLoop(cfgs, contract, bus, recorder=recorder, notifier=notifier,
                                fail_safe_on_stop=True,  # the last command: PASSIVE (bridge.signals)
-                               controller=None if arming is None else arming.controller)
+                               controller=None if arming is None else arming.controllers)
             reloader = GainReloader(_gain_loader(args), loop.request_gains, on_error=_reload_failed(recorder))
             unhook = install_sighup(reloader.start().trigger)  # SIGHUP: re-read --config, new gains
             try:
