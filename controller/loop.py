@@ -50,8 +50,7 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import bridge.bus as _bus
 from bridge.bus import BusEvent, BusEventKind
@@ -63,16 +62,10 @@ from bridge.vocab import ControllerEventKind, DamperMode, Fault
 from controller.config import ControllerConfig
 from controller.core import CAUSE_SENSOR, Controller, ControlOutput
 from controller.core import warm_up as _warm_up_core
-from controller.corners import (
-    CornerSlot,
-    GainUpdate,
-    apply_gain_update,
-    auth_totals,
-    check_corners,
-    corner_totals,
-)
+from controller.corners import CornerSlot, GainUpdate, apply_gain_update, check_corners
 from controller.errors import ControllerInitializationError
-from controller.rt import RtGuard
+from controller.loop_metrics import LoopMetrics, fill_metrics
+from controller.rt import RtDecision, RtGuard
 from controller.safety import State
 
 if TYPE_CHECKING:
@@ -86,55 +79,7 @@ _STOP_POLL_S = 0.05  # longest a blocked recv waits before checking the stop eve
 _TS_SANE_S = 1.0  # a frame timestamp further than this from time.time() is not on the wall clock
 
 
-@dataclass
-class LoopMetrics:
-    """What a run of :class:`ControlLoop` measured (``as_dict`` gives a JSON-friendly dict).
-
-    Counters are summed over the corners and the latency figures are over every corner's samples;
-    ``final_state``, ``faults``, ``transitions``, ``time_in_state_s`` and ``bad_events`` are the first
-    corner's (one corner: exactly that corner's). ``corners``: per corner name (``FL`` ...), its own
-    figures (``controller.corners.CornerSlot.metrics``).
-    """
-
-    wall_s: float = 0.0
-    frames_received: int = 0
-    sensor_frames: int = 0
-    commands: int = 0
-    commands_sent: int = 0
-    tx_failures: int = 0
-    status_sent: int = 0
-    timeouts: int = 0
-    deadline_misses: int = 0
-    latency_samples: int = 0
-    latency_p50_us: float = math.nan
-    latency_p99_us: float = math.nan
-    latency_max_us: float = math.nan
-    latency_mean_us: float = math.nan
-    latency_source: str = ""
-    latency_excluded: int = 0
-    superseded: int = 0
-    rejected: dict[str, int] = field(default_factory=dict)
-    bad_events: dict[str, int] = field(default_factory=dict)
-    bus_events: dict[str, int] = field(default_factory=dict)
-    time_in_state_s: dict[str, float] = field(default_factory=dict)
-    final_state: str = "INIT"
-    faults: int = 0
-    transitions: int = 0
-    recorder_dropped: int = 0
-    fail_safe_on_stop: bool = False  # the stopped loop sent the fail-safe command (PASSIVE) last, each corner
-    auth_verified: int = 0
-    auth_rejected: dict[str, int] = field(default_factory=dict)
-    auth_sessions: int = 0
-    gains_reloaded: int = 0
-    rt_applied: list[str] = field(default_factory=list)
-    rt_warnings: list[str] = field(default_factory=list)
-    corners: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-_FAILED_RECV = (BusEventKind.RECEIVE_FAILED, BusEventKind.INTERFACE_DOWN)
+_FAILED_RECV = (BusEventKind.RECEIVE_FAILED, BusEventKind.INTERFACE_DOWN, BusEventKind.INTERFACE_GONE)
 
 
 class ControlLoop:
@@ -149,7 +94,9 @@ class ControlLoop:
     corner in the order of ``config`` (e.g. ``controller.arming.ArmedController``; a single one for
     a single corner; default: a new one per corner from its config and the contract);
     fail_safe_on_stop: the stopped loop's last command at each corner that commanded is PASSIVE with
-    its fail-safe currents.
+    its fail-safe currents. rt_decision: how the real-time settings in ``config.rt`` were chosen
+    (``controller.rt.service_rt``); what was applied and refused, with its reason, goes to the start
+    log line and, once at start, to the recorder (``/events``, source ``controller.rt``).
 
     ``config``/``controller``/``encoder``/``secure`` are the first corner's; ``slots`` every corner's.
     ``run()`` may be called from any thread (once); ``stop()`` and ``request_gains()`` from another.
@@ -160,7 +107,8 @@ class ControlLoop:
     def __init__(self, config: ControllerConfig | Sequence[ControllerConfig], contract: Contract,
                  bus: can.BusABC, *, recorder: RecordSink | None = None, record_frames: bool = True,
                  controller: Controller | Sequence[Controller] | None = None,
-                 notifier: ServiceNotifier | None = None, fail_safe_on_stop: bool = False) -> None:
+                 notifier: ServiceNotifier | None = None, fail_safe_on_stop: bool = False,
+                 rt_decision: RtDecision | None = None) -> None:
         configs = check_corners((config,) if isinstance(config, ControllerConfig) else tuple(config))
         given = (controller,) if isinstance(controller, Controller) else tuple(controller or ())
         if given and len(given) != len(configs):
@@ -169,6 +117,7 @@ class ControlLoop:
         self.configs = configs
         self.config = configs[0]
         self.fail_safe_on_stop = fail_safe_on_stop  # the last command of a stopped run: PASSIVE
+        self.rt_decision = rt_decision  # how the real-time settings were chosen (controller.rt.service_rt)
         self.notifier: ServiceNotifier = notifier if notifier is not None else NullNotifier()
         self.contract = contract
         self.bus = bus
@@ -398,10 +347,26 @@ class ControlLoop:
         self.metrics.rt_warnings = list(guard.warnings)
         mode = "listen-only" if self.config.listen_only else "transmitting"
         names = ",".join(s.name for s in self.slots)
+        reason = self.rt_decision.reason if self.rt_decision is not None else None
         log_event("controller", "live", corners=names, mode=mode, rt_applied=list(guard.applied),
-                  rt_warnings=list(guard.warnings))
+                  rt_warnings=list(guard.warnings), **({} if reason is None else {"rt": reason}))
+        self._record_rt(guard)
         self.notifier.ready(f"corners {names} live, {mode}")  # warmed up, the loop starts now
         return guard
+
+    def _record_rt(self, guard: RtGuard) -> None:
+        """Record what the real-time settings came to, once at start: a JSON record on ``/events``
+        from source ``controller.rt`` (``{"record": "rt", "applied", "refused", "profile", "reason"}``;
+        WARNING when a setting was refused)."""
+        if self.recorder is None:
+            return
+        from bridge.strict_json import dumps
+
+        d = self.rt_decision
+        record = {"record": "rt", "applied": list(guard.applied), "refused": list(guard.warnings),
+                  "profile": None if d is None else d.profile, "reason": None if d is None else d.reason}
+        self.recorder.event(time.time_ns(), "WARNING" if guard.warnings else "INFO", "controller.rt",
+                            dumps(record, sort_keys=True))
 
     def _send_secured(self, secure: SecureEndpoint, cmd: can.Message) -> tuple[can.Message, BusEvent | None]:
         """Send ``cmd`` behind its authenticator (classical CAN) or as its secured CAN FD frame;
@@ -594,7 +559,7 @@ class ControlLoop:
         return next_status
 
     def _finish(self, t_start: float, foreign_ts: int) -> None:
-        """Close the run: time-in-state accounting, latency percentiles and the remaining metrics.
+        """Close the run: time-in-state accounting, then the metrics (``controller.loop_metrics``).
 
         t_start: wall time (s) the run went live; foreign_ts: frames whose timestamp was not on the
         wall clock.
@@ -604,42 +569,15 @@ class ControlLoop:
         self.notifier.stopping("loop stopped")
         for s in self.slots:
             s.controller.finish(int(t_stop * 1e9))
-        slots = self.slots
         m.wall_s = t_stop - t_start
         m.status_sent = self._status_sent
-        for name, value in corner_totals(slots).items():  # sums and latency over every corner
-            setattr(m, name, value)
-        m.latency_source = _latency_source(self.bus)
-        if foreign_ts:
-            m.latency_source += f" ({foreign_ts} frames off the wall clock: receive time used)"
-        m.rejected = {k.name: int(v) for k, v in self.decoder.counts.items()
-                      if getattr(k, "name", "") != "OK" and v}
-        ctl = self.controller
-        m.bad_events = ctl.safety.counts_by_reason()
         m.bus_events = self._bus_events
-        for name, value in auth_totals(slots).items():
-            setattr(m, name, value)
-        m.time_in_state_s = ctl.safety.time_in_state_s()
-        m.final_state = ctl.state.name
-        m.faults = int(ctl.faults)
-        m.transitions = ctl.safety.transitions
         m.gains_reloaded = self._gains_reloaded
-        m.corners = {s.name: s.metrics() for s in slots}
-        if self.recorder is not None:
-            m.recorder_dropped = int(self.recorder.dropped)
+        fill_metrics(m, self.slots, self.decoder, self.bus, foreign_ts, self.recorder)
         log_event("controller", "stopped", wall_s=m.wall_s, commands_sent=m.commands_sent,
                   deadline_misses=m.deadline_misses,
                   corners={k: {"final_state": v["final_state"], "deadline_misses": v["deadline_misses"]}
                            for k, v in m.corners.items()})
-
-
-def _latency_source(bus: can.BusABC) -> str:
-    kind = type(bus).__name__.lower()
-    if "virtual" in kind:
-        return "virtual bus: sender's time.time() at send -> time.time() after our send returned"
-    if "socketcan" in kind:
-        return "socketcan kernel rx timestamp -> time.time() after our send returned"
-    return f"{type(bus).__name__} msg.timestamp -> time.time() after our send returned"
 
 
 __all__ = ["ControlLoop", "LoopMetrics"]

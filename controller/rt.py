@@ -12,23 +12,149 @@
 
 Where a setting is not permitted (no CAP_SYS_NICE, RLIMIT_MEMLOCK, no such CPU, not Linux) it is
 skipped and a warning string is collected and emitted with ``warnings.warn`` - never raised.
+
+The real-time profile (:func:`realtime_profile`: SCHED_FIFO 80, mlockall, gc frozen, PM QoS CPU
+latency 0 us, GIL switch interval 100 us) is what ``mrhil hil --rt`` gives the loop and what a
+deployment (``mrhil control``, the systemd unit) gets *by default* where the process has the
+privileges for it (:func:`service_rt`: root, CAP_SYS_NICE or an RLIMIT_RTPRIO that permits the
+priority, :func:`rt_privileges`); without them it is reported as not applied and nothing fails.
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import dataclasses
 import gc
 import os
 import struct
 import sys
 import warnings
+from dataclasses import dataclass
+from pathlib import Path
 
 from controller.config import RtOptions
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
 CPU_DMA_LATENCY_PATH = "/dev/cpu_dma_latency"
+
+
+CONTROLLER_FIFO_PRIORITY = 80
+PROFILE_SWITCH_INTERVAL_S = 1e-4
+"""The profile's GIL switch interval, s: a loop woken while another thread of its process (a
+recorder's writer) holds the GIL waits at most about this long for it, not CPython's 5 ms."""
+_CAP_SYS_NICE = 23  # linux/capability.h
+
+
+def realtime_profile() -> RtOptions:
+    """The controller loop's RtOptions under the real-time profile (``--rt``, and a privileged
+    service by default)."""
+    return RtOptions(sched_fifo_priority=CONTROLLER_FIFO_PRIORITY, mlockall=True, gc_freeze=True,
+                     cpu_dma_latency_us=0, switch_interval_s=PROFILE_SWITCH_INTERVAL_S)
+
+
+def merge_rt(explicit: RtOptions, profile: RtOptions) -> RtOptions:
+    """``explicit``'s settings where they differ from the defaults, else ``profile``'s."""
+    default = RtOptions()
+    values = {}
+    for f in dataclasses.fields(RtOptions):
+        mine = getattr(explicit, f.name)
+        values[f.name] = mine if mine != getattr(default, f.name) else getattr(profile, f.name)
+    return RtOptions(**values)
+
+
+@dataclass(frozen=True)
+class RtPrivileges:
+    """What this process may do for real time: ``root`` (effective uid 0), ``cap_sys_nice`` (in the
+    effective capability set, ``/proc/self/status`` CapEff), ``rtprio_limit`` (RLIMIT_RTPRIO soft
+    limit: the highest SCHED_FIFO priority allowed without the capability)."""
+
+    root: bool
+    cap_sys_nice: bool
+    rtprio_limit: int
+
+    def permits(self, priority: int = CONTROLLER_FIFO_PRIORITY) -> bool:
+        """True when SCHED_FIFO at ``priority`` is allowed."""
+        return self.root or self.cap_sys_nice or self.rtprio_limit >= priority
+
+    def describe(self) -> str:
+        return (f"root {'yes' if self.root else 'no'}, CAP_SYS_NICE {'yes' if self.cap_sys_nice else 'no'}, "
+                f"RLIMIT_RTPRIO {self.rtprio_limit}")
+
+
+def _cap_eff(status_path: str = "/proc/self/status") -> int:
+    try:
+        for line in Path(status_path).read_text().splitlines():
+            if line.startswith("CapEff:"):
+                return int(line.split()[1], 16)
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def rt_privileges() -> RtPrivileges:
+    """This process's :class:`RtPrivileges` (Linux; elsewhere: none)."""
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_RTPRIO)[0]
+        limit = 99 if soft == resource.RLIM_INFINITY else int(soft)
+    except (ImportError, AttributeError, OSError, ValueError):
+        limit = 0
+    geteuid = getattr(os, "geteuid", None)
+    return RtPrivileges(root=geteuid is not None and geteuid() == 0,
+                        cap_sys_nice=bool(_cap_eff() >> _CAP_SYS_NICE & 1), rtprio_limit=limit)
+
+
+RT_MODES = ("auto", "on", "off")
+
+
+@dataclass(frozen=True)
+class RtDecision:
+    """What :func:`service_rt` chose: the options to apply, whether the profile is in them, why."""
+
+    options: RtOptions
+    profile: bool
+    reason: str
+
+    def as_record(self) -> dict[str, object]:
+        """The decision as a JSON-friendly dict (MCAP metadata, the start log line)."""
+        return {"profile": self.profile, "reason": self.reason}
+
+
+def service_rt(explicit: RtOptions, mode: str = "auto", privileges: RtPrivileges | None = None) -> RtDecision:
+    """The real-time settings a service run gets: ``mode`` "auto" (the default) merges the
+    :func:`realtime_profile` under ``explicit`` (its own settings win, :func:`merge_rt`) when the
+    process has the privileges (:func:`rt_privileges`, or ``privileges`` given), else keeps
+    ``explicit`` and says why; "on" merges it whatever the privileges (a refused setting is a
+    warning at start); "off" keeps ``explicit``. Raises ValueError naming an unknown mode."""
+    if mode not in RT_MODES:
+        raise ValueError(f"real-time mode must be one of {', '.join(RT_MODES)}, got {mode!r}")
+    if mode == "off":
+        return RtDecision(explicit, False, "real-time profile off (--rt off)")
+    priv = privileges if privileges is not None else rt_privileges()
+    merged = merge_rt(explicit, realtime_profile())
+    if mode == "on":
+        return RtDecision(merged, True, f"real-time profile on (--rt on; {priv.describe()})")
+    prio = merged.sched_fifo_priority or CONTROLLER_FIFO_PRIORITY
+    if priv.permits(prio):
+        return RtDecision(merged, True, f"real-time profile applied by default ({priv.describe()})")
+    return RtDecision(explicit, False, f"real-time profile not applied: no privileges for SCHED_FIFO "
+                                       f"{prio} ({priv.describe()}); running with the default settings")
+
+
+def set_scheduler(policy: int, priority: int) -> None:
+    """``sched_setscheduler`` of the calling thread (Linux: pid 0 is the thread); raises OSError.
+    The one place the policy is set (a test fakes it here)."""
+    os.sched_setscheduler(0, policy, os.sched_param(priority))
+
+
+def lock_memory() -> int:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: 0, or the errno it failed with. Raises OSError /
+    AttributeError where libc or mlockall is unavailable. The one place memory is locked."""
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    return 0 if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0 else ctypes.get_errno()
 
 
 class RtWarning(RuntimeWarning):
@@ -69,7 +195,7 @@ class RtGuard:
             if hasattr(os, "sched_setscheduler"):
                 try:
                     self._old_policy = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opt.sched_fifo_priority))
+                    set_scheduler(os.SCHED_FIFO, opt.sched_fifo_priority)
                     self.applied.append(f"SCHED_FIFO:{opt.sched_fifo_priority}")
                 except OSError as err:
                     self._old_policy = None
@@ -78,11 +204,9 @@ class RtGuard:
             else:
                 self._warn("SCHED_FIFO is not supported on this platform")
         if opt.mlockall:
-            name = ctypes.util.find_library("c")
             try:
-                libc = ctypes.CDLL(name, use_errno=True)
-                if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
-                    code = ctypes.get_errno()
+                code = lock_memory()
+                if code != 0:
                     self._warn(f"mlockall failed: {os.strerror(code)} (RLIMIT_MEMLOCK?); pages stay pageable")
                 else:
                     self.applied.append("mlockall")
@@ -136,7 +260,7 @@ class RtGuard:
             self._gc_frozen = False
         if self._old_policy is not None:
             try:
-                os.sched_setscheduler(0, self._old_policy[0], os.sched_param(self._old_policy[1]))
+                set_scheduler(self._old_policy[0], self._old_policy[1])
             except OSError:
                 pass
             self._old_policy = None
@@ -148,4 +272,5 @@ class RtGuard:
             self._old_affinity = None
 
 
-__all__ = ["RtGuard", "RtWarning"]
+__all__ = ["CONTROLLER_FIFO_PRIORITY", "PROFILE_SWITCH_INTERVAL_S", "RT_MODES", "RtDecision", "RtGuard",
+           "RtPrivileges", "RtWarning", "merge_rt", "realtime_profile", "rt_privileges", "service_rt"]
