@@ -108,19 +108,22 @@ def test_vcan_up_no_traffic(capsys: pytest.CaptureFixture[str], sniffer: Sniffer
     assert sniffer.close() == []  # doctor sent nothing
 
 
-GOOD_TRAFFIC_LAG_S = 0.05  # the source's schedule lag that still makes "good traffic" (2.5 % of 2 s)
+GOOD_LISTEN_S = 4.0
+# the source's schedule lag that still makes "good traffic": 5 % of the window, half the doctor's 10 %
+GOOD_TRAFFIC_LAG_S = 0.05 * GOOD_LISTEN_S
 
 
 def test_vcan_good_traffic(capsys: pytest.CaptureFixture[str]) -> None:
     """Good traffic gets PASS. "Good" is checked, not assumed: a source starved by a loaded 1-CPU VM
-    (CI once sent 748 frames/s) is not good traffic, so such an attempt is repeated (at most 3); the
+    (CI once sent 748 frames/s) is not good traffic, so such an attempt is repeated (at most 4); the
     doctor's verdict is asserted on the first attempt whose source held its schedule."""
     ch = _vcan()  # no sniffer here: on a 1-CPU VM a third receiver costs the 1 kHz source its rate
     lags = []
-    for _ in range(3):
+    for _ in range(4):
         with ProcessSensorSource(f"socketcan:{ch}", RATE_HZ) as src:
             t0 = time.time()
-            rc, checks = _doctor("good-traffic", capsys, "--bus", f"socketcan:{ch}", "--listen-s", "2")
+            rc, checks = _doctor("good-traffic", capsys, "--bus", f"socketcan:{ch}",
+                                 "--listen-s", f"{GOOD_LISTEN_S:g}")
             t1 = time.time()
         lags.append(src.max_lag_s(t0, t1 + 1.0))  # a starved wake-up is logged late
         if lags[-1] <= GOOD_TRAFFIC_LAG_S:
