@@ -244,6 +244,11 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--cpu-latency-us", type=int, metavar="US",
                    help="hold a PM QoS CPU latency request while running (/dev/cpu_dma_latency; 0: idle "
                         "CPUs poll instead of sleeping; default: the config's [rt], else none)")
+    p.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
+                   help="the real-time profile (SCHED_FIFO 80, mlockall, gc frozen, CPU latency 0 us, GIL "
+                        "switch 100 us; [rt] settings win): auto applies it where the process has the "
+                        "privileges (root, CAP_SYS_NICE or RLIMIT_RTPRIO), else reports it as not applied "
+                        "(default: auto)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
                    help="split the recording into STEM-000.mcap, ... of about MB megabytes (default: the "
@@ -358,12 +363,17 @@ def run(args: argparse.Namespace) -> int:
     from controller.errors import ControllerError
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
+    from controller.rt import service_rt
 
+    rt = service_rt(cfg.rt, args.rt)  # a deployment's default: the profile where privileged
+    cfg = cfg.replace(rt=rt.options)
+    cfgs = tuple(c.replace(rt=rt.options) for c in cfgs)
     try:  # one gate per served corner, each its own ramp (controller.arming)
         arming = Arming.from_settings(settings.arming, cfgs, contract, arm=args.arm)
     except ValueError as err:
         raise UsageError(f"[arming]: {err}") from err
     print_start(settings, "control", (cfg.fail_safe_current1_a, cfg.fail_safe_current2_a))
+    print(f"mrhil control: {rt.reason}", file=sys.stderr)
     if arming is not None:
         print(f"mrhil control: {arming.describe()}", file=sys.stderr)
     record_path = args.record or settings.record.path
@@ -384,7 +394,7 @@ def run(args: argparse.Namespace) -> int:
             from bridge.mcap_log import Recorder
 
             meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
-                    "bus_settings": bus_settings.effective()}
+                    "bus_settings": bus_settings.effective(), "rt_decision": rt.as_record()}
             try:
                 if rotate_bytes is not None or rotate_s is not None:
                     from bridge.mcap_log.rotate import RotatingRecorder
@@ -406,7 +416,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             loop = ControlLoop(cfgs, contract, bus, recorder=recorder, notifier=notifier,
                                fail_safe_on_stop=True,  # the last command: PASSIVE (bridge.signals)
-                               controller=None if arming is None else arming.controllers)
+                               controller=None if arming is None else arming.controllers,
+                               rt_decision=rt)
             reloader = GainReloader(_gain_loader(args), loop.request_gains, on_error=_reload_failed(recorder))
             unhook = install_sighup(reloader.start().trigger)  # SIGHUP: re-read --config, new gains
             try:
