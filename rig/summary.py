@@ -166,6 +166,8 @@ def data_indicators(series: PlantSeries, omega: float, transient_s: float,
 
     * ``data_lyapunov_per_s``: the largest exponent (1/s) by nearest-neighbour divergence in
       ``(y, z, cos ωt, sin ωt)`` (Rosenstein; ``plant_sim.analysis.data_lyapunov``), after the transient;
+      On a section that repeats (``period`` not None) the value is kept with a ``data_lyapunov_note``:
+      it is the estimator's floor on this record, not evidence of chaos;
     * ``zero_one_K``: the 0-1 test on the recorded section's y (K ≈ 0 regular, ≈ 1 chaotic), as the
       classifier computed it (it is not applied to a section that repeats).
 
@@ -190,6 +192,10 @@ def data_indicators(series: PlantSeries, omega: float, transient_s: float,
     else:
         out["data_lyapunov_per_s"] = float(lam)
         out["data_lyapunov_settings"] = {k: est.get(k) for k in ("dt", "fit_s", "n_points")}
+        if period is not None:  # a short quantised record of a periodic orbit reads a small positive λ
+            out["data_lyapunov_note"] = (f"not evidence of chaos: the section repeats with period {period}, "
+                                         "so this is the estimator's floor on this record (noise, "
+                                         "quantisation, finite length)")
     return out
 
 
@@ -336,6 +342,8 @@ def _indicator_lines(cls: dict[str, Any]) -> list[str]:
               else f"n/a ({ind.get('zero_one_na')})")
     d_text = (_fmt_value(ind.get("data_lyapunov_per_s"), " /s") if ind.get("data_lyapunov_per_s") is not None
               else f"n/a ({ind.get('data_lyapunov_na')})")
+    if ind.get("data_lyapunov_note"):
+        d_text += f" ({ind['data_lyapunov_note']})"
     lines.append("          this run: " + "".join(f"{k}={_fmt_value(v)}, " for k, v in brief.items())
                  + f"{ind.get('zero_one_label')} = {k_text}; {ind.get('data_lyapunov_label')} = {d_text}")
     m = ind.get("model_lyapunov_per_s")

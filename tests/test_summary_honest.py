@@ -123,6 +123,8 @@ def test_enough_periods_gives_a_class_from_the_record_and_labelled_indicators() 
     # the data-driven exponent is the record's own
     est = lyapunov_from_data(series.t_s - series.t_s[0], series.y_m, series.z_mps, OMEGA, 2.0)
     assert ind["data_lyapunov_per_s"] == pytest.approx(est["exponent_per_s"])
+    # on a repeating section it is labelled the estimator's floor, never read as chaos
+    assert "not evidence of chaos" in ind["data_lyapunov_note"] and "period 1" in ind["data_lyapunov_note"]
     assert ind["zero_one_K"] is None and "repeats with period 1" in ind["zero_one_na"]
     # one period fewer than the minimum after the transient: no class
     short = series.window(0.0, 2.0 + (MIN_PERIODS - 0.5) * 2 * math.pi / OMEGA)
