@@ -22,7 +22,7 @@ from functools import cache
 
 from bridge.errors import BusSpecError
 
-__all__ = ["BusSettings", "accepted_options", "check_options"]
+__all__ = ["BusSettings", "BusTarget", "accepted_options", "check_options"]
 
 OptionValue = bool | int | float | str
 
@@ -146,3 +146,9 @@ class BusSettings:
                 "data_bitrate": self.data_bitrate, "fd": self.fd,
                 "receive_own_messages": self.receive_own_messages, "use_rc_files": self.use_rc_files,
                 "config_context": self.config_context, "options": dict(self.options), "spec": self.spec()}
+
+
+BusTarget = str | BusSettings
+"""What :func:`bridge.bus.open_bus` takes: a spec string, or the :class:`BusSettings` of a
+configuration's ``[bus]`` (pass the settings, not their ``spec()``: ``use_rc_files`` and
+``config_context`` live only there)."""

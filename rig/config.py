@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from bridge.bus_settings import BusSettings, BusTarget
 from controller.config import ControllerConfig
 from plant_sim.cli.options import DEFAULT_BUS
 from plant_sim.node import PlantConfig
@@ -66,7 +67,10 @@ class HilConfig:
     in the uncontrolled segment); wheelbase_m and speed_mps: the front-to-rear road delay
     ``wheelbase_m / speed_mps`` (s); faults: sensor faults the plant injects
     (``plant_sim.vehicle.SensorFault``); rotate_bytes / rotate_s: split the MCAP into numbered files
-    (``bridge.mcap_log.rotate``; None: one file).
+    (``bridge.mcap_log.rotate``; None: one file). bus_settings: the configuration's ``[bus]`` the
+    bus came from (None: ``bus``, a spec string, is all); given, every bus of the run is opened with
+    them (:attr:`bus_target`: ``use_rc_files`` and the other settings hold) and ``bus`` is set to
+    their spec (what logs and the summary show).
 
     Raises RigInitializationError naming the value it rejects.
     """
@@ -92,8 +96,13 @@ class HilConfig:
     faults: tuple[SensorFault, ...] = ()
     rotate_bytes: int | None = None
     rotate_s: float | None = None
+    bus_settings: BusSettings | None = None
 
     def __post_init__(self) -> None:
+        if self.bus_settings is not None:
+            if not isinstance(self.bus_settings, BusSettings):
+                raise RigInitializationError(f"bus_settings must be BusSettings, got {self.bus_settings!r}")
+            object.__setattr__(self, "bus", self.bus_settings.spec())
         cs = tuple(self.corners) or (self.plant.corner,)
         if not cs or len(set(cs)) != len(cs) or any(isinstance(c, bool) or not isinstance(c, int)
                                                     or not 0 <= c <= 3 for c in cs):
@@ -114,6 +123,11 @@ class HilConfig:
                 raise RigInitializationError(f"`{name}` must be a finite number of seconds >= 0, got {v!r}")
         if self.duration_s <= 0.0:
             raise RigInitializationError(f"`duration_s` must be > 0, got {self.duration_s!r}")
+
+    @property
+    def bus_target(self) -> BusTarget:
+        """What every ``open_bus`` of the run gets: ``bus_settings`` when given, else the spec ``bus``."""
+        return self.bus_settings if self.bus_settings is not None else self.bus
 
     @property
     def use_processes(self) -> bool:

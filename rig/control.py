@@ -19,6 +19,7 @@ if TYPE_CHECKING:
 
     import can
 
+    from bridge.bus_settings import BusTarget
     from bridge.contract import Contract
     from bridge.mcap_log import RecordSink
     from controller.config import ControllerConfig
@@ -56,8 +57,8 @@ class ControllerThread:
     """One controller instance (1 to 4 corners: one config or one per corner) on its own bus (``spec``,
     SENSOR frames only) in a thread of this process."""
 
-    def __init__(self, config: ControllerConfig | Sequence[ControllerConfig], contract: Contract, spec: str,
-                 recorder: RecordSink) -> None:
+    def __init__(self, config: ControllerConfig | Sequence[ControllerConfig], contract: Contract,
+                 spec: BusTarget, recorder: RecordSink) -> None:
         from bridge.bus import open_bus
         from bridge.tap import enlarge_rx_buffer
 

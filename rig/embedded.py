@@ -49,8 +49,8 @@ def run_embedded(cfg: HilConfig, contract: Contract, segments: list[Segment], re
     core = cores[0]
     for ccfg in segments[0].corners:
         warm_up(contract, ccfg)
-    tap_bus = open_bus(cfg.bus, contract=contract, kinds=None)
-    plant_bus = open_bus(cfg.bus, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
+    tap_bus = open_bus(cfg.bus_target, contract=contract, kinds=None)
+    plant_bus = open_bus(cfg.bus_target, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
     tap = BusTap(tap_bus, contract, rec, lazy=True)
     tap.start()
     ctl_sink = IdleHint(rec, tap)  # the controller's wake() drains the tap, then the writer
@@ -87,7 +87,7 @@ def _run_segment(cfg: HilConfig, contract: Contract, seg: Segment, core: PlantCo
 
     say(f"segment {seg.name}: {seg.periods} periods, K1 = {seg.controller.K1:g}, "
         f"K2 = {seg.controller.K2:g}")
-    ctl = ControllerThread(seg.corners, contract, cfg.bus, ctl_sink)
+    ctl = ControllerThread(seg.corners, contract, cfg.bus_target, ctl_sink)
     ctl.on_failure = dead = stop if stop is not None else threading.Event()  # a signal ends it too
     for c in node.cores:
         c.resync()
@@ -117,11 +117,11 @@ def run_vehicle(cfg: HilConfig, contract: Contract, rec: RecordSink,
     ccfgs = corner_controllers(cfg, cfg.controller)
     for ccfg in ccfgs:
         warm_up(contract, ccfg)
-    tap_bus = open_bus(cfg.bus, contract=contract, kinds=None)
+    tap_bus = open_bus(cfg.bus_target, contract=contract, kinds=None)
     tap = BusTap(tap_bus, contract, rec)
     tap.start()
     try:
-        ctl = ControllerThread(ccfgs, contract, cfg.bus, rec)
+        ctl = ControllerThread(ccfgs, contract, cfg.bus_target, rec)
         ctl.start()
         say(f"vehicle mode: controller + recorder on {cfg.bus} for {cfg.duration_s:g} s")
         if (stop if stop is not None else threading.Event()).wait(cfg.duration_s):

@@ -23,11 +23,14 @@ numbers as null; never a Python repr), which also stamps
 from __future__ import annotations
 
 from dataclasses import asdict
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from bridge.strict_json import finite
 from controller.replay import config_metadata
 from rig.config import HilConfig, Segment, controller_config_for
+
+if TYPE_CHECKING:
+    from bridge.bus_settings import BusTarget
 
 __all__ = ["MODEL_KEYS", "run_metadata"]
 
@@ -35,7 +38,7 @@ __all__ = ["MODEL_KEYS", "run_metadata"]
 MODEL_KEYS = ("q1", "q2", "omega", "A0", "m", "k1", "k2", "c1", "c2")
 
 
-def _bus_settings(spec: str) -> dict[str, Any]:
+def _bus_settings(spec: BusTarget) -> dict[str, Any]:
     """The effective bus settings of ``spec`` (interface, channel, bit rates, FD, own messages, rc
     files: never read)."""
     from bridge.bus import settings_of
@@ -61,7 +64,7 @@ def run_metadata(cfg: HilConfig, segments: list[Segment]) -> dict[str, Any]:
     # what controller.replay (mode 2) reads: the configuration of the (last) controller that ran
     ran = segments[-1].controller if segments else controller_config_for(cfg, cfg.controller)
     meta.update(config_metadata(ran))
-    meta["bus_settings"] = _bus_settings(cfg.bus)  # what python-can got, explicitly (bridge.bus_settings)
+    meta["bus_settings"] = _bus_settings(cfg.bus_target)  # what python-can got (bridge.bus_settings)
     if params is not None:
         for k in MODEL_KEYS:
             if hasattr(params, k):

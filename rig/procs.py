@@ -28,6 +28,7 @@ if TYPE_CHECKING:
     import multiprocessing.queues
     import multiprocessing.synchronize
 
+    from bridge.bus_settings import BusTarget
     from bridge.contract import Contract
     from bridge.mcap_log import RecordSink
     from controller.config import ControllerConfig
@@ -47,7 +48,7 @@ _STOP_GRACE_S = 30.0  # a stopped plant reports its segment within this (one loc
 
 
 # ----------------------------------------------------------------------------- child entry points
-def _plant_main(plant_cfgs: tuple[PlantConfig, ...], faults: tuple[SensorFault, ...], spec: str,
+def _plant_main(plant_cfgs: tuple[PlantConfig, ...], faults: tuple[SensorFault, ...], spec: BusTarget,
                 mode: RigMode, conn: Connection, rec_q: RecordQueue, stop_now: MpEvent) -> None:
     """The plant process: a PlantNode of one core per corner (``plant_cfgs``, sensor ``faults``
     injected) obeying ``("run", periods, first_wait_s)`` / ``("stop",)``; ``stop_now`` (set by the
@@ -112,7 +113,7 @@ class _StopWithFailSafe:
         return self.is_set()
 
 
-def _controller_main(ccfgs: tuple[ControllerConfig, ...], spec: str, ready: MpEvent, stop: MpEvent,
+def _controller_main(ccfgs: tuple[ControllerConfig, ...], spec: BusTarget, ready: MpEvent, stop: MpEvent,
                      rec_q: RecordQueue, conn: Connection, fail_safe: MpEvent) -> None:
     """A controller process: one loop serving the corners of ``ccfgs`` until ``stop``; sends
     ``("done", metrics)`` or ``("error", text)``. ``fail_safe`` set before ``stop``: the loop's last
@@ -151,7 +152,7 @@ def _controller_main(ccfgs: tuple[ControllerConfig, ...], spec: str, ready: MpEv
 class PlantProcess:
     """The plant node (one core per corner of ``plant_cfgs``) in a spawned process."""
 
-    def __init__(self, ctx: SpawnContext, plant_cfgs: PlantConfig | tuple[PlantConfig, ...], spec: str,
+    def __init__(self, ctx: SpawnContext, plant_cfgs: PlantConfig | tuple[PlantConfig, ...], spec: BusTarget,
                  mode: RigMode, rec_q: RecordQueue, faults: tuple[SensorFault, ...] = ()) -> None:
         if not isinstance(plant_cfgs, tuple):
             plant_cfgs = (plant_cfgs,)
@@ -202,8 +203,8 @@ class PlantProcess:
 class ControllerProcess:
     """One controller loop (every corner of ``ccfgs``) in a spawned process."""
 
-    def __init__(self, ctx: SpawnContext, ccfgs: ControllerConfig | tuple[ControllerConfig, ...], spec: str,
-                 rec_q: RecordQueue) -> None:
+    def __init__(self, ctx: SpawnContext, ccfgs: ControllerConfig | tuple[ControllerConfig, ...],
+                 spec: BusTarget, rec_q: RecordQueue) -> None:
         if not isinstance(ccfgs, tuple):
             ccfgs = (ccfgs,)
         self.ready = ctx.Event()
@@ -263,14 +264,14 @@ def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], r
     rec_q = ctx.Queue(maxsize=1 << 16)
     drain = RecorderDrain(rec_q, rec)
     drains = [drain]
-    tap_bus = open_bus(cfg.bus, contract=contract, kinds=None)
+    tap_bus = open_bus(cfg.bus_target, contract=contract, kinds=None)
     tap = BusTap(tap_bus, contract, rec)
     tap.start()
     out: dict[str, Any] = {"controllers": [], "segments": [], "plant": None}
     plant: PlantProcess | None = None
     try:
         say(f"starting the plant process on {cfg.bus} ...")
-        plant = PlantProcess(ctx, corner_plants(cfg), cfg.bus, cfg.mode, rec_q, cfg.faults)
+        plant = PlantProcess(ctx, corner_plants(cfg), cfg.bus_target, cfg.mode, rec_q, cfg.faults)
         for seg in segments:
             if stop is not None and stop.is_set():  # SIGTERM/SIGINT: no further segment
                 break
@@ -278,7 +279,7 @@ def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], r
                 f"K2 = {seg.controller.K2:g} (controller process)")
             ctl_q = ctx.Queue(maxsize=1 << 16)
             drains.append(RecorderDrain(ctl_q, rec))
-            ctl = ControllerProcess(ctx, seg.corners, cfg.bus, ctl_q)
+            ctl = ControllerProcess(ctx, seg.corners, cfg.bus_target, ctl_q)
             try:
                 ctl.wait_ready()
                 tap.resync()

@@ -41,7 +41,7 @@ def test_hil_cli_json_summary_mcap_and_rrd(tmp_path: Path) -> None:
     mcap = tmp_path / "run.mcap"
     # 20 s segments: 23 forcing periods after the transient, over the summary's minimum of 20 for a class
     s = _run_json(["hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "20", "--duration", "20",
-                   "--transient", "1", "--record", str(mcap), "--json"])
+                   "--transient", "1", "--sensor-rate", "100", "--record", str(mcap), "--json"])
     assert mcap.is_file() and mcap.stat().st_size > 0
     assert s["mcap"] == str(mcap)
     rrd = Path(s["rerun"])
@@ -103,7 +103,8 @@ def test_replay_mode_2_reproduces_the_hil_commands_and_finds_a_changed_gain(tmp_
 
     mcap = tmp_path / "replay.mcap"
     s = _run_json(["hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "0", "--duration", "5",
-                   "--transient", "1", "--record", str(mcap), "--rerun", "none", "--json"])
+                   "--transient", "1", "--sensor-rate", "100", "--record", str(mcap), "--rerun", "none",
+                   "--json"])
     assert [seg["name"] for seg in s["segments"]] == ["after"]
     same = replay_through_controller(mcap)
     assert same.sensor_frames == 500 and same.recorded_commands == 500

@@ -361,7 +361,8 @@ def test_replay_mode_2_of_an_authenticated_log_needs_and_uses_the_key(tmp_path: 
     new_key_file(other)
     mcap = tmp_path / "auth.mcap"
     run = _mrhil("hil", "--bus", f"virtual:{uuid.uuid4().hex}", "--before", "1", "--duration", "2",
-                 "--transient", "0.5", "--record", str(mcap), "--rerun", "none", "--quiet", "--key", str(key))
+                 "--transient", "0.5", "--sensor-rate", "100", "--record", str(mcap), "--rerun", "none",
+                 "--quiet", "--key", str(key))
     assert run.returncode == 0, run.stderr
     with pytest.raises(ControllerOperationError, match=r"authenticated frames.*--key"):
         replay_through_controller(mcap)

@@ -27,7 +27,8 @@ from bridge.strict_json import dumps
 if TYPE_CHECKING:
     from bridge.settings import Field, Override, Section, Settings, Value
 
-__all__ = ["add_subparser", "effective_dict", "load_for_command", "print_start", "render_example"]
+__all__ = ["add_subparser", "contract_rate_text", "effective_dict", "load_for_command", "print_start",
+           "render_example"]
 
 HEADER = """\
 # mrhil vehicle configuration: one file for every command that talks to the bus
@@ -156,6 +157,16 @@ def load_for_command(path: str | None, overrides: Mapping[str, Override] | None 
         return settings
     except SettingsError as err:
         raise UsageError(str(err)) from err
+
+
+def contract_rate_text() -> str:
+    """The sensor rate's default for ``--help`` (``--sensor-rate`` of control, plant and hil): 1000 /
+    the packaged DBC's SENSOR GenMsgCycleTime (ms), with its value; a ``--config`` may name another DBC."""
+    from bridge.contract import load_contract
+
+    cycle = load_contract().message("SENSOR", 0).cycle_time_ms
+    shown = f"{1000.0 / cycle:g} Hz" if cycle else "none: the DBC gives no cycle time"
+    return f"1000 / the DBC's SENSOR GenMsgCycleTime (ms): {shown}"
 
 
 def print_start(settings: Settings, command: str, fail_safe: tuple[float, float] | None = None,

@@ -81,9 +81,14 @@ def _config_text(defaults: str, name: str) -> Callable[[], str]:
 
 
 def _config_default(name: str) -> str:
-    """ControllerConfig's default of field ``name``, for ``--help``."""
+    """ControllerConfig's default of field ``name``, for ``--help`` (the sensor rate: the contract's,
+    as ``bridge.settings.Settings.sensor_rate_hz`` resolves it)."""
     from controller.config import ControllerConfig
 
+    if name == "sensor_rate_hz":
+        from bridge.cli.config import contract_rate_text
+
+        return contract_rate_text()
     v = getattr(ControllerConfig(), name)
     return f"{v:g}" if isinstance(v, float) else str(v)
 

@@ -76,11 +76,16 @@ def add_model_args(p: argparse.ArgumentParser, *, q_default: float | None = None
     g.add_argument("--tol", type=float, default=1e-10, help="tolerance of the online SOE solver")
 
 
-def add_sensor_args(p: argparse.ArgumentParser, *, rate_default: float) -> None:
-    """Sensor options: rate (an integer divisor of 1/h), velocity, noise, delay."""
+def add_sensor_args(p: argparse.ArgumentParser, *, rate_default: float | None = None) -> None:
+    """Sensor options: rate (an integer divisor of 1/h), velocity, noise, delay. ``rate_default``
+    None: the contract's (1000 / the DBC's SENSOR GenMsgCycleTime, ms), resolved by the settings."""
     g = p.add_argument_group("sensor")
-    g.add_argument("--sensor-rate", type=float, default=rate_default, metavar="HZ",
-                   help=f"sensor frame rate; must divide 1/h by an integer (default: {rate_default:g})")
+    rate = g.add_argument("--sensor-rate", type=float, default=rate_default, metavar="HZ",
+                          help="sensor frame rate, Hz; must divide 1/h by an integer")
+    if rate_default is None:
+        from bridge.cli.config import contract_rate_text
+
+        show_default(rate, contract_rate_text)
     g.add_argument("--publish-velocity", action="store_true", help="send z in the SENSOR frame")
     g.add_argument("--noise-m", type=float, default=0.0, help="sensor noise std on y, m")
     g.add_argument("--noise-mps", type=float, default=0.0, help="sensor noise std on z, m/s")

@@ -31,6 +31,7 @@ from plant_sim.node_config import SETTINGS_KEYS
 if TYPE_CHECKING:
     import can
 
+    from bridge.bus_settings import BusTarget
     from bridge.contract import Contract
     from bridge.mcap_log import Recorder
     from bridge.settings import Settings
@@ -68,19 +69,12 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--allow-unsafe", action="store_true",
                    help="accept values that switch a safety function off (each is printed as a warning)")
     add_model_args(p)
-    add_sensor_args(p, rate_default=_dbc_rate())
+    add_sensor_args(p)  # default: the contract's SENSOR cycle (bridge.settings)
     add_actuator_args(p)
     defer_defaults(p, {**SETTINGS_KEYS, "q": "plant.model.q1/q2", "corner": "corners.active",
                        "lockstep_wait": "plant.lockstep_wait_s", "bus": "[bus]"})
     p.set_defaults(func=run)
     return p
-
-
-def _dbc_rate() -> float:
-    """1000 / the DBC's SENSOR GenMsgCycleTime (ms): the default sensor rate of every command."""
-    from bridge.contract import load_contract
-
-    return 1000.0 / float(load_contract().message("SENSOR", 0).cycle_time_ms or 1)
 
 
 def _settings(args: argparse.Namespace) -> Settings:
@@ -130,11 +124,13 @@ def run(args: argparse.Namespace) -> int:
     check_key_option(cfg.key_file, "--key" if args.key else "[security] key_file")
     args.record = args.record or settings.record.path
     contract = settings.contract()
-    args.bus = args.bus or (settings.bus.spec() if args.config else DEFAULT_BUS)
+    # a --config's [bus] settings themselves go to open_bus (use_rc_files...); --bus SPEC replaces them
+    target: BusTarget = args.bus or (settings.bus if args.config else DEFAULT_BUS)
+    args.bus = target if isinstance(target, str) else target.spec()
     print_start(settings, "plant")
-    bus = _open(args.bus, contract)
+    bus = _open(target, contract)
     signals = StopSignals("mrhil plant").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
-    rec = _recorder(args.record, contract, cfg, args)
+    rec = _recorder(args.record, contract, cfg, args, target)
     logs = start_logging(args)  # --log-format json: JSON lines on stdout, the metrics the last one
     try:
         cores = _cores(cfg, settings, args, contract)
@@ -190,7 +186,7 @@ def _cores(cfg: PlantConfig, settings: Settings, args: argparse.Namespace, contr
         raise UsageError(str(err)) from err
 
 
-def _open(spec: str, contract: Contract) -> can.BusABC:
+def _open(spec: BusTarget, contract: Contract) -> can.BusABC:
     from bridge.bus import open_bus
     from bridge.cli import CommandError, UsageError
 
@@ -201,7 +197,8 @@ def _open(spec: str, contract: Contract) -> can.BusABC:
 
         if isinstance(err, BusSpecError):
             raise UsageError(f"--bus: {err}") from err
-        raise CommandError(f"cannot open bus {spec!r}: {err}") from err
+        shown = spec if isinstance(spec, str) else spec.spec()
+        raise CommandError(f"cannot open bus {shown!r}: {err}") from err
 
 
 def plant_metadata(cfg: PlantConfig) -> dict[str, Any]:
@@ -222,8 +219,8 @@ def plant_metadata(cfg: PlantConfig) -> dict[str, Any]:
     return cast("dict[str, Any]", finite(out))
 
 
-def _recorder(path: str | None, contract: Contract, cfg: PlantConfig,
-              args: argparse.Namespace) -> Recorder | None:
+def _recorder(path: str | None, contract: Contract, cfg: PlantConfig, args: argparse.Namespace,
+              target: BusTarget) -> Recorder | None:
     if path is None:
         return None
     from bridge.bus import settings_of
@@ -231,7 +228,7 @@ def _recorder(path: str | None, contract: Contract, cfg: PlantConfig,
     from bridge.mcap_log import Recorder
 
     meta = {"command": "mrhil plant", "mode": args.mode, "bus": args.bus,
-            "bus_settings": settings_of(args.bus).effective(), "plant": plant_metadata(cfg)}
+            "bus_settings": settings_of(target).effective(), "plant": plant_metadata(cfg)}
     try:
         rec = Recorder(path, contract, metadata=meta)
         rec.__enter__()

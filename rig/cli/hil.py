@@ -2,7 +2,8 @@
 
     mrhil hil                       # lockstep on the embedded virtual bus -> out/hil.mcap, out/hil.rrd
     mrhil hil --q 0.98 --omega 7.78 --K1 0 --K2 0 --duration 300
-    mrhil hil --bus socketcan:vcan0 --mode realtime --sensor-rate 1000 --duration 30
+    mrhil hil --bus socketcan:vcan0 --mode realtime --duration 30   # 1 kHz: the DBC's SENSOR cycle
+    mrhil hil --sensor-rate 100 --duration 300                       # a 100 Hz bench run
     mrhil hil --bus socketcan:can0 --no-plant --record out/vehicle.mcap --duration 60   # vehicle mode
     mrhil hil --corners FL,FR,RL,RR --sensor-fault FR:8:10 --before 0 --duration 40   # four corners
     mrhil hil --rotate-mb 64 --log-format json     # MCAP split every 64 MB; JSON lines on stdout
@@ -52,9 +53,8 @@ DEFAULT_Q = 0.98
 DEFAULT_OMEGA = 7.78
 DEFAULT_K1 = 0.0
 DEFAULT_K2 = 2.0
-# The bench's sensor rate without --config: 100 Hz, a tenth of the DBC's 1 ms SENSOR cycle (which
-# mrhil control / plant and a --config file default to), so that a default lockstep run stays short.
-DEFAULT_SENSOR_RATE = 100.0
+# The sensor rate has no default of its own here: --sensor-rate, else the config's [contract]
+# sensor_rate_hz, else the DBC's SENSOR cycle time (1 ms: 1 kHz), as for mrhil control and plant.
 
 
 def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
@@ -113,7 +113,7 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
                         "one file)")
     add_log_format_arg(p)
     add_model_args(p, q_default=DEFAULT_Q, omega_default=DEFAULT_OMEGA)
-    add_sensor_args(p, rate_default=DEFAULT_SENSOR_RATE)
+    add_sensor_args(p)
     add_actuator_args(p)
     defer_defaults(p, {**SETTINGS_KEYS, "q": "plant.model.q1/q2", "bus": "[bus]", "record": "[record] path"})
     p.set_defaults(func=run)
@@ -170,7 +170,9 @@ def run(args: argparse.Namespace) -> int:
     if args.duration <= 0:
         raise UsageError(f"--duration must be > 0, got {args.duration!r}")
     settings = _settings(args)  # the file and the flags, validated before anything is opened or sent
-    args.bus = args.bus or (settings.bus.spec() if args.config else DEFAULT_BUS)
+    # the [bus] settings themselves travel to every open_bus (use_rc_files...); --bus SPEC replaces them
+    bus_settings = settings.bus if args.config and not args.bus else None
+    args.bus = args.bus or (bus_settings.spec() if bus_settings is not None else DEFAULT_BUS)
     args.record = args.record or settings.record.path or "out/hil.mcap"
     if args.no_plant and args.bus.startswith("virtual"):
         raise UsageError(f"--no-plant needs a real bus (the vehicle's), got --bus {args.bus!r}")
@@ -204,7 +206,8 @@ def run(args: argparse.Namespace) -> int:
             plant=plant, controller=controller, bus=args.bus, mode=args.mode,
             before_s=0.0 if args.no_plant else args.before, duration_s=args.duration,
             transient_s=args.transient, record=args.record, rerun=args.rerun, no_plant=args.no_plant,
-            processes=args.processes, rotate_bytes=rotate_bytes, rotate_s=rotate_s, **corners,
+            processes=args.processes, rotate_bytes=rotate_bytes, rotate_s=rotate_s, bus_settings=bus_settings,
+            **corners,
         )
     except RigError as err:
         raise UsageError(str(err)) from err
