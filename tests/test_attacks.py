@@ -429,7 +429,7 @@ _CHILD = textwrap.dedent('''
         loop.warm_up()
         print("ready", flush=True)
         m = loop.run(stop_event=stop)
-        print(json.dumps({"commands": m.commands}), flush=True)
+        print(json.dumps({"commands": m.commands, "metrics": m.as_dict()}), flush=True)
     elif role == "forger":
         bus = open_bus(spec, contract=c, kinds=("DAMPER_CMD",))
         dec = Decoder(c)

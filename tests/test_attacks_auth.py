@@ -18,9 +18,9 @@ With verification disabled (``SecureEndpoint.verify`` returning its frame unchec
 fails on those counts (checked by hand once, see docs/security.md).
 
 Single-process cases use python-can's virtual bus (the embedded rig); the cross-session replay and
-a forged-command case run the process topology (plant and controller in spawned processes) over
-python-can's udp_multicast inside a private network namespace where only loopback exists
-(``tests/netns.py``: the test re-runs itself there).
+the forged-command and forged-sensor cases run the process topology (plant and controller in
+spawned processes) over python-can's udp_multicast inside a private network namespace where only
+loopback exists (``tests/netns.py``: the test re-runs itself there).
 """
 
 from __future__ import annotations
@@ -159,14 +159,19 @@ def forged_commands(every: int = 1) -> React:
     return react
 
 
-def forged_sensors() -> React:
-    """After every genuine SENSOR: a forged next sample (counter + 1, alive + 1), y = 1.2345 m, z = 20 m/s."""
+def forged_sensors(every: int = 1) -> React:
+    """After every ``every``-th genuine SENSOR: a forged next sample (counter + 1, alive + 1),
+    y = 1.2345 m, z = 20 m/s."""
     dec = Decoder(CONTRACT, max_delta_counter=14)
     enc = Encoder(CONTRACT)
     sensor_id = CONTRACT.frame_id("SENSOR")
+    seen = [0]
 
     def react(msg: can.Message | None) -> list[can.Message]:
         if msg is None or msg.arbitration_id != sensor_id:
+            return []
+        seen[0] += 1
+        if seen[0] % every:
             return []
         dec.reset()
         _, frame = dec.decode(msg)
@@ -392,3 +397,24 @@ def test_forged_commands_between_processes(tmp_path: Path) -> None:
     check_no_attack_acted_on(summary, lost_at_most=summary["plant"]["periods"] // 100)
     assert _rejected(summary["plant"], "BAD_MAC", "MISSING") >= 0.9 * forged
 
+
+
+@pytest.mark.slow
+def test_forged_sensor_stream_between_processes(tmp_path: Path) -> None:
+    """The forged-sensor attack on the process topology: the plant and the controller in their own
+    processes, the forger (this process) on the same udp_multicast bus; the key made here, now."""
+    if not _inside_netns("test_forged_sensor_stream_between_processes"):
+        return
+    spec = _udp_multicast_spec()
+    cfg = _config(tmp_path, _key(tmp_path), spec)
+    assert cfg.use_processes
+    with Attacker(spec, forged_sensors(every=4)) as attacker:  # udp on loopback drops under a flood
+        summary = run_hil(cfg)
+    forged = attacker.sent.get(CONTRACT.frame_id("SENSOR"), 0)
+    plant, ctl = summary["plant"], _controller(summary)
+    print(f"forged sensor stream, auth on: {forged} forged, {_rejected(ctl, 'BAD_MAC', 'MISSING')} rejected, "
+          f"{ctl['auth_verified']} verified, {ctl['commands_sent']} commands, {plant['periods']} periods, "
+          f"{sum(plant['gated'].values())} gated, after: {summary['after']}")
+    assert forged > 0.1 * plant["periods"]
+    check_no_attack_acted_on(summary, lost_at_most=plant["periods"] // 100)
+    assert _rejected(ctl, "BAD_MAC", "MISSING") >= 0.9 * forged
