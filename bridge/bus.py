@@ -33,6 +33,7 @@ import can
 from bridge.bus_settings import BusSettings, check_options
 from bridge.contract import Contract
 from bridge.errors import BusInitializationError, BusSpecError
+from bridge.reopen import GONE_ERRNOS, ReopeningSocketcanBus
 from bridge.vocab import Fault
 
 __all__ = [
@@ -58,6 +59,7 @@ class BusEventKind(enum.Enum):
     SEND_FAILED = "send_failed"  # any other send failure (closed bus, driver error)
     RECEIVE_FAILED = "receive_failed"  # recv raised
     INTERFACE_DOWN = "interface_down"  # ENETDOWN: the network interface is down
+    INTERFACE_GONE = "interface_gone"  # ENODEV / ENXIO: the interface is gone (adapter unplugged)
     BUS_OFF = "bus_off"  # CAN_ERR_BUSOFF
     ERROR_PASSIVE = "error_passive"  # CAN_ERR_CRTL_RX/TX_PASSIVE
     ERROR_WARNING = "error_warning"  # CAN_ERR_CRTL_RX/TX_WARNING
@@ -94,6 +96,7 @@ BUS_EVENT_MEANING: Mapping[BusEventKind, tuple[Severity, Fault]] = {
     BusEventKind.SEND_FAILED: (_E, _BERR),
     BusEventKind.RECEIVE_FAILED: (_E, _BERR),
     BusEventKind.INTERFACE_DOWN: (_F, _BERR),
+    BusEventKind.INTERFACE_GONE: (_F, _BERR),
     BusEventKind.BUS_OFF: (_F, _BOFF),
     BusEventKind.ERROR_PASSIVE: (_W, _BERR),
     BusEventKind.ERROR_WARNING: (_W, _BERR),
@@ -271,6 +274,8 @@ def _send_failure(bus: Any, err: BaseException, code: int | None) -> BusEvent:
         kind = BusEventKind.TX_QUEUE_FULL
     elif code == errno.ENETDOWN:
         kind = BusEventKind.INTERFACE_DOWN
+    elif code in GONE_ERRNOS:
+        kind = BusEventKind.INTERFACE_GONE
     elif isinstance(err, (can.CanTimeoutError, TimeoutError)):
         kind = BusEventKind.TX_TIMEOUT
     else:
@@ -283,7 +288,8 @@ def send(bus: can.BusABC, msg: can.Message, timeout: float | None = 0.0) -> BusE
 
     ``timeout`` [s] defaults to 0: do not block (python-can's ``None`` blocks forever on ``virtual``).
     ENOBUFS/EAGAIN, SocketCAN's "Transmit buffer full" and a full ``virtual`` receiver queue give
-    ``TX_QUEUE_FULL``; ENETDOWN ``INTERFACE_DOWN``; a timeout ``TX_TIMEOUT``; others ``SEND_FAILED``.
+    ``TX_QUEUE_FULL``; ENETDOWN ``INTERFACE_DOWN``; ENODEV/ENXIO (the interface is gone: an unplugged
+    adapter, :mod:`bridge.reopen`) ``INTERFACE_GONE``; a timeout ``TX_TIMEOUT``; others ``SEND_FAILED``.
     """
     try:
         bus.send(msg, timeout=timeout)
@@ -299,12 +305,15 @@ def send(bus: can.BusABC, msg: can.Message, timeout: float | None = 0.0) -> BusE
 def recv(bus: can.BusABC, timeout: float | None = 0.0) -> tuple[can.Message | None, BusEvent | None]:
     """Receive one frame: ``(msg, None)``, ``(None, event)`` for an error frame or a failure,
     or ``(None, None)`` on timeout. Never raises a bus error. A failure with ENETDOWN (the interface
-    went down; SocketCAN reports it once per socket) is ``INTERFACE_DOWN``, others ``RECEIVE_FAILED``."""
+    went down; SocketCAN reports it once per socket) is ``INTERFACE_DOWN``, ENODEV/ENXIO (the interface
+    is gone; :mod:`bridge.reopen` reopens it when it is back) ``INTERFACE_GONE``, others
+    ``RECEIVE_FAILED``."""
     try:
         msg = bus.recv(timeout=timeout)
     except (can.CanError, OSError, ValueError) as err:  # ValueError: SocketCAN closed (select on fd -1)
         code = err.errno if isinstance(err, OSError) else getattr(err, "error_code", None)
-        kind = BusEventKind.INTERFACE_DOWN if code == errno.ENETDOWN else BusEventKind.RECEIVE_FAILED
+        kind = (BusEventKind.INTERFACE_DOWN if code == errno.ENETDOWN else
+                BusEventKind.INTERFACE_GONE if code in GONE_ERRNOS else BusEventKind.RECEIVE_FAILED)
         event = BusEvent(kind, _now_ns(), f"{type(err).__name__}: {err}", _channel(bus), errno=code)
         return None, event
     if msg is None:
@@ -395,6 +404,8 @@ def open_bus(
     spec: str | BusSettings,
     contract: Contract | None = None,
     kinds: Iterable[str] | str | None = None,
+    *,
+    reopen: bool = True,
     **kw: Any,
 ) -> can.BusABC:
     """Open the python-can bus named by ``spec``: a spec string (see :func:`parse_bus_spec`) or the
@@ -410,6 +421,10 @@ def open_bus(
     ``~/.canrc`` / ``can.ini`` files and ``CAN_*`` environment variables are read only when the
     settings say ``use_rc_files`` (then with their ``config_context``). An option the interface
     does not take (``frobnicate=3``) is an error, not silently dropped.
+
+    ``socketcan:NAME`` gives a :class:`bridge.reopen.ReopeningSocketcanBus` (unless ``reopen=False``):
+    when the interface disappears (an unplugged adapter: ENODEV) it closes the dead socket, reports the
+    failure once, and opens a new socket with the same options when an interface of that name is back.
 
     Raises :class:`BusSpecError` (exit 2) for a malformed spec or an unknown option, and
     :class:`BusInitializationError` naming the spec for ``kinds`` without a contract, an unknown
@@ -431,16 +446,23 @@ def open_bus(
         options["can_filters"] = filters or list(_SEND_ONLY_FILTER)
         if contract.fd and settings.interface in _FD_AWARE:
             options.setdefault("fd", True)
-    try:
+
+    def opener() -> can.BusABC:
         bus = can.Bus(channel=settings.channel, interface=settings.interface,
                       ignore_config=not settings.use_rc_files, config_context=settings.config_context,
                       **options)
+        _pass_error_frames(bus)
+        return bus
+
+    try:
+        bus = opener()
     except Exception as err:  # python-can raises CanError, OSError, ValueError, TypeError, ImportError
         raise BusInitializationError(
             f"cannot open bus {text!r} (interface {settings.interface!r}, channel {settings.channel!r}): "
             f"{type(err).__name__}: {err}"
         ) from err
-    _pass_error_frames(bus)
+    if reopen and settings.interface == "socketcan" and settings.channel:
+        return ReopeningSocketcanBus(bus, opener, str(settings.channel))
     return bus
 
 

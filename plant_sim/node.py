@@ -82,6 +82,7 @@ __all__ = [
 
 Mode = Literal["lockstep", "realtime"]
 _LINK_FAILURES = frozenset({_bus.BusEventKind.RECEIVE_FAILED, _bus.BusEventKind.INTERFACE_DOWN,
+                            _bus.BusEventKind.INTERFACE_GONE,
                             _bus.BusEventKind.SEND_FAILED, _bus.BusEventKind.BUS_OFF,
                             _bus.BusEventKind.TX_TIMEOUT})
 """Bus events that mean the link is lost (recorded once per outage; a lockstep run does not give up)."""
