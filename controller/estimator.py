@@ -18,6 +18,10 @@ with u1 the K1 feedback term being applied. Two estimators of the derivative par
   low-pass of time constant tau; consistent with (1) only at q = 1.
 
 Per sample both are O(window) resp. O(1) numba kernels over preallocated arrays; no allocation.
+They keep the GIL (no ``nogil``): a kernel of a few us that released it would hand the GIL to any
+other thread of the loop's process (a recorder's writer) and then wait for it back - up to the GIL
+switch interval (5 ms by default) on every sample; measured with the in-process recorder, 118 us
+per call against 7.5 us (cProfile, 4 corners).
 """
 
 from __future__ import annotations
@@ -60,7 +64,7 @@ def bdf2_weights(q: float, n: int) -> np.ndarray:
     return w * 1.5**q
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)  # holds the GIL: see the module docstring
 def _fd_update(y: float, buf: np.ndarray, w: np.ndarray, state: np.ndarray, inv_hq: float,
                q_gl1: float) -> float:
     """Push y into the ring ``buf`` and return h^-q * sum_j w_j (y_{n-j} - y_0).
@@ -102,7 +106,7 @@ def _fd_update(y: float, buf: np.ndarray, w: np.ndarray, state: np.ndarray, inv_
     return acc * inv_hq
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)  # holds the GIL: see the module docstring
 def _diff_update(y: float, state: np.ndarray, inv_h: float, alpha: float) -> float:
     """Filtered backward difference; state = [y_prev, v_filtered, count]."""
     if state[2] == 0.0:
