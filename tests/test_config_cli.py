@@ -173,3 +173,50 @@ def test_help_shows_the_defaults_from_the_dbc(capsys: pytest.CaptureFixture[str]
     control = " ".join(capsys.readouterr().out.split())
     assert "--allow-unsafe" in control and "--arm" in control and "--listen-only" in control
     assert "the config's [bus], else virtual:mrhil-hil" in control
+
+
+# every command that opens a bus from --config opens it with the [bus] settings themselves (not
+# their spec string), so use_rc_files reaches python-can the same way everywhere
+RC_COMMANDS = {
+    "control": ["control", "--duration", "0.1", "--record", "{out}"],
+    "plant": ["plant", "--duration", "0.05", "--record", "{out}"],
+    "hil": ["hil", "--before", "0", "--duration", "0.2", "--record", "{out}", "--rerun", "none", "--quiet"],
+    "record": ["record", "--out", "{out}", "--duration", "0.1"],
+    "doctor": ["doctor", "--listen-s", "0.1"],
+}
+
+
+@pytest.mark.parametrize("use_rc", [False, True], ids=["rc-off", "rc-on"])
+@pytest.mark.parametrize("command", sorted(RC_COMMANDS))
+def test_every_command_opens_the_configs_bus_with_its_settings(
+        leaky_home: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path, command: str,
+        use_rc: bool) -> None:
+    seen = _spy_bus(monkeypatch)
+    f = tmp_path / "car.toml"
+    f.write_text(f'[bus]\ninterface = "virtual"\nchannel = "rc-{uuid.uuid4().hex}"\n'
+                 f'use_rc_files = {"true" if use_rc else "false"}\n')
+    out = tmp_path / f"{command}.mcap"
+    name, *rest = (a.replace("{out}", str(out)) for a in RC_COMMANDS[command])
+    rc = main([name, "--config", str(f), *rest])
+    assert rc == (1 if command == "doctor" else 0)  # doctor: no SENSOR traffic, its rate check fails
+    assert seen, f"mrhil {command} opened no bus"
+    # ~/.canrc says bitrate = 250000: every bus the command opened got it, or none did
+    assert [kw.get("bitrate") for kw in seen] == [250000 if use_rc else None] * len(seen), seen
+    if command != "doctor":
+        bus = _meta(out)["bus_settings"]
+        assert bus["use_rc_files"] is use_rc  # type: ignore[index]
+
+
+def test_bus_flag_replaces_the_configs_bus_table(leaky_home: Path, monkeypatch: pytest.MonkeyPatch,
+                                                 tmp_path: Path) -> None:
+    """``--bus SPEC`` is the whole bus: the file's [bus] (use_rc_files included) is not used."""
+    seen = _spy_bus(monkeypatch)
+    f = tmp_path / "car.toml"
+    f.write_text(f'[bus]\ninterface = "virtual"\nchannel = "rc-{uuid.uuid4().hex}"\nuse_rc_files = true\n')
+    spec = f"virtual:flag-{uuid.uuid4().hex}"
+    mcap = tmp_path / "p.mcap"
+    argv = ["plant", "--config", str(f), "--bus", spec, "--duration", "0.05", "--record", str(mcap)]
+    assert main(argv) == 0
+    assert seen and all("bitrate" not in kw for kw in seen)
+    meta = _meta(mcap)
+    assert meta["bus"] == spec and meta["bus_settings"]["use_rc_files"] is False  # type: ignore[index]

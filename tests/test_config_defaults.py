@@ -132,7 +132,8 @@ def test_a_dbc_without_a_sensor_cycle_is_an_error_naming_the_key(tmp_path: Path)
     assert not (tmp_path / "x.mcap").exists()
 
 
-@pytest.mark.parametrize("cmd", [["hil", "--before", "0", "--duration", "0.1"], ["plant", "--duration", "0.1"]])
+@pytest.mark.parametrize("cmd", [["hil", "--before", "0", "--duration", "0.1"],
+                                 ["plant", "--duration", "0.1"]])
 def test_a_rate_the_plant_cannot_make_names_the_value(tmp_path: Path, cmd: list[str]) -> None:
     # 333.33 Hz from a 3 ms cycle: the plant's internal rate 500 Hz (h = 2 ms) is no integer multiple
     car = _car(tmp_path, _dbc_with_sensor_cycle(tmp_path, 3), "[plant]\nh = 0.002\n")

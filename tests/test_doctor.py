@@ -294,9 +294,10 @@ def test_cli_usage_errors_exit_2(argv: list[str], needle: str, capsys: pytest.Ca
 def test_cli_bad_bus_and_missing_bus_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["doctor", "--bus", "nosuch:x"]) == 2
     assert "nosuch" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:  # argparse: --bus is required
-        main(["doctor"])
-    assert exc.value.code == 2 and "--bus" in capsys.readouterr().err
+    # no bus at all: neither --bus nor --config (whose [bus] would name it) - a usage error
+    assert main(["doctor"]) == 2
+    err = capsys.readouterr().err
+    assert "--bus" in err and "--config" in err
 
 
 def test_cli_config_corner_rate_and_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -334,3 +335,77 @@ def test_link_monitor_records_one_loss_and_one_recovery() -> None:
     back = mon.ok()
     assert back is not None and "100 failed" in back and "2.000 s" in back
     assert mon.ok() is None and mon.losses == 1 and mon.failures == 100
+
+
+# ---- --config alone: the vehicle configuration names the bus, contract, corners and rate ----------
+
+def _vehicle(tmp_path: Path, channel: str, extra: str = "") -> Path:
+    f = tmp_path / "vehicle.toml"
+    f.write_text(f'[bus]\ninterface = "virtual"\nchannel = "{channel}"\n{extra}')
+    return f
+
+
+def test_cli_config_gives_the_bus_contract_corners_and_rate(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """No --bus: [bus] is opened, SENSOR is looked for at the file's ids ([contract.ids]), for the
+    file's corner (RR) and at the file's rate (200 Hz, not the DBC's)."""
+    channel = f"doctor-{uuid.uuid4().hex[:8]}"
+    f = _vehicle(tmp_path, channel, '[contract]\nsensor_rate_hz = 200.0\n[contract.ids]\nSENSOR = 0x150\n'
+                                    '[corners]\nactive = ["RR"]\n')
+    moved = load_contract(id_overrides={"SENSOR": 0x150})
+    assert moved.message("SENSOR", 3).frame_id != CONTRACT.message("SENSOR", 3).frame_id
+    with SensorSource(f"virtual:{channel}", moved, 200.0, corner=3) as src:
+        rc = main(["doctor", "--config", str(f), "--json", "--listen-s", "1.0"])
+    assert src.sent > 0
+    out = _strict(capsys.readouterr().out)
+    names = {c["name"]: c for c in out["checks"]}
+    assert out["bus"] == f"virtual:{channel}"
+    assert "sensor-FL-rate" not in names
+    rate = names["sensor-RR-rate"]
+    assert rate["verdict"] == "PASS" and rate["data"]["expected_hz"] == 200.0, rate
+    assert names["sensor-RR-e2e"]["verdict"] == "PASS" and names["sensor-RR-counters"]["verdict"] == "PASS"
+    assert names["config"]["verdict"] == "WARN"  # 200 Hz in the file, the DBC's cycle says otherwise
+    assert names["config"]["data"]["sensor_rate_hz"] == 200.0
+    assert rc == out["exit_code"] == (1 if any(c["verdict"] == "FAIL" for c in out["checks"]) else 0)
+
+
+def test_cli_flags_win_over_the_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    quiet = f"doctor-{uuid.uuid4().hex[:8]}"  # the file's bus: no traffic there
+    live = _channel()
+    f = _vehicle(tmp_path, quiet, '[contract]\nsensor_rate_hz = 200.0\n[corners]\nactive = ["RR"]\n')
+    with SensorSource(live, CONTRACT, DBC_RATE_HZ):
+        main(["doctor", "--config", str(f), "--bus", live, "--corners", "FL", "--expect-rate",
+              f"{DBC_RATE_HZ:g}", "--json", "--listen-s", "1.0"])
+    out = _strict(capsys.readouterr().out)
+    names = {c["name"]: c for c in out["checks"]}
+    assert out["bus"] == live and "sensor-RR-rate" not in names
+    rate = names["sensor-FL-rate"]
+    assert rate["verdict"] == "PASS" and rate["data"]["expected_hz"] == DBC_RATE_HZ, rate
+
+
+def test_cli_config_with_no_contract_rate_expects_the_dbcs(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    f = _vehicle(tmp_path, f"doctor-{uuid.uuid4().hex[:8]}")
+    assert main(["doctor", "--config", str(f), "--json", "--listen-s", "0.1"]) == 1  # no traffic
+    names = {c["name"]: c for c in _strict(capsys.readouterr().out)["checks"]}
+    assert names["config"]["verdict"] == "PASS" and names["config"]["data"]["sensor_rate_hz"] is None
+    assert names["sensor-FL-rate"]["data"]["expected_hz"] == DBC_RATE_HZ
+
+
+@pytest.mark.parametrize("extra, needles", [
+    ("[contract]\nsensor_rate_hz = -5.0\n", ("contract.sensor_rate_hz", "-5")),
+    ('[corners]\nactive = ["XX"]\n', ("corners.active", "XX")),
+    ("[bus.options]\nfrobnicate = 3\n", ("frobnicate", "3")),
+    ("[bus]\nbitrate = 12\n", ("bus.bitrate", "12")),
+])
+def test_cli_bad_config_values_exit_2_naming_them_and_open_nothing(
+        tmp_path: Path, extra: str, needles: tuple[str, ...], monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    spy = SendSpy()
+    monkeypatch.setattr(doctor, "open_bus", spy)
+    f = tmp_path / "vehicle.toml"
+    f.write_text(extra)
+    assert main(["doctor", "--config", str(f), "--listen-s", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert all(n in err for n in needles), err
+    assert spy.opened == 0

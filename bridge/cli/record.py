@@ -6,9 +6,12 @@ import argparse
 import os
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bridge.cli import CommandError, HelpFormatter, UsageError
+
+if TYPE_CHECKING:
+    from bridge.mcap_log import Recorder
 
 # ``--recover`` exit codes (the dispatcher's own: 1 a runtime failure such as an unwritable copy, 2 usage)
 EXIT_RECOVERED = 0  # damaged but messages survived: a repaired copy was written
@@ -19,11 +22,16 @@ HELP = "record a CAN bus to MCAP; --recover a damaged log; --import/--export can
 
 EPILOG = """\
 modes:
-  mrhil record --bus SPEC --out FILE.mcap [--duration S]
+  mrhil record --bus SPEC --out FILE.mcap [--duration S] [--rotate-mb MB] [--rotate-s S]
+  mrhil record --config FILE.toml [--out FILE.mcap] [--duration S]
       record the contract's frames (raw, both directions as seen, plus decoded signals) from a
       live bus until --duration elapses or Ctrl-C / SIGTERM (exit 130 / 0); the DBC is attached
       to the log. While recording the file is FILE.mcap.part; it is renamed when the recording is
       closed. A run that could not finish its file exits 1 and says what is on disk.
+      --config: the bus is its [bus] table (opened with exactly those settings: use_rc_files
+      holds), the contract its [contract] (DBC, id overrides, FD), --out its [record] path and the
+      rotation its [record] rotate_bytes / rotate_s; the flags given win. --rotate-mb / --rotate-s
+      split the log into FILE-000.mcap, FILE-001.mcap, ... (no frame lost or doubled at a split).
   mrhil record --recover FILE [--out REPAIRED]
       read a truncated or damaged log (e.g. FILE.mcap.part after a crash) and write a repaired
       copy (default: FILE without .part, or FILE.recovered.mcap); prints how much was lost.
@@ -66,7 +74,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: igno
                         "or FILE.recovered.mcap)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop recording after S seconds (default: until Ctrl-C / SIGTERM)")
-    p.add_argument("--dbc", metavar="PATH", help="DBC file of the contract (default: the packaged one)")
+    p.add_argument("--dbc", metavar="PATH", help="DBC file of the contract (default: the config's [contract] "
+                   "dbc, else the packaged one)")
+    p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
+                   help="split the recording into STEM-000.mcap, ... of about MB megabytes (default: the "
+                        "config's [record] rotate_bytes, else one file)")
+    p.add_argument("--rotate-s", type=float, default=None, metavar="S",
+                   help="split the recording every S seconds (default: the config's [record] rotate_s, else "
+                        "one file)")
     p.add_argument("--force", action="store_true",
                    help="--import / --recover: replace an existing output file (only by a complete one)")
     p.add_argument("--all-ids", action="store_true", help="record every frame, not only the contract's ids")
@@ -84,6 +99,8 @@ def _contract(args: argparse.Namespace) -> Any:
     from bridge.contract import load_contract
     from bridge.errors import ContractError
 
+    if getattr(args, "contract", None) is not None:
+        return args.contract  # the --config's [contract], loaded and validated with the file
     try:
         return load_contract(dbc_path=args.dbc) if args.dbc else load_contract()
     except ContractError as err:
@@ -91,13 +108,22 @@ def _contract(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bridge.cli.service import rotation_from_args
+
+    record = None
+    args.bus_target = args.bus
     if getattr(args, "config", None):  # the whole file validated before the bus is opened
         from bridge.cli.config import load_for_command
+        from bridge.settings import Override
 
-        settings = load_for_command(args.config)
+        settings = load_for_command(args.config, {"contract.dbc": Override(args.dbc, "--dbc")} if args.dbc
+                                    else None)
+        args.bus_target = settings.bus  # the settings themselves: use_rc_files and config_context hold
         args.bus = settings.bus.spec()
         args.out = args.out or settings.record.path
-        args.dbc = args.dbc or settings.section("contract").get("dbc")
+        args.contract = settings.contract()
+        record = settings.record
+    args.rotate_bytes, args.rotate_s = rotation_from_args(args, record)
     if args.recover:
         return _recover(args)
     if not args.out:
@@ -167,11 +193,11 @@ def _export(args: argparse.Namespace) -> int:
 def _record(args: argparse.Namespace) -> int:
     import can
 
-    from bridge.bus import classify_error_frame, open_bus
+    from bridge.bus import classify_error_frame, open_bus, settings_of
     from bridge.codec import Decoder
     from bridge.errors import BridgeInitializationError
     from bridge.linkwatch import LinkMonitor
-    from bridge.mcap_log import LogInitializationError, Recorder
+    from bridge.mcap_log import LogInitializationError
     from bridge.mcap_log.decoded import record_decoded
     from bridge.signals import StopSignals
 
@@ -180,9 +206,9 @@ def _record(args: argparse.Namespace) -> int:
     contract = _contract(args)
     try:
         if args.all_ids:
-            bus = open_bus(args.bus, contract=contract, can_filters=None)
+            bus = open_bus(args.bus_target, contract=contract, can_filters=None)
         else:
-            bus = open_bus(args.bus, contract=contract)  # kernel filters: every kind of the contract
+            bus = open_bus(args.bus_target, contract=contract)  # kernel filters: every kind of the contract
     except BridgeInitializationError as err:
         from bridge.errors import BusSpecError
 
@@ -190,14 +216,15 @@ def _record(args: argparse.Namespace) -> int:
             raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
     decoder = None if args.no_decode else Decoder(contract)
-    meta = {"mode": "record", "bus": args.bus, "dbc": contract.source, "all_ids": args.all_ids}
+    meta = {"mode": "record", "bus": args.bus, "dbc": contract.source, "all_ids": args.all_ids,
+            "bus_settings": settings_of(args.bus_target).effective()}
     link = LinkMonitor("mrhil record")  # link loss: one event per outage, keep recording
     frames = 0
     t_start = time.monotonic()
     with StopSignals("mrhil record") as stop:
         try:
             try:
-                rec = Recorder(args.out, contract, metadata=meta)
+                rec = _open_recorder(args, contract, meta)
             except LogInitializationError as err:
                 raise CommandError(str(err)) from err
             print(f"recording {args.bus} to {args.out} (Ctrl-C to stop)", flush=True)
@@ -253,3 +280,15 @@ def _record(args: argparse.Namespace) -> int:
         raise CommandError(rec.outcome())
     print(rec.outcome())
     return stop.exit_code()
+
+
+def _open_recorder(args: argparse.Namespace, contract: Any, meta: dict[str, Any]) -> Recorder:
+    """The recorder of ``--out``: a RotatingRecorder with ``--rotate-mb`` / ``--rotate-s`` (or the
+    config's [record] rotate_*), else one file. Raises LogInitializationError naming the path or limit."""
+    from bridge.mcap_log import Recorder
+
+    if args.rotate_bytes is None and args.rotate_s is None:
+        return Recorder(args.out, contract, metadata=meta)
+    from bridge.mcap_log.rotate import RotatingRecorder
+
+    return RotatingRecorder(args.out, contract, meta, rotate_bytes=args.rotate_bytes, rotate_s=args.rotate_s)

@@ -10,7 +10,7 @@ The checks, in order:
 
 ===================  =========================================================================
 ``contract``         the DBC loads and matches the vocabulary (``bridge.contract.load_contract``)
-``config``           the controller TOML loads (``--config``); its rate agrees with the DBC's
+``config``           the vehicle configuration loads (``--config``); its rate agrees with the DBC's
 ``interface``        the SocketCAN interface exists and is up (``ip -details -json link show``)
 ``bitrate``          the controller's bitrate (and the expected one); vcan: "n/a (virtual)"
 ``can-state``        ERROR-ACTIVE passes; ERROR-WARNING/PASSIVE warn; BUS-OFF/STOPPED fail
@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from bridge.bus import open_bus, parse_bus_spec
+from bridge.bus import open_bus, parse_bus_spec, settings_of
 from bridge.doctor.capture import (
     Capture,
     SensorStats,
@@ -95,12 +95,13 @@ __all__ = [
 ]
 
 
-def _contract_check(dbc_path: str | None) -> tuple[Check, Contract | None]:
+def _contract_check(dbc_path: str | None, loaded: Contract | None = None) -> tuple[Check, Contract | None]:
     from bridge.contract import load_contract
     from bridge.errors import ContractError
 
     try:
-        contract = load_contract(dbc_path=dbc_path) if dbc_path else load_contract()
+        contract = loaded if loaded is not None else load_contract(dbc_path=dbc_path) if dbc_path \
+            else load_contract()
     except (ContractError, OSError) as err:
         return Check("contract", Verdict.FAIL, "does not load", str(err)), None
     n = len(contract.messages)
@@ -118,7 +119,7 @@ def _expected_rate(contract: Contract, corner: int, override: float | None) -> f
 
 def _config_check(opts: DoctorOptions, dbc_rate: float | None) -> Check:
     if opts.config_path is None:
-        return Check("config", Verdict.SKIP, "none given", "--config FILE checks the controller's TOML")
+        return Check("config", Verdict.SKIP, "none given", "--config FILE checks the vehicle configuration")
     data = {"path": opts.config_path, "sensor_rate_hz": opts.config_rate_hz, "dbc_rate_hz": dbc_rate}
     value = f"{opts.config_path}: loads"
     if opts.config_rate_hz is not None and dbc_rate is not None and \
@@ -132,7 +133,7 @@ def _open_checks(opts: DoctorOptions, contract: Contract) -> tuple[Check, can.Bu
     from bridge.errors import BusInitializationError
 
     try:
-        bus = open_bus(opts.bus, contract=contract, kinds=("SENSOR",))
+        bus = open_bus(opts.bus, contract=contract, kinds=("SENSOR",))  # a spec or [bus] settings
     except BusInitializationError as err:
         cause = err.__cause__
         hint = " (run as root, or give the service CAP_NET_RAW)" if isinstance(cause, PermissionError) \
@@ -141,7 +142,12 @@ def _open_checks(opts: DoctorOptions, contract: Contract) -> tuple[Check, can.Bu
     from bridge.tap import enlarge_rx_buffer
 
     enlarge_rx_buffer(bus)  # a reader starved of CPU must not lose frames (counter skips) silently
-    return Check("permissions", Verdict.PASS, f"{opts.bus}: opened receive-only", ""), bus
+    return Check("permissions", Verdict.PASS, f"{_shown(opts)}: opened receive-only", ""), bus
+
+
+def _shown(opts: DoctorOptions) -> str:
+    """The bus as the report shows it: the spec given, or the spec of the [bus] settings."""
+    return opts.bus if isinstance(opts.bus, str) else opts.bus.spec()
 
 
 def _observers(opts: DoctorOptions, contract: Contract, bus: can.BusABC) -> dict[int, SecureEndpoint]:
@@ -179,12 +185,13 @@ def run_doctor(opts: DoctorOptions, runner: Runner | None = None) -> Report:
     ``bridge.errors.BusSpecError`` for a malformed bus spec (a usage error), nothing else: each
     failure is a FAIL check.
     """
-    spec = parse_bus_spec(opts.bus)
+    bus_settings = settings_of(opts.bus)
+    spec = parse_bus_spec(_shown(opts))
     expected_bitrate = opts.expected_bitrate
-    if expected_bitrate is None and isinstance(spec.options.get("bitrate"), int):
-        expected_bitrate = int(spec.options["bitrate"])
+    if expected_bitrate is None and bus_settings.bitrate is not None:
+        expected_bitrate = bus_settings.bitrate
     checks: list[Check] = []
-    contract_check, contract = _contract_check(opts.dbc_path)
+    contract_check, contract = _contract_check(opts.dbc_path, opts.contract)
     checks.append(contract_check)
     dbc_rate = _expected_rate(contract, opts.corners[0], None) if contract is not None else None
     checks.append(_config_check(opts, dbc_rate))
@@ -220,4 +227,4 @@ def run_doctor(opts: DoctorOptions, runner: Runner | None = None) -> Report:
             bus.shutdown()
     if contract is not None:
         checks += _corner_checks(opts, contract, capture, why_not, secured)
-    return Report(tuple(checks), opts.bus)
+    return Report(tuple(checks), _shown(opts))

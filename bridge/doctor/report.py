@@ -6,7 +6,11 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from bridge.bus_settings import BusSettings
+    from bridge.contract import Contract
 
 __all__ = ["CORNER_NAMES", "Check", "DoctorOptions", "Report", "Verdict", "corner_name", "parse_corners"]
 
@@ -70,16 +74,21 @@ class Report:
 
 @dataclass(frozen=True)
 class DoctorOptions:
-    """What to check. ``bus``: a bus spec (``socketcan:can0``, ``virtual:hil``); ``dbc_path``: None
-    for the packaged DBC; ``corners``: corner numbers 0..3; ``listen_s``: the listen window, s;
+    """What to check. ``bus``: a bus spec (``socketcan:can0``, ``virtual:hil``) or the
+    :class:`bridge.bus_settings.BusSettings` of a configuration's ``[bus]`` (opened with them, so
+    ``use_rc_files`` holds); ``dbc_path``: None for the packaged DBC; ``contract``: a contract
+    already loaded (a configuration's ``[contract]``: DBC, id overrides, FD), used instead of
+    ``dbc_path``; ``corners``: corner numbers 0..3; ``listen_s``: the listen window, s;
     ``expected_rate_hz``: None for the DBC's SENSOR cycle time; ``rate_tolerance``: relative;
     ``expected_bitrate``: bit/s or None (then the spec's ``bitrate=`` option, if any);
     ``key_file``: SecOC key (MAC checks), None for off; ``fifo_priority``: 1..99;
-    ``config_path``: the controller TOML (``controller.config``), shown in the ``config`` check;
-    ``config_rate_hz``: its ``sensor_rate_hz`` (the caller loaded it; bridge does not import it)."""
+    ``config_path``: the vehicle configuration (or a flat controller TOML), shown in the ``config``
+    check; ``config_rate_hz``: its ``[contract] sensor_rate_hz`` where it sets one (the caller loaded
+    it; bridge does not import the controller's sections)."""
 
-    bus: str
+    bus: str | BusSettings
     dbc_path: str | None = None
+    contract: Contract | None = None
     corners: tuple[int, ...] = (0,)
     listen_s: float = 2.0
     expected_rate_hz: float | None = None
