@@ -36,7 +36,10 @@ from __future__ import annotations
 
 import bisect
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["SIM_EPOCH_NS", "SimClock", "TimeBase", "unwrap_counter"]
 
@@ -204,6 +207,24 @@ class SimClock:
             return None
         i = bisect.bisect_right(walls, wall_ns) - 1
         return self._sims[max(i, 0)]
+
+    def at_wall_many(self, wall_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`at_wall` of each of ``wall_ns`` (int64 ns, any order): ``(sim_ns, known)`` arrays,
+        ``sim_ns`` 0 where ``known`` is False (no sample yet). Searches only the recent end of the
+        map when every time lies within it (the recorder process's batches are recent)."""
+        import numpy as np
+
+        walls = self._walls
+        n = len(wall_ns)
+        if not walls or n == 0:
+            return np.zeros(n, dtype=np.int64), np.zeros(n, dtype=bool)
+        lo = int(np.min(wall_ns))
+        tail = 4096
+        start = len(walls) - tail if len(walls) > tail and walls[-tail] <= lo else 0
+        w = np.array(walls[start:], dtype=np.int64)
+        s = np.array(self._sims[start:], dtype=np.int64)
+        i = np.searchsorted(w, wall_ns, side="right") - 1
+        return s[np.maximum(i, 0)], np.ones(n, dtype=bool)
 
     # -- stamping ------------------------------------------------------------------------------
     def stamp(self, wall_ns: int, sim_ns: int | None) -> tuple[int, int]:

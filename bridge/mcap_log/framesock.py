@@ -1,0 +1,166 @@
+"""Frame sockets of the recorder process: a SocketCAN ``CAN_RAW`` socket, or a loopback frame tap.
+
+Both deliver one datagram per frame in the kernel's layout (``struct can_frame``, 16 bytes, or
+``struct canfd_frame``, 72 bytes: ``u32 can_id`` with the EFF/RTR/ERR flag bits, ``u8 len``, ``u8
+flags`` (FD: BRS 0x01, ESI 0x02), two reserved bytes, the data), stamped by the kernel at reception
+(``SO_TIMESTAMPNS``) and counting what the kernel dropped for a full receive buffer
+(``SO_RXQ_OVFL``), so the recorder process reads every frame of the bus on its own socket, without
+``can.Message`` objects and without the control process.
+
+* ``socketcan:IFACE``: a ``CAN_RAW`` socket on IFACE (FD frames and error frames enabled). A frame
+  sent by another socket of this host arrives with ``MSG_DONTROUTE`` set (SocketCAN's local
+  loopback): it is recorded as ``tx`` (sent from this host), every other frame as ``rx``.
+* ``frametap:HOST:PORT``: a UDP socket bound to a loopback address (PORT 0: any free port) that
+  takes the same datagrams from a sender of this host (:class:`FrameTapSender`; tests, benchmarks,
+  or a bridge from a bus a second process cannot open). The first reserved byte carries the
+  direction (1 rx, 2 tx).
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+from dataclasses import dataclass
+
+import can
+
+__all__ = ["FRAME_BYTES", "FrameSocket", "FrameTapSender", "SourceSpec", "open_frame_socket", "pack_frame",
+           "parse_source"]
+
+FD_FRAME_BYTES = 72
+CLASSIC_FRAME_BYTES = 16
+FRAME_BYTES = FD_FRAME_BYTES
+SO_TIMESTAMPNS = 35  # Linux <asm-generic/socket.h>; socket lacks the constant
+SO_RXQ_OVFL = 40
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+_RCVBUF_BYTES = 8 << 20
+_HEAD = struct.Struct("<IBBBB")
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """A parsed source: ``kind`` ``"socketcan"`` or ``"frametap"``; ``channel`` the interface name or
+    ``HOST:PORT``; ``host``/``port`` for a tap."""
+
+    kind: str
+    channel: str
+    host: str = ""
+    port: int = 0
+
+
+def parse_source(spec: str) -> SourceSpec:
+    """``"socketcan:vcan0"`` or ``"frametap:127.0.0.1:0"`` -> :class:`SourceSpec`.
+
+    Raises ValueError naming the spec (a tap must be on a loopback address: it is never a network)."""
+    kind, _, rest = spec.partition(":")
+    if kind == "socketcan" and rest:
+        return SourceSpec("socketcan", rest)
+    if kind == "frametap":
+        host, _, port = rest.rpartition(":")
+        try:
+            port_n = int(port)
+        except ValueError:
+            raise ValueError(f"frame tap {spec!r}: the port {port!r} is not an integer") from None
+        if host not in ("127.0.0.1", "localhost", "::1") and not host.startswith("127."):
+            raise ValueError(f"frame tap {spec!r}: {host!r} is not a loopback address")
+        if not 0 <= port_n < 65536:
+            raise ValueError(f"frame tap {spec!r}: port {port_n} is outside 0..65535")
+        return SourceSpec("frametap", rest, host, port_n)
+    raise ValueError(f"recorder source {spec!r} is not 'socketcan:IFACE' or 'frametap:HOST:PORT'")
+
+
+@dataclass
+class FrameSocket:
+    """An open, non-blocking frame socket; ``direction_in_frame``: the tap's reserved byte says rx/tx."""
+
+    sock: socket.socket
+    channel: str
+    direction_in_frame: bool
+    address: str
+
+
+def _common_options(sock: socket.socket) -> None:
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, _RCVBUF_BYTES)
+            break
+        except OSError:  # SO_RCVBUFFORCE needs CAP_NET_ADMIN; SO_RCVBUF is clamped to rmem_max
+            continue
+    sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+    sock.setblocking(False)
+
+
+def open_frame_socket(spec: SourceSpec) -> FrameSocket:
+    """Open and bind the socket of ``spec``. Raises OSError (no such interface, port in use)."""
+    if spec.kind == "socketcan":
+        sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+        try:
+            sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FD_FRAMES, 1)
+            sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_ERR_FILTER, 0x1FFFFFFF)
+            _common_options(sock)
+            sock.bind((spec.channel,))
+        except OSError:
+            sock.close()
+            raise
+        return FrameSocket(sock, spec.channel, False, f"socketcan:{spec.channel}")
+    family = socket.AF_INET6 if ":" in spec.host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        _common_options(sock)
+        sock.bind((spec.host, spec.port))
+    except OSError:
+        sock.close()
+        raise
+    host, port = sock.getsockname()[:2]
+    return FrameSocket(sock, "", True, f"frametap:{host}:{port}")
+
+
+def pack_frame(msg: can.Message, direction: str = "rx") -> bytes:
+    """``msg`` as a ``struct can_frame`` (or ``canfd_frame`` when FD) datagram; ``direction`` rx/tx
+    in the first reserved byte (the frame tap's convention)."""
+    can_id = msg.arbitration_id & (0x1FFFFFFF if msg.is_extended_id else 0x7FF)
+    if msg.is_extended_id:
+        can_id |= CAN_EFF_FLAG
+    if msg.is_remote_frame:
+        can_id |= CAN_RTR_FLAG
+    if msg.is_error_frame:
+        can_id |= CAN_ERR_FLAG
+    data = bytes(msg.data)
+    flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
+    size = FD_FRAME_BYTES if msg.is_fd else CLASSIC_FRAME_BYTES
+    head = _HEAD.pack(can_id, len(data) if data else msg.dlc, flags if msg.is_fd else 0,
+                      2 if direction == "tx" else 1, 0)
+    return (head + data).ljust(size, b"\0")
+
+
+class FrameTapSender:
+    """Send frames to a frame tap (``frametap:HOST:PORT`` address of a recorder process).
+
+    ``send(msg, direction)`` never blocks: a full socket drops the datagram (counted in ``dropped``)."""
+
+    def __init__(self, address: str) -> None:
+        spec = parse_source(address)
+        family = socket.AF_INET6 if ":" in spec.host else socket.AF_INET
+        self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        self._sock.connect((spec.host, spec.port))
+        self.dropped = 0
+
+    def send(self, msg: can.Message, direction: str = "rx") -> None:
+        try:
+            self._sock.send(pack_frame(msg, direction))
+        except OSError:  # BlockingIOError, ConnectionRefusedError: the recorder is not reading
+            self.dropped += 1
+
+    def send_raw(self, datagram: bytes) -> None:
+        """A datagram already packed with :func:`pack_frame`."""
+        try:
+            self._sock.send(datagram)
+        except OSError:
+            self.dropped += 1
+
+    def close(self) -> None:
+        self._sock.close()

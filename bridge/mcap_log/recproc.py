@@ -1,0 +1,244 @@
+"""The recorder process: ``python -m bridge.mcap_log.recproc`` (started by
+:class:`bridge.mcap_log.procsink.RecorderProcess`, never by hand).
+
+It reads the bus on its own socket (:mod:`bridge.mcap_log.framesock`: SocketCAN, or a loopback
+frame tap), decodes the frames itself with the contract's :class:`~bridge.codec.Decoder`, and takes
+the control process's states and events from a pipe (:mod:`bridge.mcap_log.handover`); it writes the
+MCAP file the in-process :class:`~bridge.mcap_log.Recorder` writes (same topics, schemas, metadata
+and DBC attachment), with :class:`~bridge.mcap_log.bulkwriter.BulkWriter` and the numba kernel of
+:mod:`bridge.mcap_log.protobulk` for the frames.
+
+Protocol with the parent: one JSON line of configuration on stdin; the file to write is an open
+descriptor (``part_fd``, the parent created ``PATH.part``) and the hand-over pipe another
+(``state_fd``); the process answers one JSON line ``{"ready": ..., "source": ADDRESS}`` on stdout
+once its socket is open, and ``{"done": true, "stats": {...}}`` after the file is finished. It ends
+when the pipe reaches end of file (the parent closed it, or died), or 2 s after a SIGTERM; SIGINT
+is ignored (a terminal's Ctrl-C reaches the whole process group: the parent decides when to stop).
+
+Loop: every ``_ROUND_S`` (5 ms) it drains the socket (``recvmsg_into`` per frame into a row of a
+numpy buffer, no ``can.Message``), drains the pipe, encodes the batch in bulk and appends it to the
+chunk in progress; the chunk is closed every ``flush_interval_s`` or ``chunk_size`` bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from bridge.mcap_log import handover as H
+from bridge.mcap_log import items as I
+from bridge.mcap_log.framebatch import FrameBatch
+from bridge.mcap_log.timebase import SimClock, TimeBase
+
+_ROUND_S = 0.005  # one drain/encode round every 5 ms: a socket buffer of 8 MiB holds far more
+_TERM_GRACE_S = 2.0
+
+
+class RecorderCore:
+    """The writer side of the recorder process (see the module docstring).
+
+    cfg: the parent's configuration (path, dbc_text, fd, metadata strings, time_base, source,
+    decode, chunk_size, flush_interval_s, compression, state_fd, part_fd).
+    Raises OSError (socket, file) and ValueError (a bad source) while opening.
+    """
+
+    def __init__(self, cfg: dict[str, Any]) -> None:
+        from bridge._version import __version__
+        from bridge.mcap_log.bulkwriter import BulkWriter
+        from bridge.mcap_log.framesock import open_frame_socket, parse_source
+        from bridge.mcap_log.recorder import (
+            DBC_ATTACHMENT_NAME,
+            DBC_MEDIA_TYPE,
+            METADATA_NAME,
+            register_channels,
+        )
+
+        self.cfg = cfg
+        self.stream = os.fdopen(int(cfg["part_fd"]), "wb", buffering=1 << 16)
+        self.writer = BulkWriter(self.stream, chunk_size=int(cfg["chunk_size"]),
+                                 compression=cfg["compression"])
+        self.writer.start(profile="x-mrhil", library=f"mrhil/{__version__}")
+        self.channels: dict[str, int] = register_channels(self.writer)  # type: ignore[arg-type]
+        self.writer.add_metadata(METADATA_NAME, dict(cfg["metadata"]))
+        base = TimeBase.from_metadata(cfg.get("time_base")) or TimeBase()
+        self.clock = SimClock(base)
+        text = cfg.get("dbc_text")
+        if text is not None:
+            now = time.time_ns()
+            self.writer.add_attachment(now, self.clock.stamp(now, 0)[0], DBC_ATTACHMENT_NAME, DBC_MEDIA_TYPE,
+                                       text.encode())
+        self.stream.flush()
+        decoder = None
+        if cfg.get("decode", True) and text is not None:
+            from bridge.codec import Decoder
+            from bridge.contract import load_contract
+
+            decoder = Decoder(load_contract(dbc_text=text, fd=bool(cfg.get("fd", False))))
+        self.source = None
+        source = cfg.get("source")
+        if source:
+            self.source = open_frame_socket(parse_source(source))
+        channel = self.source.channel if self.source is not None else ""
+        self.batch = FrameBatch(self.writer, self.channels, self.clock, decoder, channel)
+        self.state_fd = int(cfg["state_fd"])
+        os.set_blocking(self.state_fd, False)
+        self.pending = bytearray()
+        self.states_written = 0
+        self.rejected = 0
+        self.bad_records = 0
+        self.client_lost = 0
+        self.client_final: dict[str, Any] = {}
+        self.socket_drops = 0
+        self.eof = False
+        self.term_at: float | None = None
+        self._ovfl_seen = 0
+        self.t_start = time.monotonic()
+
+    @property
+    def address(self) -> str | None:
+        """The source's address (a tap's real port once bound), None without a source."""
+        return None if self.source is None else self.source.address
+
+    # ----------------------------------------------------------------- one round
+    def _drain_socket(self) -> None:
+        src = self.source
+        if src is None:
+            return
+        ovfl = self.batch.drain(src.sock, src.direction_in_frame)
+        if ovfl > self._ovfl_seen:  # SO_RXQ_OVFL: the kernel's running count of frames it dropped
+            lost = ovfl - self._ovfl_seen
+            self._ovfl_seen = ovfl
+            self.socket_drops += lost
+            self._event("warning", f"recorder: the kernel dropped {lost} frames of {src.address} "
+                                   f"(receive buffer full; {self.socket_drops} in all)")
+
+    def _drain_pipe(self) -> None:
+        while True:
+            try:
+                data = os.read(self.state_fd, 1 << 16)
+            except BlockingIOError:
+                return
+            if not data:
+                self.eof = True
+                return
+            self.pending += data
+            items, used, bad = H.decode_records(self.pending)
+            del self.pending[:used]
+            self.bad_records += bad
+            for item in items:
+                self._item(item)
+
+    def _item(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if kind == I.RAW:
+            self.batch.add_forwarded(item)
+            return
+        if kind == H.LOSS:
+            total = int(item[1])
+            if total > self.client_lost:
+                self._event("warning", f"recorder: {total - self.client_lost} records of the control "
+                                       f"process were lost (hand-over channel full: recorder stalled; "
+                                       f"{total} in all)")
+                self.client_lost = total
+            return
+        if kind == H.FINAL:
+            self.client_final = dict(item[1])
+            self.client_lost = max(self.client_lost, int(self.client_final.get("dropped", 0)))
+            return
+        if kind in (I.SENSOR, I.COMMAND, I.STATUS):
+            return  # decoded from the bus here, never handed over
+        self.batch.process()  # what came before this state is written first (the sim-time map)
+        self._write_item(item)
+
+    def _write_item(self, item: tuple[Any, ...]) -> None:
+        try:
+            topic, t_ns, sim, proto = I.convert(item, self.clock)
+            data = proto.SerializeToString()
+        except Exception:  # a malformed call: counted, recording goes on
+            self.rejected += 1
+            return
+        log_time, publish_time = self.clock.stamp(int(t_ns), sim)
+        self.writer.add_message(self.channels[topic], log_time, data, publish_time)
+        self.states_written += 1
+
+    def _event(self, level: str, text: str) -> None:
+        self._write_item((I.EVENT, time.time_ns(), level, "recorder", text))
+
+    def run(self) -> None:
+        """Rounds until the pipe's end of file (or the SIGTERM grace ends)."""
+        flush_s = float(self.cfg["flush_interval_s"])
+        last_flush = time.monotonic()
+        while True:
+            t0 = time.monotonic()
+            self._drain_socket()
+            self._drain_pipe()
+            self.batch.process()
+            if t0 - last_flush >= flush_s:
+                self.writer.flush()
+                last_flush = t0
+            if self.eof or (self.term_at is not None and t0 >= self.term_at):
+                self._drain_socket()
+                self.batch.process()
+                return
+            rest = _ROUND_S - (time.monotonic() - t0)
+            if rest > 0:
+                time.sleep(rest)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters of the run: frames seen/written, decoded, lost (kernel, hand-over), CPU."""
+        b = self.batch
+        return {
+            "frames_seen": b.frames_seen, "raw_written": b.raw_written, "decoded_written": b.decoded_written,
+            "decode_rejected": b.decode_rejected, "states_written": self.states_written,
+            "rejected": self.rejected, "bad_records": self.bad_records, "socket_drops": self.socket_drops,
+            "handover_lost": self.client_lost, "client": self.client_final,
+            "cpu_s": time.process_time(), "bytes": self.writer.bytes_written,
+        }
+
+    def finish(self) -> None:
+        """Write the run's counters (metadata ``mrhil_recorder``), the summary and the footer; fsync."""
+        stats = self.stats()
+        self.writer.add_metadata("mrhil_recorder",
+                                 {k: json.dumps(v, sort_keys=True) for k, v in stats.items()})
+        self.writer.finish()
+        self.stream.flush()
+        os.fsync(self.stream.fileno())
+        self.stream.close()
+
+
+def main() -> int:
+    """Entry point of the recorder process (see the module docstring); exit 0 once the file is finished."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    cfg = json.loads(sys.stdin.readline())
+    try:
+        core = RecorderCore(cfg)
+    except Exception as err:  # reported to the parent, which raises LogInitializationError
+        print(json.dumps({"ready": False, "error": f"{type(err).__name__}: {err}"}), flush=True)
+        return 1
+
+    def on_term(signum: int, frame: object) -> None:
+        core.term_at = time.monotonic() + _TERM_GRACE_S
+
+    signal.signal(signal.SIGTERM, on_term)
+    print(json.dumps({"ready": True, "source": core.address}), flush=True)
+    try:
+        core.run()
+        core.finish()
+    except Exception as err:
+        print(json.dumps({"done": False, "error": f"{type(err).__name__}: {err}"}), flush=True)
+        return 1
+    stats = core.stats()
+    stats["wall_s"] = time.monotonic() - core.t_start
+    print(json.dumps({"done": True, "stats": stats}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    sys.exit(main())
