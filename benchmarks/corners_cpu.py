@@ -8,6 +8,7 @@ depend on how busy the machine is, unlike a latency. ``--baseline FILE.py`` load
 single-corner case with it, printing the ratio new/baseline.
 
     .venv/bin/python benchmarks/corners_cpu.py [--frames 20000] [--repeat 5] [--baseline /tmp/old_loop.py]
+                                               [--recorder]
 """
 
 from __future__ import annotations
@@ -37,8 +38,11 @@ def _load(path: str) -> ModuleType:
     return mod
 
 
-def cpu_per_frame_us(loop_mod: ModuleType, corners: tuple[int, ...], n: int) -> dict[str, Any]:
-    """Queue ``n`` SENSOR frames per corner, run the loop until all are answered; CPU us per frame."""
+def cpu_per_frame_us(loop_mod: ModuleType, corners: tuple[int, ...], n: int,
+                     record_dir: str | None = None) -> dict[str, Any]:
+    """Queue ``n`` SENSOR frames per corner, run the loop until all are answered; CPU us per frame
+    of the loop's thread (``record_dir``: with an in-process ``Recorder`` writing there - its writer
+    thread's CPU is not counted, the loop thread's recording calls and GIL hand-offs are)."""
     contract = load_contract()
     ch = f"virtual:cpu-{uuid.uuid4().hex[:8]}"
     ctl_bus = open_bus(ch, contract=contract, kinds=("SENSOR",))
@@ -53,7 +57,12 @@ def cpu_per_frame_us(loop_mod: ModuleType, corners: tuple[int, ...], n: int) -> 
         velocity_source="frame",
     )
     cfgs = [base.replace(corner=c) for c in corners]
-    loop = loop_mod.ControlLoop(cfgs[0] if len(cfgs) == 1 else cfgs, contract, ctl_bus)
+    rec = None
+    if record_dir is not None:
+        from bridge.mcap_log import Recorder
+
+        rec = Recorder(str(Path(record_dir) / f"cpu-{uuid.uuid4().hex[:8]}.mcap"), contract)
+    loop = loop_mod.ControlLoop(cfgs[0] if len(cfgs) == 1 else cfgs, contract, ctl_bus, recorder=rec)
     loop.warm_up()
     encs = [Encoder(contract, corner=c) for c in corners]
     for k in range(n):
@@ -65,6 +74,8 @@ def cpu_per_frame_us(loop_mod: ModuleType, corners: tuple[int, ...], n: int) -> 
     m = loop.run(duration_s=0.05 + 2e-4 * n * len(corners))
     cpu = time.thread_time() - t0
     wall = time.perf_counter() - w0
+    if rec is not None:
+        rec.close()
     ctl_bus.shutdown()
     sen_bus.shutdown()
     answered = m.commands_sent
@@ -143,6 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         help="instead: paced sensor frames at HZ for --duration s, per-corner latency, 1 and 4 corners",
     )
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--recorder", action="store_true", help="with an in-process Recorder (MCAP, zstd)")
     args = ap.parse_args(argv)
     if args.latency:
         for corners in ((0,), (0, 1, 2, 3)):
@@ -159,12 +171,18 @@ def main(argv: list[str] | None = None) -> int:
         ("new 4 corners", new, (0, 1, 2, 3)),
     ]
     if args.baseline:
-        cases.insert(0, ("baseline 1 corner", _load(str(Path(args.baseline))), (0,)))
+        base_mod = _load(str(Path(args.baseline)))
+        cases.insert(0, ("baseline 1 corner", base_mod, (0,)))
+        cases.append(("baseline 4 corners", base_mod, (0, 1, 2, 3)))
+    import tempfile
+
+    tmp = tempfile.TemporaryDirectory(prefix="mrhil-cpu-") if args.recorder else None
     results: dict[str, list[float]] = {name: [] for name, _, _ in cases}
     for _ in range(args.repeat):  # interleaved, so that a busy moment of the machine hits every case
         for name, mod, corners in cases:
             r = cpu_per_frame_us(
-                mod, corners, args.frames // len(corners) if len(corners) > 1 else args.frames
+                mod, corners, args.frames // len(corners) if len(corners) > 1 else args.frames,
+                None if tmp is None else tmp.name,
             )
             if r["answered"] != r["frames"]:
                 print(f"{name}: answered {r['answered']} of {r['frames']}", file=sys.stderr)
@@ -174,7 +192,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{name:<18} CPU per frame: median {statistics.median(vals):6.2f} us  min {min(vals):6.2f} us  "
             f"(runs: {', '.join(f'{v:.2f}' for v in vals)})"
         )
+    if tmp is not None:
+        tmp.cleanup()
     if args.baseline:
+        b4 = statistics.median(results["baseline 4 corners"])
+        print(f"four corners new/baseline: {statistics.median(results['new 4 corners']) / b4:.3f} (median)")
         b = statistics.median(results["baseline 1 corner"])
         v = statistics.median(results["new 1 corner"])
         print(

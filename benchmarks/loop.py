@@ -231,27 +231,33 @@ def udp_pair() -> CornerBus:
                      f"udp_multicast:{group},port={port + _CMD_PORT_OFFSET}")
 
 
-def corner_configs_for(rate_hz: float, corners: int, profile: str) -> list[ControllerConfig]:
-    """The controller settings of the run: K1 = 0, K2 = 2, the frame's velocity, ``profile`` rt."""
-    from controller.config import ControllerConfig
-    from rig.rt_profile import realtime_profile
+def corner_configs_for(rate_hz: float, corners: int, profile: str,
+                       switch_interval_s: float | None = None) -> list[ControllerConfig]:
+    """The controller settings of the run: K1 = 0, K2 = 2, the frame's velocity, ``profile`` rt
+    (``switch_interval_s``: an explicit ``[rt] switch_interval_s``, winning over the profile's)."""
+    from controller.config import ControllerConfig, RtOptions
+    from rig.rt_profile import merge_rt, realtime_profile
 
     base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=rate_hz)
-    if profile == "rt":
-        base = base.replace(rt=realtime_profile())
+    rt = RtOptions(switch_interval_s=switch_interval_s)
+    base = base.replace(rt=merge_rt(rt, realtime_profile()) if profile in ("rt", "unit") else rt)
     return [base.replace(corner=c) for c in range(corners)]
 
 
 def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile: str, record: str | None,
-                     conn: Any) -> None:
+                     switch_interval_s: float | None, conn: Any) -> None:
     """The controller process: ``ControlLoop`` over ``corners`` corners (as ``mrhil control
     --corners``), recorder on when ``record`` names a file; runs until the parent says stop."""
     from bridge.contract import load_contract
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
 
+    if profile == "unit":  # the systemd unit's CPUSchedulingPolicy=fifo 80: every thread of the process
+        from controller.rt import CONTROLLER_FIFO_PRIORITY
+
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CONTROLLER_FIFO_PRIORITY))
     contract = load_contract()
-    cfgs = corner_configs_for(rate_hz, corners, profile)
+    cfgs = corner_configs_for(rate_hz, corners, profile, switch_interval_s)
     bus = bus_spec.controller_bus(contract)
     rec = None
     if record is not None:
@@ -293,7 +299,7 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     contract = load_contract()
     encs = [Encoder(contract, corner=c) for c in range(corners)]
     tx, rx = bus_spec.feeder_buses(contract)
-    if profile == "rt":  # the plant is another ECU: a steady clock, below the controller's priority
+    if profile in ("rt", "unit"):  # the plant is another ECU: a steady clock, below the controller's
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
     period = 1.0 / rate_hz
@@ -339,6 +345,7 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
             time.sleep(delay)
         elif delay < -period:
             late += 1
+    conn.send(("sent", n))  # the parent stops the controller now: no trailing timeouts
     time.sleep(0.05)
     stop.set()
     th.join(2.0)
@@ -352,13 +359,14 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
 
 
 def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
-                    recorder: bool, out_dir: Path) -> dict[str, Any]:
+                    recorder: bool, out_dir: Path, switch_interval_s: float | None = None) -> dict[str, Any]:
     """One run: a fresh controller process and a fresh feeder process; what each measured."""
     ctx = mp.get_context("spawn")
     c_conn, c_child = ctx.Pipe()
     f_conn, f_child = ctx.Pipe()
     record = str(out_dir / f"ctl_{profile}_{uuid.uuid4().hex[:6]}.mcap") if recorder else None
-    cp = ctx.Process(target=_controller_main, args=(bus_spec, rate_hz, corners, profile, record, c_child),
+    cp = ctx.Process(target=_controller_main,
+                     args=(bus_spec, rate_hz, corners, profile, record, switch_interval_s, c_child),
                      daemon=True)
     fp = ctx.Process(target=_feeder_main, args=(bus_spec, rate_hz, corners, duration_s, profile, f_child),
                      daemon=True)
@@ -375,9 +383,13 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         f_conn.send("go")
         if not f_conn.poll(duration_s + 120.0):
             raise RuntimeError("the feeder did not finish")
-        feeder = f_conn.recv()[1]
-        steal1 = steal_s()
+        f_conn.recv()  # ("sent", n): the last period's frames are out
+        time.sleep(0.005)  # answered
         c_conn.send("stop")
+        steal1 = steal_s()
+        if not f_conn.poll(30.0):
+            raise RuntimeError("the feeder did not report")
+        feeder = f_conn.recv()[1]
         if not c_conn.poll(60.0):
             raise RuntimeError("the controller did not stop")
         ctl = c_conn.recv()[1]
@@ -393,6 +405,8 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     return {
         "bus": bus_spec.label, "rate_hz": rate_hz, "corners": corners, "duration_s": duration_s,
         "profile": profile, "recorder": recorder, "load_avg_1min": load[0],
+        "final_states": sorted({c["final_state"] for c in m["corners"].values()}),
+        "bad_events": m["bad_events"],
         "host_steal_s": None if steal0 is None or steal1 is None else steal1 - steal0,
         "rt_applied": m["rt_applied"], "rt_warnings": m["rt_warnings"],
         "all": {"latency_p50_us": m["latency_p50_us"], "latency_p99_us": m["latency_p99_us"],
@@ -426,7 +440,8 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
         steal_text = "n/a" if steal is None else f"{steal * 1e3:.0f} ms"
         print(f"    load avg {r['load_avg_1min']:.2f}, steal {steal_text}; "
               f"controller process CPU {r['controller_cpu_pct']:.1f} % (loop thread "
-              f"{r['loop_thread_cpu_pct']:.1f} %); superseded {r['superseded']}, timeouts {r['timeouts']}; "
+              f"{r['loop_thread_cpu_pct']:.1f} %); superseded {r['superseded']}, timeouts {r['timeouts']}, "
+              f"final {'/'.join(r['final_states'])}, bad events {r['bad_events'] or 'none'}; "
               f"recorder {r['recorder_stats'] or 'off'}; feeder: {f['late_ticks']} of {f['ticks']} ticks "
               f"late, round trip p50 {f['round_trip_p50_us']:.1f} us p99 {f['round_trip_p99_us']:.1f} us")
         if r["rt_applied"] or r["rt_warnings"]:
@@ -478,7 +493,7 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
                 for profile in profiles:
                     for rec in recorders:
                         r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
-                                            Path(tmp))
+                                            Path(tmp), args.switch_interval)
                         results.append(r)
                         if not args.json:
                             print_corner_table([r])
@@ -531,7 +546,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--switch-interval", type=float, default=None,
                     help="sys.setswitchinterval during the run, s (default: the rig's HilConfig default)")
     ap.add_argument("--profiles", default="default,rt",
-                    help="comma-separated: default (the controller's defaults) and/or rt (mrhil hil --rt)")
+                    help="comma-separated: default (the controller's defaults), rt (mrhil hil --rt: the loop "
+                         "thread's profile) and, with --corners, unit (as deployed: the systemd unit's "
+                         "CPUSchedulingPolicy=fifo 80 for every thread of the process, then the profile)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--corners", type=int, default=1,
                     help="corners on the one controller process (> 1: controller and feeder processes)")
@@ -541,8 +558,10 @@ def main(argv: list[str] | None = None) -> int:
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]
     for p in profiles:
-        if p not in ("default", "rt"):
-            ap.error(f"--profiles: unknown profile {p!r} (default, rt)")
+        if p not in ("default", "rt", "unit"):
+            ap.error(f"--profiles: unknown profile {p!r} (default, rt, unit)")
+        if p == "unit" and args.corners == 1:
+            ap.error("--profiles unit: only with --corners (the controller in its own process)")
     for x in args.recorder.split(","):
         if x not in ("on", "off"):
             ap.error(f"--recorder: unknown value {x!r} (on, off)")

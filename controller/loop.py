@@ -23,7 +23,9 @@ frame by frame is feedback delayed without bound); a queued frame of another cor
 The output not commanded is recorded as a ``ControllerEventKind.SUPERSEDED`` event (``controller.replay``).
 
 Nothing on that path logs or does I/O other than the bus; recording (a ``bridge.mcap_log.RecordSink``,
-non-blocking) happens after the command went out, then the sink's ``wake()`` hint. Recording, state
+non-blocking) happens after the command went out, then the sink's ``wake()`` hint - once a period:
+after the last corner's command, or a period after the last hint (a woken writer thread competes for
+the GIL with the frames of the period still waiting). Recording, state
 changes (also logged: ``bridge.logfmt.log_event``), the heartbeat, bus events, gains reloads and the
 metrics are methods. Per corner a CTRL_STATUS heartbeat goes out every ``status_period_s`` (state,
 fault bits plus LOOP_OVERRUN after one of its deadline misses, its miss count); under systemd the loop
@@ -207,6 +209,8 @@ class ControlLoop:
         pending_event: BusEvent | None = None
         slot: CornerSlot | None = None
         stale_t_ns = stale_echo = 0
+        last_index = len(slots) - 1  # the corner whose command ends a period's burst (frames come in order)
+        woke_at = 0.0  # wall s of the last wake() hint to the recorder
         frames = tx_fail = foreign_ts = 0
         clock = time.time
         guard = self._begin()
@@ -310,8 +314,9 @@ class ControlLoop:
                     if newer_queued:  # what controller.replay needs to skip this output too
                         self._record_superseded(rec, stale_t_ns, stale_echo)
                     self._record(rec, slot, msg, out, cmd, latency_ns)
-                    if out is not None:
-                        rec.wake()  # the command is out: the recorder works now, not when a frame is due
+                    if out is not None and (slot.index == last_index or clock() - woke_at >= period_s):
+                        rec.wake()  # the period's last command is out: the recorder works now, not
+                        woke_at = clock()  # while the other corners' frames of the period wait
                 if out is not None and slot is not None and out.state is not slot.last_state:
                     self._on_state(slot, out)
                 now = clock()
