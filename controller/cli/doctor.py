@@ -65,7 +65,7 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument("--rate-tolerance", type=float, default=0.1, metavar="FRAC",
                    help="relative rate tolerance")
     bitrate = p.add_argument("--bitrate", type=int, metavar="BIT/S", help="expected bitrate of the interface")
-    show_default(bitrate, lambda: "the bus spec's bitrate= option, else any")
+    show_default(bitrate, lambda: "the bus's bitrate (--bus SPEC,bitrate=N or [bus] bitrate), else any")
     fifo = p.add_argument("--sched-fifo", type=int, metavar="PRIO", help="SCHED_FIFO priority to try, 1..99")
     show_default(fifo, lambda: "the config's [rt] sched_fifo_priority, else 80 (as the systemd unit)")
     key = p.add_argument("--key", metavar="FILE", help="SecOC key file: verify the SENSOR frames' MACs")
