@@ -13,6 +13,10 @@ recovery text ("link back after N failures, D s"). So a 2 s outage at 1 kHz reco
 two thousand. Its methods are cheap enough for a node's per-frame path; the hot path checks
 :attr:`LinkMonitor.down` (a plain attribute) before calling :meth:`LinkMonitor.ok`.
 
+An unplugged adapter (the interface unregistered: ENODEV) is ridden through by the bus itself:
+:mod:`bridge.reopen` closes the dead socket and opens a new one when the interface is back; the node
+sees one failure (``BusEventKind.INTERFACE_GONE``) and records it here like any link loss.
+
 Bus-off cannot happen on vcan (there is no CAN controller and no error counting); on a real
 controller it arrives as an error frame (``CAN_ERR_BUSOFF``, :class:`bridge.bus.BusEventKind`
 ``BUS_OFF``) and, with ``restart-ms`` set, is followed by ``CAN_ERR_RESTARTED`` after that many ms.

@@ -147,6 +147,11 @@ class ReopeningSocketcanBus(can.BusABC):
         sock = getattr(self._inner, "socket", None)
         return sock if isinstance(sock, socket.socket) else None
 
+    @property
+    def _is_filtered(self) -> bool:
+        """python-can's SocketCAN flag, of the current socket: its receive filters are in the kernel."""
+        return bool(getattr(self._inner, "_is_filtered", False))
+
     def fileno(self) -> int:
         inner = self._inner
         return inner.fileno() if inner is not None else -1
