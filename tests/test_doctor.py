@@ -409,3 +409,21 @@ def test_cli_bad_config_values_exit_2_naming_them_and_open_nothing(
     err = capsys.readouterr().err
     assert all(n in err for n in needles), err
     assert spy.opened == 0
+
+
+def test_run_doctor_takes_the_configs_bus_settings_and_their_bitrate(tmp_path: Path) -> None:
+    """``[bus]`` (socketcan, can0, bitrate 500000) as BusSettings: the interface and the expected
+    bitrate come from them (the controller runs at 250000: FAIL naming 500000)."""
+    from bridge.settings import load_settings
+
+    f = tmp_path / "vehicle.toml"
+    f.write_text('[bus]\ninterface = "socketcan"\nchannel = "can0"\nbitrate = 500000\n')
+    seen: list[str] = []
+
+    def runner(argv: list[str]) -> subprocess.CompletedProcess[str]:
+        seen.append(argv[-1])
+        return subprocess.CompletedProcess(argv, 0, _can_json(bitrate=250000, up=False), "")
+
+    report = run_doctor(DoctorOptions(bus=load_settings(f).bus, listen_s=0.1), runner=runner)
+    assert seen == ["can0"] and report.bus == "socketcan:can0,bitrate=500000"
+    assert report.get("bitrate").verdict is Verdict.FAIL and "500000" in report.get("bitrate").detail
