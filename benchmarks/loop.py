@@ -22,9 +22,26 @@ CPU latency 0 us); the ratio rt/default of p50 and p99 is printed.
 
 Targets on the virtual bus: controller p99 < 300 us at 1 kHz, no deadline misses at 100 Hz.
 
+``--corners N`` (2..4): the controller alone in its own process (``ControlLoop`` over N corners, as
+``mrhil control --corners``), recorder on (an in-process ``Recorder``, as ``mrhil control --record``)
+and off, fed by a sensor-frame feeder process that sends every period's N SENSOR frames back to back
+(y = A sin, z = dy/dt, in-sequence counters) and times the commands; so what is measured is the
+controller's process, not a plant sharing its interpreter. python-can's virtual bus is in-process
+only: there the two processes meet over a udp_multicast pair (sensor frames on one port, commands on
+the next, so that no process reads its own datagrams, as on SocketCAN) inside a private network
+namespace with only ``lo`` (re-run through ``tests/netns.py``). Per case: p50/p99/max and deadline
+misses per corner and over all, controller process and loop-thread CPU, recorder drops, the load
+average at the start; then the recorder on/off p99 ratio per profile. Profiles: default, rt (the
+loop thread's profile), unit (as deployed by ``deploy/mrhil-controller.service``: SCHED_FIFO 80 for
+every thread of the process, then the loop's profile - so the recorder's writer, which holds the GIL
+the loop waits for, is not preempted by ordinary processes: no priority inversion on the GIL).
+
     .venv/bin/python benchmarks/loop.py                          # virtual bus, 1 kHz and 100 Hz, 60 s each
     .venv/bin/python benchmarks/loop.py --rates 1000 --duration 10 --profiles rt
     .venv/bin/mrhil vcan run -- .venv/bin/python benchmarks/loop.py --bus socketcan:vcan0
+    .venv/bin/python benchmarks/loop.py --corners 4 --rates 1000 --duration 30 --profiles default,rt,unit
+    .venv/bin/mrhil vcan run --timeout 500 --memory 2048M -- .venv/bin/python benchmarks/loop.py \
+        --bus socketcan:vcan0 --corners 4 --rates 1000 --duration 15
 """
 
 from __future__ import annotations
@@ -384,7 +401,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         if not f_conn.poll(duration_s + 120.0):
             raise RuntimeError("the feeder did not finish")
         f_conn.recv()  # ("sent", n): the last period's frames are out
-        time.sleep(0.005)  # answered
+        time.sleep(0.001)  # answered (a longer wait would count timeouts of a run that is over)
         c_conn.send("stop")
         steal1 = steal_s()
         if not f_conn.poll(30.0):
