@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from bridge.bus_settings import BusSettings, BusTarget
+from bridge.contract import Contract
 from controller.config import ControllerConfig
 from plant_sim.cli.options import DEFAULT_BUS
 from plant_sim.node import PlantConfig
@@ -70,7 +71,9 @@ class HilConfig:
     (``bridge.mcap_log.rotate``; None: one file). bus_settings: the configuration's ``[bus]`` the
     bus came from (None: ``bus``, a spec string, is all); given, every bus of the run is opened with
     them (:attr:`bus_target`: ``use_rc_files`` and the other settings hold) and ``bus`` is set to
-    their spec (what logs and the summary show).
+    their spec (what logs and the summary show). contract: the run's CAN contract (a config's
+    ``[contract]``: its DBC, id overrides, FD), for every node, process and the recorder (None: the
+    packaged DBC).
 
     Raises RigInitializationError naming the value it rejects.
     """
@@ -97,12 +100,16 @@ class HilConfig:
     rotate_bytes: int | None = None
     rotate_s: float | None = None
     bus_settings: BusSettings | None = None
+    contract: Contract | None = None
 
     def __post_init__(self) -> None:
         if self.bus_settings is not None:
             if not isinstance(self.bus_settings, BusSettings):
                 raise RigInitializationError(f"bus_settings must be BusSettings, got {self.bus_settings!r}")
             object.__setattr__(self, "bus", self.bus_settings.spec())
+        if self.contract is not None and not isinstance(self.contract, Contract):
+            raise RigInitializationError(
+                f"contract must be a bridge.contract.Contract, got {type(self.contract).__name__}")
         cs = tuple(self.corners) or (self.plant.corner,)
         if not cs or len(set(cs)) != len(cs) or any(isinstance(c, bool) or not isinstance(c, int)
                                                     or not 0 <= c <= 3 for c in cs):

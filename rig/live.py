@@ -87,7 +87,8 @@ def open_live_view(cfg: HilConfig, say: Callable[[str], None],
         stream = views.open_recording(target, blueprint=views.build_blueprint(
             corners=cfg.corners, segments=[name for name, _ in segments] or ["all"],
             forcing_period_s=forcing))
-        base = time_base if time_base is not None else record_time_base(cfg, load_contract())
+        base = time_base if time_base is not None else record_time_base(
+            cfg, cfg.contract if cfg.contract is not None else load_contract())
         live = views.LiveView(stream, poincare_period_s=forcing, time_base=base, segments=segments)
     except Exception as err:
         say(f"rerun: cannot open {target!r}: {type(err).__name__}: {err}")

@@ -49,10 +49,12 @@ _STOP_GRACE_S = 30.0  # a stopped plant reports its segment within this (one loc
 
 # ----------------------------------------------------------------------------- child entry points
 def _plant_main(plant_cfgs: tuple[PlantConfig, ...], faults: tuple[SensorFault, ...], spec: BusTarget,
-                mode: RigMode, conn: Connection, rec_q: RecordQueue, stop_now: MpEvent) -> None:
+                mode: RigMode, conn: Connection, rec_q: RecordQueue, stop_now: MpEvent,
+                contract: Contract | None) -> None:
     """The plant process: a PlantNode of one core per corner (``plant_cfgs``, sensor ``faults``
     injected) obeying ``("run", periods, first_wait_s)`` / ``("stop",)``; ``stop_now`` (set by the
-    rig on SIGTERM/SIGINT) ends a running segment early."""
+    rig on SIGTERM/SIGINT) ends a running segment early. ``contract``: the run's (None: the
+    packaged DBC)."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
     from plant_sim.node import PlantNode
@@ -60,7 +62,7 @@ def _plant_main(plant_cfgs: tuple[PlantConfig, ...], faults: tuple[SensorFault, 
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        contract = load_contract()
+        contract = contract if contract is not None else load_contract()
         cores = tuple(PlantCore(pc, contract) for pc in plant_cfgs)
         core = cores[0]
         bus = open_bus(spec, contract=contract, kinds=("DAMPER_CMD", "CTRL_STATUS"))
@@ -114,10 +116,12 @@ class _StopWithFailSafe:
 
 
 def _controller_main(ccfgs: tuple[ControllerConfig, ...], spec: BusTarget, ready: MpEvent, stop: MpEvent,
-                     rec_q: RecordQueue, conn: Connection, fail_safe: MpEvent) -> None:
+                     rec_q: RecordQueue, conn: Connection, fail_safe: MpEvent,
+                     contract: Contract | None) -> None:
     """A controller process: one loop serving the corners of ``ccfgs`` until ``stop``; sends
     ``("done", metrics)`` or ``("error", text)``. ``fail_safe`` set before ``stop``: the loop's last
-    command is the fail-safe one (SIGTERM/SIGINT of the rig)."""
+    command is the fail-safe one (SIGTERM/SIGINT of the rig). ``contract``: the run's (None: the
+    packaged DBC)."""
     from bridge.bus import open_bus
     from bridge.contract import load_contract
     from controller.core import warm_up
@@ -125,7 +129,7 @@ def _controller_main(ccfgs: tuple[ControllerConfig, ...], spec: BusTarget, ready
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        contract = load_contract()
+        contract = contract if contract is not None else load_contract()
         for ccfg in ccfgs:
             warm_up(contract, ccfg)
         bus = open_bus(spec, contract=contract, kinds=("SENSOR",))
@@ -153,13 +157,14 @@ class PlantProcess:
     """The plant node (one core per corner of ``plant_cfgs``) in a spawned process."""
 
     def __init__(self, ctx: SpawnContext, plant_cfgs: PlantConfig | tuple[PlantConfig, ...], spec: BusTarget,
-                 mode: RigMode, rec_q: RecordQueue, faults: tuple[SensorFault, ...] = ()) -> None:
+                 mode: RigMode, rec_q: RecordQueue, faults: tuple[SensorFault, ...] = (),
+                 contract: Contract | None = None) -> None:
         if not isinstance(plant_cfgs, tuple):
             plant_cfgs = (plant_cfgs,)
         self._conn, child = ctx.Pipe()
         self.stop_now = ctx.Event()
         self.proc = ctx.Process(target=_plant_main,
-                                args=(plant_cfgs, faults, spec, mode, child, rec_q, self.stop_now),
+                                args=(plant_cfgs, faults, spec, mode, child, rec_q, self.stop_now, contract),
                                 name="mrhil-plant", daemon=True)
         self.proc.start()
         reply = self._recv(_START_TIMEOUT_S, "start")
@@ -204,7 +209,7 @@ class ControllerProcess:
     """One controller loop (every corner of ``ccfgs``) in a spawned process."""
 
     def __init__(self, ctx: SpawnContext, ccfgs: ControllerConfig | tuple[ControllerConfig, ...],
-                 spec: BusTarget, rec_q: RecordQueue) -> None:
+                 spec: BusTarget, rec_q: RecordQueue, contract: Contract | None = None) -> None:
         if not isinstance(ccfgs, tuple):
             ccfgs = (ccfgs,)
         self.ready = ctx.Event()
@@ -213,7 +218,7 @@ class ControllerProcess:
         self._conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_controller_main,
                                 args=(ccfgs, spec, self.ready, self.stop_event, rec_q, child,
-                                      self.fail_safe_event),
+                                      self.fail_safe_event, contract),
                                 name="mrhil-control", daemon=True)
         self.proc.start()
 
@@ -271,7 +276,7 @@ def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], r
     plant: PlantProcess | None = None
     try:
         say(f"starting the plant process on {cfg.bus} ...")
-        plant = PlantProcess(ctx, corner_plants(cfg), cfg.bus_target, cfg.mode, rec_q, cfg.faults)
+        plant = PlantProcess(ctx, corner_plants(cfg), cfg.bus_target, cfg.mode, rec_q, cfg.faults, contract)
         for seg in segments:
             if stop is not None and stop.is_set():  # SIGTERM/SIGINT: no further segment
                 break
@@ -279,7 +284,7 @@ def run_processes(cfg: HilConfig, contract: Contract, segments: list[Segment], r
                 f"K2 = {seg.controller.K2:g} (controller process)")
             ctl_q = ctx.Queue(maxsize=1 << 16)
             drains.append(RecorderDrain(ctl_q, rec))
-            ctl = ControllerProcess(ctx, seg.corners, cfg.bus_target, ctl_q)
+            ctl = ControllerProcess(ctx, seg.corners, cfg.bus_target, ctl_q, contract)
             try:
                 ctl.wait_ready()
                 tap.resync()

@@ -62,7 +62,7 @@ def run_hil(cfg: HilConfig, log: Callable[[str], None] | None = None,
 
     say = log or (lambda _s: None)
     parse_bus_spec(cfg.bus)  # a malformed spec fails here (BusSpecError), before any log is replaced
-    contract = load_contract()
+    contract = cfg.contract if cfg.contract is not None else load_contract()
     mcap = Path(cfg.record)
     mcap.parent.mkdir(parents=True, exist_ok=True)
     segments = [] if cfg.no_plant else plan_segments(cfg)

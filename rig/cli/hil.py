@@ -201,12 +201,19 @@ def run(args: argparse.Namespace) -> int:
         controller = controller.replace(rt=merge_rt(controller.rt, realtime_profile()))
     corners = hil_corner_settings(settings, args)
     rotate_bytes, rotate_s = rotation_from_args(args, settings.record)
+    from bridge.settings import SettingsError
+
+    try:
+        contract = settings.contract()  # [contract]: its DBC, id overrides and FD, for every node
+    except SettingsError as err:
+        raise UsageError(str(err)) from err
     try:
         cfg = HilConfig(
             plant=plant, controller=controller, bus=args.bus, mode=args.mode,
             before_s=0.0 if args.no_plant else args.before, duration_s=args.duration,
             transient_s=args.transient, record=args.record, rerun=args.rerun, no_plant=args.no_plant,
             processes=args.processes, rotate_bytes=rotate_bytes, rotate_s=rotate_s, bus_settings=bus_settings,
+            contract=contract,
             **corners,
         )
     except RigError as err:
