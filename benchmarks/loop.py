@@ -262,9 +262,11 @@ def corner_configs_for(rate_hz: float, corners: int, profile: str,
 
 
 def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile: str, record: str | None,
-                     switch_interval_s: float | None, conn: Any) -> None:
+                     switch_interval_s: float | None, conn: Any, recorder_kind: str = "on") -> None:
     """The controller process: ``ControlLoop`` over ``corners`` corners (as ``mrhil control
-    --corners``), recorder on when ``record`` names a file; runs until the parent says stop."""
+    --corners``), recorder on when ``record`` names a file (``recorder_kind`` "on": the in-process
+    ``Recorder``; "process": ``bridge.mcap_log.procsink.RecorderProcess``, reading the bus itself on
+    SocketCAN, else handed the frames); runs until the parent says stop."""
     from bridge.contract import load_contract
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
@@ -277,10 +279,16 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
     cfgs = corner_configs_for(rate_hz, corners, profile, switch_interval_s)
     bus = bus_spec.controller_bus(contract)
     rec = None
-    if record is not None:
+    meta = {**config_metadata(cfgs[0]), "bus": bus_spec.label}
+    if record is not None and recorder_kind == "process":
+        from bridge.mcap_log.procsink import RecorderProcess
+
+        source = bus_spec.sensor if bus_spec.sensor.startswith("socketcan:") else None
+        rec = RecorderProcess(record, contract, meta, source=source)
+    elif record is not None:
         from bridge.mcap_log import Recorder
 
-        rec = Recorder(record, contract, metadata={**config_metadata(cfgs[0]), "bus": bus_spec.label})
+        rec = Recorder(record, contract, metadata=meta)
     loop = ControlLoop(cfgs, contract, bus, recorder=rec, fail_safe_on_stop=True)
     loop.warm_up()
     stop = threading.Event()
@@ -310,12 +318,14 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     times each one against its sensor frame (round trip, ns)."""
     import numpy as np
 
+    from bridge.bus import send
     from bridge.codec import Decoder, Encoder
     from bridge.contract import load_contract
 
     contract = load_contract()
     encs = [Encoder(contract, corner=c) for c in range(corners)]
     tx, rx = bus_spec.feeder_buses(contract)
+    tx_failed = 0
     if profile in ("rt", "unit"):  # the plant is another ECU: a steady clock, below the controller's
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
@@ -356,7 +366,8 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
             ph = 0.7 * c
             msg = enc.sensor(k % 65536, 0.01 * math.sin(w * t + ph), 0.01 * w * math.cos(w * t + ph))
             sent_ns[c, k % 65536] = time.perf_counter_ns()
-            tx.send(msg)
+            if send(tx, msg) is not None:  # a full queue: counted, never raised
+                tx_failed += 1
         delay = t0 + (k + 1) * period - time.perf_counter()
         if delay > 0:
             time.sleep(delay)
@@ -370,20 +381,30 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     tx.shutdown()
     if rx is not tx:
         rx.shutdown()
-    conn.send(("done", {"ticks": n, "late_ticks": late, "commands_timed": int(r.size),
+    conn.send(("done", {"ticks": n, "late_ticks": late, "commands_timed": int(r.size), "tx_failed": tx_failed,
                         "round_trip_p50_us": float(np.percentile(r, 50)) / 1e3 if r.size else math.nan,
                         "round_trip_p99_us": float(np.percentile(r, 99)) / 1e3 if r.size else math.nan}))
 
 
+def _wait(conn: Any, timeout_s: float, what: str, procs: tuple[Any, ...]) -> None:
+    """Wait for a message on ``conn``; raise RuntimeError naming ``what`` (and a process that died,
+    with its exit code) after ``timeout_s``."""
+    t_end = time.monotonic() + timeout_s
+    while not conn.poll(1.0):
+        dead = [f"{p.name} exited with {p.exitcode}" for p in procs if not p.is_alive()]
+        if dead or time.monotonic() > t_end:
+            raise RuntimeError(f"{what} ({'; '.join(dead) or f'{timeout_s:g} s'})")
+
+
 def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
-                    recorder: bool, out_dir: Path, switch_interval_s: float | None = None) -> dict[str, Any]:
+                    recorder: str, out_dir: Path, switch_interval_s: float | None = None) -> dict[str, Any]:
     """One run: a fresh controller process and a fresh feeder process; what each measured."""
     ctx = mp.get_context("spawn")
     c_conn, c_child = ctx.Pipe()
     f_conn, f_child = ctx.Pipe()
-    record = str(out_dir / f"ctl_{profile}_{uuid.uuid4().hex[:6]}.mcap") if recorder else None
+    record = str(out_dir / f"ctl_{profile}_{uuid.uuid4().hex[:6]}.mcap") if recorder != "off" else None
     cp = ctx.Process(target=_controller_main,
-                     args=(bus_spec, rate_hz, corners, profile, record, switch_interval_s, c_child),
+                     args=(bus_spec, rate_hz, corners, profile, record, switch_interval_s, c_child, recorder),
                      daemon=True)
     fp = ctx.Process(target=_feeder_main, args=(bus_spec, rate_hz, corners, duration_s, profile, f_child),
                      daemon=True)
@@ -398,8 +419,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         load = os.getloadavg()
         steal0 = steal_s()
         f_conn.send("go")
-        if not f_conn.poll(duration_s + 120.0):
-            raise RuntimeError("the feeder did not finish")
+        _wait(f_conn, duration_s + 120.0, "the feeder did not finish its periods", (fp, cp))
         f_conn.recv()  # ("sent", n): the last period's frames are out
         time.sleep(0.001)  # answered (a longer wait would count timeouts of a run that is over)
         c_conn.send("stop")
@@ -448,7 +468,7 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
     for r in results:
         rows = [*r["per_corner"].items(), ("all", r["all"])]
         for name, c in rows:
-            print(f"{r['profile']:8} {'on' if r['recorder'] else 'off':8} {name:6} "
+            print(f"{r['profile']:8} {r['recorder']:8} {name:6} "
                   f"{c['latency_p50_us']:8.1f} {c['latency_p99_us']:8.1f} {c['latency_max_us']:9.1f} "
                   f"{c['deadline_misses']:7d} {c['latency_samples']:7d} "
                   f"{_pct(c['deadline_misses'], c['latency_samples']):>9}")
@@ -460,16 +480,22 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
               f"{r['loop_thread_cpu_pct']:.1f} %); superseded {r['superseded']}, timeouts {r['timeouts']}, "
               f"final {'/'.join(r['final_states'])}, bad events {r['bad_events'] or 'none'}; "
               f"recorder {r['recorder_stats'] or 'off'}; feeder: {f['late_ticks']} of {f['ticks']} ticks "
-              f"late, round trip p50 {f['round_trip_p50_us']:.1f} us p99 {f['round_trip_p99_us']:.1f} us")
+              f"late, {f.get('tx_failed', 0)} sends failed, round trip p50 {f['round_trip_p50_us']:.1f} us "
+              f"p99 {f['round_trip_p99_us']:.1f} us")
         if r["rt_applied"] or r["rt_warnings"]:
             print(f"    rt applied: {', '.join(r['rt_applied']) or 'none'}"
                   + (f"; not applied: {'; '.join(r['rt_warnings'])}" if r["rt_warnings"] else ""))
     for profile in dict.fromkeys(r["profile"] for r in results):
-        on = [r["all"]["latency_p99_us"] for r in results if r["profile"] == profile and r["recorder"]]
-        off = [r["all"]["latency_p99_us"] for r in results if r["profile"] == profile and not r["recorder"]]
-        if on and off:
-            print(f"recorder on / off p99, profile {profile}: {np.median(on) / np.median(off):.2f}x "
-                  f"(medians of {len(on)} / {len(off)} runs)")
+        def p99s(kind: str, profile: str = profile) -> list[float]:
+            return [r["all"]["latency_p99_us"] for r in results
+                    if r["profile"] == profile and r["recorder"] == kind]
+
+        off = p99s("off")
+        for kind in ("on", "process"):
+            on = p99s(kind)
+            if on and off:
+                print(f"recorder {kind} / off p99, profile {profile}: {np.median(on) / np.median(off):.2f}x "
+                      f"(medians of {len(on)} / {len(off)} runs)")
     sys.stdout.flush()
 
 
@@ -499,7 +525,7 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
         bus_spec = udp_pair()
     else:
         bus_spec = CornerBus(args.bus, args.bus)
-    recorders = [{"on": True, "off": False}[x] for x in args.recorder.split(",") if x]
+    recorders = [x for x in args.recorder.split(",") if x]
     results: list[dict[str, Any]] = []
     print(f"{args.corners} corners at {', '.join(f'{r:g}' for r in rates)} Hz on {bus_spec.label}, "
           f"{args.duration:g} s per case, {args.rounds} round(s); uptime: "
@@ -512,7 +538,9 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
                         r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
                                             Path(tmp), args.switch_interval)
                         results.append(r)
-                        if not args.json:
+                        if args.json:  # each case as soon as it is measured, should a later one fail
+                            print(json.dumps(r), file=sys.stderr, flush=True)
+                        else:
                             print_corner_table([r])
     if args.json:
         json.dump(results, sys.stdout, indent=2)
@@ -569,7 +597,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--corners", type=int, default=1,
                     help="corners on the one controller process (> 1: controller and feeder processes)")
-    ap.add_argument("--recorder", default="off,on", help="with --corners: comma-separated off/on")
+    ap.add_argument("--recorder", default="off,on,process",
+                    help="with --corners: comma-separated off, on (the in-process Recorder) and process "
+                         "(bridge.mcap_log.procsink.RecorderProcess)")
     ap.add_argument("--rounds", type=int, default=1, help="with --corners: repeat every case")
     args = ap.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",") if r]
@@ -580,8 +610,8 @@ def main(argv: list[str] | None = None) -> int:
         if p == "unit" and args.corners == 1:
             ap.error("--profiles unit: only with --corners (the controller in its own process)")
     for x in args.recorder.split(","):
-        if x not in ("on", "off"):
-            ap.error(f"--recorder: unknown value {x!r} (on, off)")
+        if x not in ("on", "off", "process"):
+            ap.error(f"--recorder: unknown value {x!r} (off, on, process)")
     if not 1 <= args.corners <= 4:
         ap.error(f"--corners must be 1..4, got {args.corners}")
     if args.corners > 1 or args.bus == "udp":
