@@ -22,15 +22,16 @@ import struct
 import time
 from typing import TYPE_CHECKING, Any
 
-import can
 import numpy as np
 
 from bridge.mcap_log import schemas as S
+from bridge.mcap_log.bulkdecode import KIND_COMMAND, KIND_SENSOR, KIND_STATUS
 from bridge.mcap_log.framesock import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, FD_FRAME_BYTES, SO_RXQ_OVFL
+from bridge.mcap_log.mmsg import MmsgReader, mmsg_reader
 from bridge.mcap_log.protobulk import ColumnSpec, encode_records, max_record_bytes, string_table
 
 if TYPE_CHECKING:
-    from bridge.codec import Decoder
+    from bridge.mcap_log.bulkdecode import BulkDecoder
     from bridge.mcap_log.bulkwriter import BulkWriter
     from bridge.mcap_log.timebase import SimClock
 
@@ -64,7 +65,7 @@ class FrameBatch:
     """Frames waiting to be written (see the module docstring). ``capacity``: rows per batch."""
 
     def __init__(self, writer: BulkWriter, channels: dict[str, int], clock: SimClock,
-                 decoder: Decoder | None, channel_name: str, capacity: int = 4096) -> None:
+                 decoder: BulkDecoder | None, channel_name: str, capacity: int = 4096) -> None:
         self._writer = writer
         self._clock = clock
         self._decoder = decoder
@@ -74,22 +75,19 @@ class FrameBatch:
         self._mv = mv
         self._slots = [[mv[i * FD_FRAME_BYTES:(i + 1) * FD_FRAME_BYTES]] for i in range(self._cap)]
         self._n = 0
-        self._sizes: list[int] = []
-        self._stamps = bytearray()
-        self._dirs: list[int] = []
-        self._chans: list[int] = []
+        self._sizes = np.zeros(self._cap, dtype=np.int64)  # datagram bytes (16 classic, 72 FD)
+        self._stamps = np.zeros(self._cap, dtype=np.int64)  # kernel receive time, ns
+        self._dirs = np.zeros(self._cap, dtype=np.int64)  # Direction; 0: in the row (frame tap)
+        self._chans = np.zeros(self._cap, dtype=np.int64)  # index into the channel-name table
+        self._mmsg: MmsgReader | None = None
+        self._mmsg_fd = -1
         self._chan_names: dict[str, int] = {channel_name: 0}
         self._str = string_table([channel_name])
         self._ch_rx, self._ch_tx = channels[S.TOPIC_CAN_RX], channels[S.TOPIC_CAN_TX]
         self._ch_sens, self._ch_cmd = channels[S.TOPIC_SENSOR], channels[S.TOPIC_COMMAND]
         self._ch_stat = channels[S.TOPIC_STATUS]
-        msg = object.__new__(can.Message)  # one reused frame for the decoder: the fields it reads
-        msg.timestamp, msg.channel, msg.dlc, msg.is_fd, msg.is_rx = 0.0, None, 8, False, True
-        msg.bitrate_switch = msg.error_state_indicator = False
-        self._msg = msg
         from bridge.vocab import DamperMode
 
-        self._modes = {m: i for i, m in enumerate(DamperMode)}
         self._mode_str = string_table([m.name for m in DamperMode])
         self._kind_str = string_table(["CTRL_STATUS", "PLANT_STATUS"])
         self.frames_seen = 0
@@ -97,14 +95,59 @@ class FrameBatch:
         self.decoded_written = 0
         self.decode_rejected = 0
 
+    def warm_up(self) -> None:
+        """Load (or compile) the kernel for the array layouts :meth:`process` passes, before frames
+        arrive (numba compiles per layout: the strided rows and the contiguous blobs)."""
+        for spec, blob, strings in ((_CAN, self._rows["data"][:1], self._str),
+                                    (_SENS, _NO_BLOB, self._str), (_CMD, _NO_BLOB, self._mode_str),
+                                    (_STAT, _NO_BLOB, self._kind_str)):
+            values, present = spec.empty(1)
+            one = np.zeros(1, dtype=np.int64)
+            table, lens = strings
+            out = np.zeros(max_record_bytes(spec, blob.shape[1], table.shape[1]), dtype=np.uint8)
+            encode_records(out, 0, one, one, one, spec.numbers, spec.kinds, values, present, blob,
+                           np.zeros(1, dtype=np.int64), table, lens, np.empty(1, dtype=np.int64))
+        if self._decoder is not None:
+            z = np.zeros(1, dtype=np.int64)
+            self._decoder.decode(z, z.astype(bool), z.astype(bool), z.astype(bool), z, self._rows["data"][:1])
+            self._decoder.counts[:] = 0
+
+    @property
+    def decoder(self) -> BulkDecoder | None:
+        return self._decoder
+
     @property
     def full(self) -> bool:
         return self._n >= self._cap
 
     # ----------------------------------------------------------------- filling
     def drain(self, sock: socket.socket, direction_in_frame: bool) -> int:
-        """Read frames from the non-blocking ``sock`` until it is empty or the batch is full
-        (process and call again). Returns the largest ``SO_RXQ_OVFL`` count seen (0 if none)."""
+        """Read every frame waiting on the non-blocking ``sock`` (processing full batches on the way).
+        Returns the largest ``SO_RXQ_OVFL`` count seen (0 if none)."""
+        if self._mmsg_fd != sock.fileno():
+            self._mmsg = mmsg_reader(sock, self._rows, FD_FRAME_BYTES)
+            self._mmsg_fd = sock.fileno()
+        reader = self._mmsg
+        if reader is None:
+            return self._drain_slow(sock, direction_in_frame)
+        ovfl = 0
+        while True:
+            n = self._n
+            got, lens, flags, stamps, ov = reader.read(n)
+            ovfl = max(ovfl, ov)
+            if got:
+                end = n + got
+                self._sizes[n:end] = lens
+                self._stamps[n:end] = np.where(stamps != 0, stamps, time.time_ns())
+                self._dirs[n:end] = 0 if direction_in_frame else np.where(flags & _DONTROUTE, _TX, _RX)
+                self._chans[n:end] = 0
+                self._n = end
+            if self._n < self._cap:
+                return ovfl
+            self.process()
+
+    def _drain_slow(self, sock: socket.socket, direction_in_frame: bool) -> int:
+        """:meth:`drain` with one ``recvmsg_into`` per frame (no ``recvmmsg``)."""
         recv = sock.recvmsg_into
         slots, sizes, stamps, dirs, chans = self._slots, self._sizes, self._stamps, self._dirs, self._chans
         n, cap, ovfl = self._n, self._cap, 0
@@ -114,18 +157,17 @@ class FrameBatch:
                     nbytes, anc, flags, _ = recv(slots[n], _ANC_BYTES)
                 except (BlockingIOError, InterruptedError):
                     break
-                stamped = False
+                stamp = 0
                 for _lvl, typ, d in anc:
                     if typ == _SCM_TIMESTAMPNS:
-                        stamps += d[:16]
-                        stamped = True
+                        sec, nsec = _STAMP.unpack_from(d)
+                        stamp = sec * 1_000_000_000 + nsec
                     elif typ == SO_RXQ_OVFL:
                         ovfl = max(ovfl, int.from_bytes(d[:4], "little"))
-                if not stamped:
-                    stamps += _STAMP.pack(0, time.time_ns())
-                sizes.append(nbytes)
-                dirs.append(0 if direction_in_frame else (_TX if flags & _DONTROUTE else _RX))
-                chans.append(0)
+                stamps[n] = stamp or time.time_ns()
+                sizes[n] = nbytes
+                dirs[n] = 0 if direction_in_frame else (_TX if flags & _DONTROUTE else _RX)
+                chans[n] = 0
                 n += 1
             self._n = n
             if n < cap:
@@ -148,16 +190,17 @@ class FrameBatch:
         _ROW_HEAD.pack_into(mv, off, can_id, len(data) if data else int(dlc) & 0xFF,
                             (1 if brs else 0) | (2 if esi else 0), 0, 0)
         mv[off + 8:off + 8 + len(data)] = data
-        self._stamps += _STAMP.pack(0, round(float(ts) * 1e9) if ts else time.time_ns())
-        self._sizes.append(FD_FRAME_BYTES if fd else 16)
-        self._dirs.append(_TX if direction == "tx" else _RX)
+        n = self._n
+        self._stamps[n] = round(float(ts) * 1e9) if ts else time.time_ns()
+        self._sizes[n] = FD_FRAME_BYTES if fd else 16
+        self._dirs[n] = _TX if direction == "tx" else _RX
         name = "" if chan is None else str(chan)
         idx = self._chan_names.get(name)
         if idx is None:
             idx = self._chan_names[name] = len(self._chan_names)
             self._str = string_table(list(self._chan_names))
-        self._chans.append(idx)
-        self._n += 1
+        self._chans[n] = idx
+        self._n = n + 1
 
     # ----------------------------------------------------------------- writing
     def _encode(self, spec: ColumnSpec, channel: np.ndarray, log: np.ndarray, pub: np.ndarray,
@@ -187,16 +230,15 @@ class FrameBatch:
         if n == 0:
             return
         rows = self._rows[:n]
-        st = np.frombuffer(bytes(self._stamps), dtype="<i8").reshape(n, 2)
-        t_ns = st[:, 0] * 1_000_000_000 + st[:, 1]
+        t_ns = self._stamps[:n].copy()
         can_id = rows["can_id"].astype(np.int64)
         eff = (can_id & CAN_EFF_FLAG) != 0
         rtr = (can_id & CAN_RTR_FLAG) != 0
         err = (can_id & CAN_ERR_FLAG) != 0
         ids = np.where(eff | err, can_id & 0x1FFFFFFF, can_id & 0x7FF)
-        is_fd = np.array(self._sizes, dtype=np.int64) >= FD_FRAME_BYTES
+        is_fd = self._sizes[:n] >= FD_FRAME_BYTES
         length = np.minimum(rows["len"].astype(np.int64), np.where(is_fd, 64, 8))
-        dirs = np.array(self._dirs, dtype=np.int64)
+        dirs = self._dirs[:n].copy()
         if (dirs == 0).any():  # frame tap: the direction is in the row
             dirs = np.where(dirs == 0, np.where(rows["res0"] == 2, _TX, _RX), dirs)
         if self._decoder is not None:
@@ -216,7 +258,7 @@ class FrameBatch:
         values[:, col["bitrate_switch"]] = is_fd & ((flags & 1) != 0)
         values[:, col["error_state_indicator"]] = is_fd & ((flags & 2) != 0)
         values[:, col["direction"]] = dirs
-        values[:, col["channel"]] = np.array(self._chans, dtype=np.int64)
+        values[:, col["channel"]] = self._chans[:n]
         values[:, col["sim_time_ns"]] = sim
         present[:, col["sim_time_ns"]] = known
         channel = np.where(dirs == _TX, self._ch_tx, self._ch_rx).astype(np.int64)
@@ -224,106 +266,75 @@ class FrameBatch:
         self.raw_written += n
         self.frames_seen += n
         self._n = 0
-        self._sizes.clear()
-        self._stamps.clear()
-        self._dirs.clear()
-        self._chans.clear()
 
     def _decode(self, n: int, t_ns: np.ndarray, ids: np.ndarray, eff: np.ndarray, rtr: np.ndarray,
                 err: np.ndarray, length: np.ndarray) -> None:
-        """Decode each frame (the contract's Decoder) and write the decoded signals in bulk."""
-        from bridge.codec import DamperCommandFrame, SensorFrame
+        """Decode the batch (:class:`~bridge.mcap_log.bulkdecode.BulkDecoder`) and write the signals.
 
+        Simulated times: with a sensor period the clock notes each sample in frame order (a Python
+        call per decoded frame, as the in-process recorder); without one it has nothing to derive."""
         dec = self._decoder
         assert dec is not None
+        reject, ints, floats = dec.decode(ids, eff, rtr, err, length, self._rows["data"][:n])
+        ok = reject == 0
+        self.decode_rejected += int(n - ok.sum())
+        kind = np.where(ok, dec.kind_of(ids), -1)
+        sim = np.zeros(n, dtype=np.int64)
+        known = np.zeros(n, dtype=bool)
         clock = self._clock
-        msg = self._msg
-        raw = self._rows[:n].tobytes()
-        idl, effl, rtrl, errl, lenl, tl = (ids.tolist(), eff.tolist(), rtr.tolist(), err.tolist(),
-                                           length.tolist(), t_ns.tolist())
-        sens: list[tuple[Any, ...]] = []
-        cmds: list[tuple[Any, ...]] = []
-        stats: list[tuple[Any, ...]] = []
-        nan = float("nan")
-        for i in range(n):
-            msg.arbitration_id = idl[i]
-            msg.is_extended_id = effl[i]
-            msg.is_remote_frame = rtrl[i]
-            msg.is_error_frame = errl[i]
-            o = i * FD_FRAME_BYTES + 8
-            msg.data = raw[o:o + lenl[i]]
-            frame = dec.decode(msg)[1]
-            if frame is None:
-                self.decode_rejected += 1
-                continue
-            t = tl[i]
-            if type(frame) is SensorFrame:
-                s = clock.sample(frame.corner, frame.counter, t)
-                v = frame.velocity_mps
-                sens.append((t, frame.corner, frame.counter, frame.alive, frame.velocity_valid,
-                             -1 if s is None else s, s is not None, frame.displacement_m,
-                             nan if v is None else v))
-            elif type(frame) is DamperCommandFrame:
-                s = clock.sample(frame.corner, frame.counter_echo, t, note=False)
-                cmds.append((t, frame.corner, frame.counter_echo, frame.alive, self._modes[frame.mode],
-                             -1 if s is None else s, s is not None, frame.current1_a, frame.current2_a))
-            else:
-                s = clock.at_wall(t)
-                stats.append((t, frame.corner, frame.state, frame.faults, frame.overruns, frame.alive,
-                              0 if frame.kind == "CTRL_STATUS" else 1, -1 if s is None else s, s is not None))
-        self._write_sensors(sens)
-        self._write_commands(cmds)
-        self._write_status(stats)
+        if clock.base.sensor_period_ns is not None or clock.has_samples():
+            for i in np.flatnonzero(ok).tolist():
+                k, t = int(kind[i]), int(t_ns[i])
+                corner, a = int(ints[i, 0]), int(ints[i, 1])
+                if k == KIND_SENSOR:
+                    v = clock.sample(corner, a, t)
+                elif k == KIND_COMMAND:
+                    v = clock.sample(corner, a, t, note=False)
+                else:
+                    v = clock.at_wall(t)
+                if v is not None:
+                    sim[i], known[i] = v, True
+        for code, write in ((KIND_SENSOR, self._write_sensors), (KIND_COMMAND, self._write_commands),
+                            (KIND_STATUS, self._write_status)):
+            sel = np.flatnonzero(kind == code)
+            if len(sel):
+                write(t_ns[sel], ints[sel], floats[sel], sim[sel], known[sel])
+                self.decoded_written += len(sel)
 
-    def _columns(self, spec: ColumnSpec, ints: np.ndarray, int_names: tuple[str, ...],
-                 floats: np.ndarray | None = None, float_names: tuple[str, ...] = ()
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Fill ``spec``'s value matrix from named int and float columns; the last two int columns
-        are (sim_time_ns, known). Returns (values, present, log, pub)."""
-        n = len(ints)
-        values, present = spec.empty(n)
+    def _columns(self, spec: ColumnSpec, t_ns: np.ndarray, sim: np.ndarray, known: np.ndarray,
+                 named: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``spec``'s (values, present) matrices from ``named`` columns (floats as float64 arrays),
+        with timestamp_ns and sim_time_ns; and the (log, publish) times."""
+        values, present = spec.empty(len(t_ns))
         col = spec.index
-        for j, name in enumerate(int_names):
-            values[:, col[name]] = ints[:, j]
-        for j, name in enumerate(float_names):
-            assert floats is not None
-            values[:, col[name]] = _f64(floats[:, j])
-        sim, known = ints[:, -2], ints[:, -1].astype(bool)
+        values[:, col["timestamp_ns"]] = t_ns
+        for name, column in named.items():
+            values[:, col[name]] = _f64(column) if column.dtype == np.float64 else column
         values[:, col["sim_time_ns"]] = sim
         present[:, col["sim_time_ns"]] = known
-        log, pub = self._stamp(ints[:, 0], sim, known)
+        log, pub = self._stamp(t_ns, sim, known)
         return values, present, log, pub
 
-    def _write_sensors(self, rows: list[tuple[Any, ...]]) -> None:
-        if not rows:
-            return
-        ints = np.array([r[:7] for r in rows], dtype=np.int64)
-        floats = np.array([r[7:] for r in rows], dtype=np.float64)
-        values, present, log, pub = self._columns(
-            _SENS, ints, ("timestamp_ns", "corner", "counter", "alive", "velocity_valid"),
-            floats, ("displacement_m", "velocity_mps"))
-        ch = np.full(len(rows), self._ch_sens, dtype=np.int64)
+    def _write_sensors(self, t_ns: np.ndarray, ints: np.ndarray, floats: np.ndarray, sim: np.ndarray,
+                       known: np.ndarray) -> None:
+        values, present, log, pub = self._columns(_SENS, t_ns, sim, known, {
+            "corner": ints[:, 0], "counter": ints[:, 1], "velocity_valid": ints[:, 2], "alive": ints[:, 5],
+            "displacement_m": floats[:, 0], "velocity_mps": floats[:, 1]})
+        ch = np.full(len(t_ns), self._ch_sens, dtype=np.int64)
         self._encode(_SENS, ch, log, pub, values, present, _NO_BLOB, _NO_LEN, self._str)
-        self.decoded_written += len(rows)
 
-    def _write_commands(self, rows: list[tuple[Any, ...]]) -> None:
-        if not rows:
-            return
-        ints = np.array([r[:7] for r in rows], dtype=np.int64)
-        floats = np.array([r[7:] for r in rows], dtype=np.float64)
-        values, present, log, pub = self._columns(
-            _CMD, ints, ("timestamp_ns", "corner", "counter_echo", "alive", "mode"),
-            floats, ("current1_a", "current2_a"))
-        ch = np.full(len(rows), self._ch_cmd, dtype=np.int64)
+    def _write_commands(self, t_ns: np.ndarray, ints: np.ndarray, floats: np.ndarray, sim: np.ndarray,
+                        known: np.ndarray) -> None:
+        values, present, log, pub = self._columns(_CMD, t_ns, sim, known, {
+            "corner": ints[:, 0], "counter_echo": ints[:, 1], "mode": ints[:, 2], "alive": ints[:, 5],
+            "current1_a": floats[:, 0], "current2_a": floats[:, 1]})
+        ch = np.full(len(t_ns), self._ch_cmd, dtype=np.int64)
         self._encode(_CMD, ch, log, pub, values, present, _NO_BLOB, _NO_LEN, self._mode_str)
-        self.decoded_written += len(rows)
 
-    def _write_status(self, rows: list[tuple[Any, ...]]) -> None:
-        if not rows:
-            return
-        ints = np.array(rows, dtype=np.int64)
-        values, present, log, pub = self._columns(
-            _STAT, ints, ("timestamp_ns", "corner", "state", "faults", "overruns", "alive", "kind"))
-        ch = np.full(len(rows), self._ch_stat, dtype=np.int64)
+    def _write_status(self, t_ns: np.ndarray, ints: np.ndarray, floats: np.ndarray, sim: np.ndarray,
+                      known: np.ndarray) -> None:
+        values, present, log, pub = self._columns(_STAT, t_ns, sim, known, {
+            "corner": ints[:, 0], "state": ints[:, 1], "faults": ints[:, 2], "overruns": ints[:, 3],
+            "kind": ints[:, 4], "alive": ints[:, 5]})
+        ch = np.full(len(t_ns), self._ch_stat, dtype=np.int64)
         self._encode(_STAT, ch, log, pub, values, present, _NO_BLOB, _NO_LEN, self._kind_str)
-        self.decoded_written += len(rows)

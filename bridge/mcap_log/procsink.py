@@ -65,7 +65,8 @@ class RecorderProcess:
     :attr:`source_address`) or None; frames: ``"bus"`` (the default with a source: :meth:`frame` is
     ignored), ``"forward"`` (the default without one) or ``"ignore"``; decode: write the decoded
     signals too; handover_s: the longest a record waits in this process's buffer;
-    start_timeout_s: how long to wait for the process to open its socket.
+    start_timeout_s: how long to wait for the process to open its socket; pipe_bytes: the hand-over
+    pipe's capacity (the kernel rounds it up to pages; default 1 MiB, the usual ``pipe-max-size``).
 
     Raises
     ------
@@ -90,6 +91,7 @@ class RecorderProcess:
         handover_s: float = 0.01,
         start_timeout_s: float = 60.0,
         dbc_text: str | None = None,
+        pipe_bytes: int = _PIPE_BYTES,
     ) -> None:
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
@@ -125,6 +127,7 @@ class RecorderProcess:
                "time_base": self.time_base.as_metadata(), "source": source, "decode": bool(decode),
                "chunk_size": int(chunk_size), "flush_interval_s": float(flush_interval_s),
                "compression": compression}
+        self._pipe_bytes = int(pipe_bytes)
         self._proc, self._wfd, self._out = self._spawn(cfg, source, float(start_timeout_s))
         ready = self._read_line(float(start_timeout_s))
         if not ready.get("ready"):
@@ -144,7 +147,7 @@ class RecorderProcess:
             raise LogInitializationError(f"cannot create MCAP log {self.part_path!r}: {err}") from err
         rfd, wfd = os.pipe()
         with contextlib.suppress(OSError):  # a bigger pipe: more slack before records are dropped
-            fcntl.fcntl(wfd, _F_SETPIPE_SZ, _PIPE_BYTES)
+            fcntl.fcntl(wfd, _F_SETPIPE_SZ, self._pipe_bytes)
         os.set_blocking(wfd, False)
         cfg = {**cfg, "part_fd": part_fd, "state_fd": rfd}
         try:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import signal
 import sys
 import time
@@ -36,8 +37,13 @@ from bridge.mcap_log import items as I
 from bridge.mcap_log.framebatch import FrameBatch
 from bridge.mcap_log.timebase import SimClock, TimeBase
 
-_ROUND_S = 0.005  # one drain/encode round every 5 ms: a socket buffer of 8 MiB holds far more
+_ROUND_S = 0.02  # one drain/encode round every 20 ms (a socket buffer of 8 MiB holds ~0.4 s at 20k frames/s)
 _TERM_GRACE_S = 2.0
+
+
+def _sys_cpu() -> float:
+    """CPU seconds this process spent in the kernel (system calls: recvmmsg, write)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_stime
 
 
 class RecorderCore:
@@ -76,16 +82,17 @@ class RecorderCore:
         self.stream.flush()
         decoder = None
         if cfg.get("decode", True) and text is not None:
-            from bridge.codec import Decoder
             from bridge.contract import load_contract
+            from bridge.mcap_log.bulkdecode import BulkDecoder
 
-            decoder = Decoder(load_contract(dbc_text=text, fd=bool(cfg.get("fd", False))))
+            decoder = BulkDecoder(load_contract(dbc_text=text, fd=bool(cfg.get("fd", False))))
         self.source = None
         source = cfg.get("source")
         if source:
             self.source = open_frame_socket(parse_source(source))
         channel = self.source.channel if self.source is not None else ""
         self.batch = FrameBatch(self.writer, self.channels, self.clock, decoder, channel)
+        self.batch.warm_up()
         self.state_fd = int(cfg["state_fd"])
         os.set_blocking(self.state_fd, False)
         self.pending = bytearray()
@@ -99,6 +106,8 @@ class RecorderCore:
         self.term_at: float | None = None
         self._ovfl_seen = 0
         self.t_start = time.monotonic()
+        self.cpu_ready = time.process_time()  # CPU time spent starting (imports, numba cache, DBC)
+        self.sys_ready = _sys_cpu()
 
     @property
     def address(self) -> str | None:
@@ -195,10 +204,14 @@ class RecorderCore:
         b = self.batch
         return {
             "frames_seen": b.frames_seen, "raw_written": b.raw_written, "decoded_written": b.decoded_written,
-            "decode_rejected": b.decode_rejected, "states_written": self.states_written,
+            "decode_rejected": b.decode_rejected,
+            "decode_rejects": {} if b.decoder is None else b.decoder.reject_counts(),
+            "states_written": self.states_written,
             "rejected": self.rejected, "bad_records": self.bad_records, "socket_drops": self.socket_drops,
             "handover_lost": self.client_lost, "client": self.client_final,
-            "cpu_s": time.process_time(), "bytes": self.writer.bytes_written,
+            "cpu_s": time.process_time(), "cpu_run_s": time.process_time() - self.cpu_ready,
+            "cpu_sys_run_s": _sys_cpu() - self.sys_ready,
+            "bytes": self.writer.bytes_written,
         }
 
     def finish(self) -> None:

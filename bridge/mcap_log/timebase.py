@@ -208,6 +208,10 @@ class SimClock:
         i = bisect.bisect_right(walls, wall_ns) - 1
         return self._sims[max(i, 0)]
 
+    def has_samples(self) -> bool:
+        """True once a sample (wall -> simulated pair) is known."""
+        return bool(self._walls)
+
     def at_wall_many(self, wall_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`at_wall` of each of ``wall_ns`` (int64 ns, any order): ``(sim_ns, known)`` arrays,
         ``sim_ns`` 0 where ``known`` is False (no sample yet). Searches only the recent end of the

@@ -1,0 +1,248 @@
+"""The recorder process: what it records off its own socket equals the in-process recorder's file, and a
+stalled (SIGSTOP) or killed recorder never holds up the control loop, while the loss is reported."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+
+from bridge.bus import open_bus
+from bridge.codec import Decoder, Encoder
+from bridge.contract import load_contract
+from bridge.mcap_log import LogInitializationError, LogReader, Recorder, recover
+from bridge.mcap_log import schemas as S
+from bridge.mcap_log.decoded import record_decoded
+from bridge.mcap_log.framesock import FrameTapSender
+from bridge.mcap_log.procsink import RecorderProcess
+from bridge.vocab import ControllerEventKind, DamperMode
+
+CONTRACT = load_contract()
+TAP = "frametap:127.0.0.1:0"
+
+
+def _stream(n: int) -> list[can.Message]:
+    """Sensor, command and status frames of two corners, with bad CRCs and repeats among them."""
+    encs = [Encoder(CONTRACT, corner=c) for c in (0, 3)]
+    t0 = time.time()
+    out = []
+    for k in range(n):
+        enc = encs[k % 2]
+        if k % 3 == 0:
+            msg = enc.sensor(k, 0.0001 * (k % 400 - 200), None if k % 7 == 0 else 0.01 * (k % 50 - 25))
+        elif k % 3 == 1:
+            msg = enc.damper_command(k, 0.01 * (k % 300 - 150), -0.02 * (k % 200), list(DamperMode)[k % 4])
+        else:
+            msg = enc.status("CTRL_STATUS" if k % 2 else "PLANT_STATUS", k % 4, k % 64, k)
+        if k % 41 == 5:
+            msg.data[5] ^= 0x11
+        msg.timestamp = t0 + k * 1e-4
+        out.append(msg)
+        if k % 53 == 7:
+            out.append(msg)
+    return out
+
+
+def _decoded(path: Path) -> dict[str, list[tuple[Any, ...]]]:
+    """The decoded and raw topics of a log, without their wall-clock stamps."""
+    out: dict[str, list[tuple[Any, ...]]] = {}
+    with LogReader(path) as log:
+        topics = [S.TOPIC_SENSOR, S.TOPIC_COMMAND, S.TOPIC_STATUS, S.TOPIC_CAN_RX, S.TOPIC_CAN_TX]
+        for m in log.messages(topics):
+            fields = tuple((f.name, v) for f, v in m.message.ListFields() if f.name != "timestamp_ns")
+            out.setdefault(m.topic, []).append(tuple((k, "nan" if v != v else v) for k, v in fields))
+    return out
+
+
+def test_records_the_bus_as_the_in_process_recorder_does(tmp_path: Path) -> None:
+    frames = _stream(3000)
+    ours, ref = tmp_path / "ours.mcap", tmp_path / "ref.mcap"
+    t_ns = time.time_ns()
+    with RecorderProcess(ours, CONTRACT, {"run": "test"}, source=TAP) as rec:
+        assert rec.source_address is not None and rec.source_address != TAP
+        tap = FrameTapSender(rec.source_address)
+        for i, msg in enumerate(frames):
+            tap.send(msg, "tx" if i % 10 == 0 else "rx")
+            if i % 500 == 0:
+                time.sleep(0.02)  # let the recorder drain: the kernel drops what overflows (counted)
+        rec.controller_state(t_ns, counter=5, y_m=0.01, z_mps=-0.2, z_source="sensor", mode="ACTIVE",
+                             state="ACTIVE", faults=0, latency_ns=1234, corner=3)
+        rec.controller_event(t_ns + 1, ControllerEventKind.SUPERSEDED, 5, "behind")
+        rec.event(t_ns + 2, "warning", "test", "something happened")
+        rec.frame(frames[0], "rx")  # ignored: the process reads the bus itself
+        tap.close()
+        time.sleep(0.1)
+    assert rec.completed and rec.dropped == 0, rec.outcome()
+    proc = rec.stats()["process"]
+    assert proc["socket_drops"] == 0 and proc["frames_seen"] == len(frames) == proc["raw_written"]
+    with Recorder(ref, CONTRACT, {"run": "test"}) as r:  # the same frames through the in-process path
+        dec = Decoder(CONTRACT)
+        for i, msg in enumerate(frames):
+            r.frame(msg, "tx" if i % 10 == 0 else "rx")
+            record_decoded(r, dec, msg)
+    got, want = _decoded(ours), _decoded(ref)
+    assert got.keys() == want.keys() and all(len(v) > 100 for v in want.values())
+    for topic in want:
+        assert sorted(got[topic]) == sorted(want[topic]), topic
+    assert proc["decode_rejects"]["BAD_CRC"] > 0 and proc["decode_rejects"]["COUNTER_REPEATED"] > 0
+    with LogReader(ours) as log:
+        assert log.complete and log.run_metadata()["run"] == "test" and log.dbc_text() == CONTRACT.dbc_text
+        states = [m.message for m in log.messages([S.TOPIC_CONTROLLER])]
+        assert len(states) == 1 and states[0].latency_ns == 1234 and states[0].corner == 3
+        assert [(e.kind, e.counter) for e in log.controller_events()] == [(ControllerEventKind.SUPERSEDED, 5)]
+        assert [m.message.message for m in log.messages([S.TOPIC_EVENTS])] == ["something happened"]
+        stats = log.metadata()["mrhil_recorder"]
+        assert int(stats["raw_written"]) == len(frames) and int(stats["handover_lost"]) == 0
+        stamps = [msg.timestamp for _, msg in log.frames()]  # kernel receive stamps, in order
+        assert stamps == sorted(stamps) and abs(stamps[0] - t_ns / 1e9) < 60
+
+
+def test_forwarded_frames_keep_their_own_time_stamps(tmp_path: Path) -> None:
+    frames = _stream(400)
+    with RecorderProcess(tmp_path / "fw.mcap", CONTRACT) as rec:  # no source: frame() forwards
+        for msg in frames:
+            rec.frame(msg, "rx")
+        rec.wake()
+    assert rec.completed and rec.dropped == 0
+    with LogReader(tmp_path / "fw.mcap") as log:
+        got = [(msg.timestamp, msg.arbitration_id, bytes(msg.data)) for _, msg in log.frames()]
+        assert log.topics()[S.TOPIC_SENSOR] > 0
+    assert got == [(pytest.approx(m.timestamp, abs=1e-6), m.arbitration_id, bytes(m.data)) for m in frames]
+
+
+class _Plant(threading.Thread):
+    """Sends a SENSOR frame every ``period_s`` and times each command's arrival (its echo)."""
+
+    def __init__(self, bus: can.BusABC, period_s: float, n: int) -> None:
+        super().__init__(daemon=True)
+        self.bus, self.period_s, self.n = bus, period_s, n
+        self.sent_at: dict[int, float] = {}
+        self.latency: dict[int, float] = {}
+        self.stop_flag = threading.Event()
+        self.dec = Decoder(CONTRACT)
+
+    def run(self) -> None:
+        enc = Encoder(CONTRACT, corner=0)
+        t0 = time.perf_counter()
+        for k in range(self.n):
+            if self.stop_flag.is_set():
+                return
+            while time.perf_counter() < t0 + k * self.period_s:
+                self._collect(max(0.0, t0 + k * self.period_s - time.perf_counter()))
+            self.sent_at[k] = time.perf_counter()
+            self.bus.send(enc.sensor(k, 0.001, 0.0))  # at rest: every sample plausible
+        end = time.perf_counter() + 1.0
+        while time.perf_counter() < end and len(self.latency) < self.n:
+            self._collect(0.01)
+
+    def _collect(self, timeout: float) -> None:
+        msg = self.bus.recv(timeout)
+        while msg is not None:
+            _, frame = self.dec.decode(msg)
+            echo = getattr(frame, "counter_echo", None)
+            if echo is not None and echo in self.sent_at and echo not in self.latency:
+                self.latency[echo] = time.perf_counter() - self.sent_at[echo]
+            msg = self.bus.recv(0)
+
+
+def test_a_stopped_recorder_never_delays_a_command_and_the_loss_is_reported(tmp_path: Path) -> None:
+    from controller.config import ControllerConfig
+    from controller.loop import ControlLoop
+
+    ch = f"virtual:stall-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(ch, contract=CONTRACT, kinds=("SENSOR",))
+    plant_bus = open_bus(ch, contract=CONTRACT, kinds=("DAMPER_CMD",))
+    period = 0.002
+    n = 1500  # 3 s: 1 s recording, 1 s stopped, 1 s resumed
+    cfg = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=1 / period, timeout_periods=1e9,
+                           answer_newest=False, status_period_s=1e6)
+    path = tmp_path / "stall.mcap"
+    # a small pipe (4 pages) and forwarded frames: it fills within ~30 periods of the stop
+    rec = RecorderProcess(path, CONTRACT, {"test": "sigstop"}, pipe_bytes=16384, handover_s=0.0)
+    plant = _Plant(plant_bus, period, n)
+    loop = ControlLoop(cfg, CONTRACT, ctl_bus, recorder=rec)
+    loop.warm_up()
+    runner = threading.Thread(target=lambda: loop.run(duration_s=n * period + 2.0), daemon=True)
+    stopped = False
+    try:
+        runner.start()
+        plant.start()
+        time.sleep(n * period / 3)
+        dropped_before = rec.dropped
+        os.kill(rec.pid, signal.SIGSTOP)
+        stopped = True
+        stop_k = max(plant.sent_at) + 5
+        time.sleep(n * period / 3)
+        cont_k = max(plant.sent_at) - 5
+        dropped_stalled = rec.dropped
+        os.kill(rec.pid, signal.SIGCONT)
+        stopped = False
+        plant.join(30)
+        loop.stop()
+        runner.join(30)
+    finally:
+        if stopped:
+            os.kill(rec.pid, signal.SIGCONT)
+        plant.stop_flag.set()
+        rec.close()
+        ctl_bus.shutdown()
+        plant_bus.shutdown()
+    # every sensor sample was answered, those sent while the recorder was stopped included
+    assert sorted(plant.latency) == list(range(n))
+    stalled = np.array([plant.latency[k] for k in range(stop_k, cont_k)])
+    assert len(stalled) > 300
+    # the stall costs no period: the typical command is well inside one, and late ones are rare
+    # (a loaded VM delays a few on its own); a write that waited for the stopped recorder would
+    # hold every command after the pipe filled
+    assert np.median(stalled) < period and np.mean(stalled > period) < 0.05, np.percentile(stalled, [50, 99])
+    # the loss: counted while stopped, handed over once resumed, in the file and its summary
+    assert dropped_stalled > dropped_before and rec.dropped >= dropped_stalled
+    assert rec.completed, rec.outcome()
+    with LogReader(path) as log:
+        texts = [m.message.message for m in log.messages([S.TOPIC_EVENTS])]
+        assert any("records of the control process were lost" in t for t in texts), texts
+        assert int(log.metadata()["mrhil_recorder"]["handover_lost"]) == rec.dropped
+        counters = [m.message.counter for m in log.messages([S.TOPIC_CONTROLLER])]
+        assert counters == sorted(counters) and len(counters) + rec.dropped >= n  # states, minus the lost
+        assert max(counters) >= cont_k  # recording went on after SIGCONT
+
+
+def test_a_killed_recorder_costs_only_counted_records(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    rec = RecorderProcess(path, CONTRACT, {}, flush_interval_s=0.05)
+    frames = _stream(200)
+    for msg in frames:
+        rec.frame(msg)
+    rec.wake()
+    time.sleep(0.5)  # a flush: the chunks so far are on disk
+    os.kill(rec.pid, signal.SIGKILL)
+    time.sleep(0.2)
+    for i in range(500):  # the pipe is broken: every call returns, each record counted
+        rec.controller_state(time.time_ns(), counter=i, y_m=0.0)
+    rec.wake()
+    assert rec.dropped >= 500
+    rec.close(timeout_s=5)
+    assert not rec.completed and rec.error is not None and ".part" in rec.outcome()
+    report = recover(str(path) + ".part", tmp_path / "recovered.mcap")
+    assert report.messages_by_topic.get(S.TOPIC_CAN_RX, 0) > 0
+
+
+@pytest.mark.parametrize("source, match", [
+    ("frametap:10.1.2.3:5000", "not a loopback address"),
+    ("frametap:127.0.0.1:notaport", "notaport"),
+    ("socketcan:mrhil-no-such-if0", "mrhil-no-such-if0"),
+    ("pcan:PCAN_USBBUS1", "pcan:PCAN_USBBUS1"),
+])
+def test_a_bad_source_is_an_initialization_error_naming_it(tmp_path: Path, source: str, match: str) -> None:
+    path = tmp_path / "bad.mcap"
+    with pytest.raises(LogInitializationError, match=match):
+        RecorderProcess(path, CONTRACT, {}, source=source)
+    assert not path.exists() and not Path(str(path) + ".part").exists()
