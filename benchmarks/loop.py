@@ -412,8 +412,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     fp.start()
     try:
         for conn, what in ((c_conn, "controller"), (f_conn, "feeder")):
-            if not conn.poll(180.0):
-                raise RuntimeError(f"the {what} process did not start within 180 s")
+            _wait(conn, 180.0, f"the {what} process did not start", (cp, fp))
             conn.recv()
         time.sleep(0.3)  # the loop goes live (real-time settings, gc) before the first frame
         load = os.getloadavg()
@@ -427,8 +426,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         if not f_conn.poll(30.0):
             raise RuntimeError("the feeder did not report")
         feeder = f_conn.recv()[1]
-        if not c_conn.poll(60.0):
-            raise RuntimeError("the controller did not stop")
+        _wait(c_conn, 60.0, "the controller did not stop", (cp,))
         ctl = c_conn.recv()[1]
     finally:
         for proc in (fp, cp):
@@ -526,6 +524,7 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
     else:
         bus_spec = CornerBus(args.bus, args.bus)
     recorders = [x for x in args.recorder.split(",") if x]
+    failed = 0
     results: list[dict[str, Any]] = []
     print(f"{args.corners} corners at {', '.join(f'{r:g}' for r in rates)} Hz on {bus_spec.label}, "
           f"{args.duration:g} s per case, {args.rounds} round(s); uptime: "
@@ -535,8 +534,14 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
             for _ in range(args.rounds):  # interleaved: a busy moment of the machine hits every case
                 for profile in profiles:
                     for rec in recorders:
-                        r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
-                                            Path(tmp), args.switch_interval)
+                        try:
+                            r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
+                                                Path(tmp), args.switch_interval)
+                        except RuntimeError as err:  # reported; the other cases still run
+                            print(f"profile {profile}, recorder {rec}: FAILED: {err}", file=sys.stderr,
+                                  flush=True)
+                            failed += 1
+                            continue
                         results.append(r)
                         if args.json:  # each case as soon as it is measured, should a later one fail
                             print(json.dumps(r), file=sys.stderr, flush=True)
@@ -548,7 +553,7 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
     else:
         print("\nsummary:")
         print_corner_table(results)
-    return 0
+    return 1 if failed else 0
 
 
 def print_result(r: dict[str, Any]) -> None:
