@@ -246,3 +246,59 @@ def test_a_bad_source_is_an_initialization_error_naming_it(tmp_path: Path, sourc
     with pytest.raises(LogInitializationError, match=match):
         RecorderProcess(path, CONTRACT, {}, source=source)
     assert not path.exists() and not Path(str(path) + ".part").exists()
+
+
+def test_a_control_run_recorded_out_of_process_replays_and_views(tmp_path: Path) -> None:
+    """The file of a control loop recorded by the process: replay reproduces its commands bit for
+    bit, and the views read it (controller states, decoded commands)."""
+    from bridge.views_mcap import load_log
+    from controller.config import ControllerConfig
+    from controller.loop import ControlLoop
+    from controller.replay import config_metadata, replay_through_controller
+
+    ch = f"virtual:replay-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(ch, contract=CONTRACT, kinds=("SENSOR",))
+    plant_bus = open_bus(ch, contract=CONTRACT, kinds=("DAMPER_CMD",))
+    cfg = ControllerConfig(K1=-1.0, K2=2.0, sensor_rate_hz=500.0, timeout_periods=1e9, answer_newest=False,
+                           status_period_s=1e6)
+    path = tmp_path / "run.mcap"
+    n = 300
+    rec = RecorderProcess(path, CONTRACT, config_metadata(cfg))  # no source: the frames are forwarded
+    plant = _Plant(plant_bus, cfg.period_s, n)
+    loop = ControlLoop(cfg, CONTRACT, ctl_bus, recorder=rec)
+    loop.warm_up()
+    runner = threading.Thread(target=lambda: loop.run(duration_s=n * cfg.period_s + 2.0), daemon=True)
+    try:
+        runner.start()
+        plant.start()
+        plant.join(30)
+        loop.stop()
+        runner.join(30)
+    finally:
+        rec.close()
+        ctl_bus.shutdown()
+        plant_bus.shutdown()
+    assert rec.completed and rec.dropped == 0 and len(plant.latency) == n
+    report = replay_through_controller(path)
+    assert report.sensor_frames == n and report.recorded_commands == n and report.identical, report
+    loaded = load_log(path)
+    assert loaded.complete
+
+
+def test_open_recorder_goes_out_of_process_where_another_process_sees_the_bus(tmp_path: Path) -> None:
+    from bridge.mcap_log import open_recorder
+    from bridge.mcap_log.procsink import out_of_process_source
+
+    assert out_of_process_source("socketcan", "can0") == "socketcan:can0"
+    assert out_of_process_source("virtual", "mrhil-hil") is None
+    assert out_of_process_source("pcan", "PCAN_USBBUS1") is None
+    in_proc = open_recorder(tmp_path / "a.mcap", CONTRACT, {}, interface="virtual", channel="x")
+    assert isinstance(in_proc, Recorder)
+    in_proc.close()
+    forced = open_recorder(tmp_path / "b.mcap", CONTRACT, {}, interface="virtual", channel="x",
+                           out_of_process=True)
+    assert isinstance(forced, RecorderProcess)
+    forced.close()
+    assert forced.completed
+    with pytest.raises(LogInitializationError, match="mrhil-no-such-if0"):
+        open_recorder(tmp_path / "c.mcap", CONTRACT, {}, interface="socketcan", channel="mrhil-no-such-if0")

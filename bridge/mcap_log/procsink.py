@@ -49,9 +49,10 @@ from bridge.mcap_log.timebase import TimeBase
 if TYPE_CHECKING:
     from bridge.codec import DamperCommandFrame, SensorFrame, StatusFrame
     from bridge.contract import Contract
+    from bridge.mcap_log.recorder import Recorder
     from bridge.vocab import ControllerEventKind
 
-__all__ = ["RecorderProcess"]
+__all__ = ["RecorderProcess", "open_recorder", "out_of_process_source"]
 
 _F_SETPIPE_SZ = 1031
 _PIPE_BYTES = 1 << 20  # the default pipe-max-size: ~3,000 controller states of slack
@@ -401,3 +402,37 @@ class RecorderProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def out_of_process_source(interface: str, channel: str | None) -> str | None:
+    """The recorder-process source that sees the bus ``interface``/``channel`` on its own socket
+    (``"socketcan:CH"``), or None where another process cannot (``virtual`` lives in one
+    interpreter; vendor drivers such as pcan open a device once)."""
+    if interface == "socketcan" and channel:
+        return f"socketcan:{channel}"
+    return None
+
+
+def open_recorder(
+    path: str | os.PathLike[str],
+    contract: Contract | None,
+    metadata: Mapping[str, Any] | None = None,
+    *,
+    interface: str = "virtual",
+    channel: str | None = None,
+    out_of_process: bool | None = None,
+    time_base: TimeBase | None = None,
+) -> RecorderProcess | Recorder:
+    """The recorder a control process should use for a bus: a :class:`RecorderProcess` reading the
+    bus on its own socket where another process can see it (``out_of_process=None``: SocketCAN),
+    else the in-process :class:`~bridge.mcap_log.Recorder` (a ``virtual`` bus, lockstep runs).
+    ``out_of_process=True`` forces the process (frames forwarded through the pipe where it cannot
+    see the bus); ``False`` forces the in-process recorder. Raises :class:`LogInitializationError`."""
+    from bridge.mcap_log.recorder import Recorder
+
+    source = out_of_process_source(interface, channel)
+    if out_of_process is None:
+        out_of_process = source is not None
+    if out_of_process:
+        return RecorderProcess(path, contract, metadata, source=source, time_base=time_base)
+    return Recorder(path, contract, metadata, time_base=time_base)

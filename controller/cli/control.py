@@ -24,7 +24,7 @@ from bridge.strict_json import dumps
 if TYPE_CHECKING:
     from bridge.bus_settings import BusSettings
     from bridge.contract import Contract
-    from bridge.mcap_log import Recorder, RecordSink
+    from bridge.mcap_log import Recorder, RecorderProcess, RecordSink
     from bridge.settings import Override, Settings
     from controller.config import ControllerConfig
     from controller.corners import GainUpdate
@@ -390,13 +390,13 @@ def run(args: argparse.Namespace) -> int:
         if isinstance(err, BusSpecError):
             raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {bus_settings.spec()!r}: {err}") from err
-    recorder: Recorder | None = None
+    recorder: Recorder | RecorderProcess | None = None
     logs = start_logging(args)  # --log-format json: JSON lines on stdout, the metrics the last one
     signals = StopSignals("mrhil control").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
     stop = signals.event
     try:
         if record_path:
-            from bridge.mcap_log import Recorder
+            from bridge.mcap_log import open_recorder
 
             meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
                     "bus_settings": bus_settings.effective(), "rt_decision": rt.as_record()}
@@ -406,8 +406,9 @@ def run(args: argparse.Namespace) -> int:
 
                     recorder = RotatingRecorder(record_path, contract, meta, rotate_bytes=rotate_bytes,
                                                 rotate_s=rotate_s)
-                else:
-                    recorder = Recorder(record_path, contract, metadata=meta)
+                else:  # on SocketCAN a recorder process reads the bus itself (issue #15)
+                    recorder = open_recorder(record_path, contract, meta, interface=bus_settings.interface,
+                                             channel=bus_settings.channel)
             except Exception as err:
                 raise CommandError(f"cannot record to {record_path!r}: {err}") from err
         if arming is not None:
