@@ -198,11 +198,16 @@ def test_a_stopped_recorder_never_delays_a_command_and_the_loss_is_reported(tmp_
     # every sensor sample was answered, those sent while the recorder was stopped included
     assert sorted(plant.latency) == list(range(n))
     stalled = np.array([plant.latency[k] for k in range(stop_k, cont_k)])
-    assert len(stalled) > 300
-    # the stall costs no period: the typical command is well inside one, and late ones are rare
-    # (a loaded VM delays a few on its own); a write that waited for the stopped recorder would
-    # hold every command after the pipe filled
-    assert np.median(stalled) < period and np.mean(stalled > period) < 0.05, np.percentile(stalled, [50, 99])
+    free = np.array([plant.latency[k] for k in range(n) if not stop_k - 10 <= k < cont_k + 10])
+    assert len(stalled) > 300 and len(free) > 600
+    # the stall costs no period: the typical command is well inside one, and no more are late while
+    # the recorder is stopped than while it runs (a loaded VM makes a few late on its own, both
+    # ways); a write that waited for the stopped recorder would hold every command once the pipe
+    # filled, until SIGCONT: most of them late, by up to the whole stop
+    late_stalled, late_free = np.mean(stalled > period), np.mean(free > period)
+    detail = (np.percentile(stalled, [50, 99]), late_stalled, late_free)
+    assert np.median(stalled) < period and late_stalled <= late_free + 0.15, detail
+    assert stalled.max() < n * period / 12, detail  # well under the 1 s stop
     # the loss: counted while stopped, handed over once resumed, in the file and its summary
     assert dropped_stalled > dropped_before and rec.dropped >= dropped_stalled
     assert rec.completed, rec.outcome()

@@ -17,12 +17,15 @@ import marshal
 import struct
 from typing import Any, Final
 
-__all__ = ["FINAL", "LOSS", "MAX_RECORD", "PIPE_BUF", "decode_records", "encode_record"]
+__all__ = ["FINAL", "KEYS", "LOSS", "MAX_RECORD", "PIPE_BUF", "decode_records", "encode_record"]
 
 LOSS: Final = 100
 """``(LOSS, total_lost)``: records the writer could not hand over so far (a running total)."""
 FINAL: Final = 101
 """``(FINAL, stats)``: the writer's counters (a dict of ints) at close; the last record."""
+KEYS: Final = 102
+"""``(KEYS, id, names)``: the field names of the states ``(CTRL | PLANT, t_ns, id, values)`` that
+follow (sent in the same write as the first of them, and again after any lost write)."""
 
 PIPE_BUF: Final = 4096
 MAX_RECORD: Final = PIPE_BUF - 2

@@ -121,6 +121,7 @@ class RecorderProcess:
         self.error: BaseException | None = None
         self.child_stats: dict[str, Any] = {}
         self._outbuf = b""
+        self._keysets: dict[tuple[str, ...], int] = {}
         self.kept_leftover = _keep_leftover(self.part_path)
         text = dbc_text if dbc_text is not None else (None if contract is None else contract.dbc_text)
         cfg = {"dbc_text": text, "fd": bool(contract.fd) if contract is not None else False,
@@ -212,6 +213,7 @@ class RecorderProcess:
             return
         if self._broken:
             self._dropped += self._buf_n
+            self._keysets.clear()
         else:
             if self._dropped > self._loss_reported:  # the loss, in the file, once the pipe takes data
                 loss = H.encode_record((H.LOSS, self._dropped))
@@ -223,6 +225,7 @@ class RecorderProcess:
                 self._loss_reported = max(self._loss_reported, self._dropped)
             except BlockingIOError:  # full: the recorder is behind or stopped
                 self._dropped += self._buf_n
+                self._keysets.clear()  # the names defined in this write are lost with it
             except OSError:  # EPIPE: the recorder is gone
                 self._broken = True
                 self._dropped += self._buf_n
@@ -256,13 +259,41 @@ class RecorderProcess:
     def status(self, t_ns: int, frame: StatusFrame) -> None:
         """Ignored: the recorder process decodes the frames it records."""
 
+    def _put_fields(self, kind: int, t_ns: int, fields: dict[str, Any]) -> None:
+        """A state as ``(kind, t_ns, keyset id, values)``: the field names go over once per set of
+        names (a :data:`~bridge.mcap_log.handover.KEYS` record in the same write as its first use),
+        which halves the packing of a controller state."""
+        keys = tuple(fields)
+        with self._lock:
+            kid = self._keysets.get(keys)
+            head = b""
+            if kid is None:
+                kid = self._keysets[keys] = len(self._keysets)
+                head = H.encode_record((H.KEYS, kid, keys))
+            try:
+                rec = head + H.encode_record((kind, t_ns, kid, tuple(fields.values())))
+            except Exception:
+                self._dropped += 1
+                self._keysets.pop(keys, None)
+                return
+            if len(self._buf) + len(rec) > H.PIPE_BUF:
+                self._write_locked()
+                if head == b"" and kid not in self._keysets.values():  # that write failed: define it again
+                    kid = self._keysets[keys] = len(self._keysets)
+                    rec = H.encode_record((H.KEYS, kid, keys)) + H.encode_record(
+                        (kind, t_ns, kid, tuple(fields.values())))
+            self._buf += rec
+            self._buf_n += 1
+            if len(self._buf) >= _FLUSH_AT or time.monotonic() - self._last_flush >= self._handover_s:
+                self._write_locked()
+
     def plant_state(self, t_ns: int, **fields: Any) -> None:
         """Hand over a plant state (fields of ``mrhil.PlantState``, SI)."""
-        self._put((I.PLANT, t_ns, fields))
+        self._put_fields(I.PLANT, t_ns, fields)
 
     def controller_state(self, t_ns: int, **fields: Any) -> None:
         """Hand over a controller state (fields of ``mrhil.ControllerState``, SI)."""
-        self._put((I.CTRL, t_ns, fields))
+        self._put_fields(I.CTRL, t_ns, fields)
 
     def event(self, t_ns: int, level: str | int, source: str, text: str) -> None:
         """Hand over a log event (``foxglove.Log``)."""

@@ -101,6 +101,7 @@ class RecorderCore:
         self.bad_records = 0
         self.client_lost = 0
         self.client_final: dict[str, Any] = {}
+        self.keysets: dict[int, tuple[str, ...]] = {}
         self.socket_drops = 0
         self.eof = False
         self.term_at: float | None = None
@@ -160,8 +161,17 @@ class RecorderCore:
             self.client_final = dict(item[1])
             self.client_lost = max(self.client_lost, int(self.client_final.get("dropped", 0)))
             return
+        if kind == H.KEYS:
+            self.keysets[int(item[1])] = tuple(item[2])
+            return
         if kind in (I.SENSOR, I.COMMAND, I.STATUS):
             return  # decoded from the bus here, never handed over
+        if kind in (I.CTRL, I.PLANT) and len(item) == 4:  # (kind, t_ns, keyset id, values)
+            keys = self.keysets.get(item[2])
+            if keys is None or len(keys) != len(item[3]):
+                self.bad_records += 1
+                return
+            item = (kind, item[1], dict(zip(keys, item[3], strict=True)))
         self.batch.process()  # what came before this state is written first (the sim-time map)
         self._write_item(item)
 
