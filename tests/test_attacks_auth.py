@@ -159,20 +159,21 @@ def forged_commands(every: int = 1) -> React:
     return react
 
 
-def forged_sensors(every: int = 1) -> React:
+def forged_sensors(every: int = 1, limit: int | None = None) -> React:
     """After every ``every``-th genuine SENSOR: a forged next sample (counter + 1, alive + 1),
-    y = 1.2345 m, z = 20 m/s."""
+    y = 1.2345 m, z = 20 m/s; ``limit`` forged frames at most (None: no limit)."""
     dec = Decoder(CONTRACT, max_delta_counter=14)
     enc = Encoder(CONTRACT)
     sensor_id = CONTRACT.frame_id("SENSOR")
-    seen = [0]
+    seen = [0, 0]  # genuine frames seen, forged frames sent
 
     def react(msg: can.Message | None) -> list[can.Message]:
         if msg is None or msg.arbitration_id != sensor_id:
             return []
         seen[0] += 1
-        if seen[0] % every:
+        if seen[0] % every or (limit is not None and seen[1] >= limit):
             return []
+        seen[1] += 1
         dec.reset()
         _, frame = dec.decode(msg)
         if not isinstance(frame, SensorFrame):
@@ -399,6 +400,12 @@ def test_forged_commands_between_processes(tmp_path: Path) -> None:
 
 
 
+@pytest.mark.matrix(
+    case="SecOC on: forged SENSOR stream (processes)",
+    injected="100 forged SENSOR frames (counter + 1 after every 4th real one, y = 1.2345 m) with random "
+             "authenticators on the bus shared by the plant and controller processes",
+    expected="0 forged frames acted on (all rejected by the MAC check); the legitimate loop stays period-1",
+    data_lost="the forged frames")
 @pytest.mark.slow
 def test_forged_sensor_stream_between_processes(tmp_path: Path) -> None:
     """The forged-sensor attack on the process topology: the plant and the controller in their own
@@ -408,13 +415,16 @@ def test_forged_sensor_stream_between_processes(tmp_path: Path) -> None:
     spec = _udp_multicast_spec()
     cfg = _config(tmp_path, _key(tmp_path), spec)
     assert cfg.use_processes
-    with Attacker(spec, forged_sensors(every=4)) as attacker:  # udp on loopback drops under a flood
+    # every 4th genuine frame (udp on loopback drops under a flood), 100 forged frames: a forged
+    # sample acted on costs the lockstep loop one lockstep_wait_s (the genuine frame after it is then
+    # a repeated alive counter, unanswered), so a broken verifier fails on the counts in minutes
+    with Attacker(spec, forged_sensors(every=4, limit=100)) as attacker:
         summary = run_hil(cfg)
     forged = attacker.sent.get(CONTRACT.frame_id("SENSOR"), 0)
     plant, ctl = summary["plant"], _controller(summary)
     print(f"forged sensor stream, auth on: {forged} forged, {_rejected(ctl, 'BAD_MAC', 'MISSING')} rejected, "
           f"{ctl['auth_verified']} verified, {ctl['commands_sent']} commands, {plant['periods']} periods, "
           f"{sum(plant['gated'].values())} gated, after: {summary['after']}")
-    assert forged > 0.1 * plant["periods"]
+    assert forged == 100
     check_no_attack_acted_on(summary, lost_at_most=plant["periods"] // 100)
     assert _rejected(ctl, "BAD_MAC", "MISSING") >= 0.9 * forged

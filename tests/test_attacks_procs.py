@@ -239,6 +239,13 @@ def _inside(test: str) -> bool:
     return False
 
 
+@pytest.mark.matrix(
+    case="forged SENSOR stream, auth off, separate processes (udp_multicast, private netns)",
+    injected="plant quiet after 300 periods; a forger process sends 400 frames continuing the real sequence "
+             "(sample and alive counter + 1), y = 0.3 sin(0.05 k), z = 9 cos(0.05 k)",
+    expected="0 ACTIVE commands while only forged frames arrive; refused by plausibility; currents no higher "
+             "than the real loop's",
+    data_lost="none (forged frames only)")
 @pytest.mark.slow
 def test_forged_sensor_stream_after_the_sensor_goes_quiet_across_processes() -> None:
     """The plant stops (the sensor goes quiet); 0.3 s later the forger sends 400 frames at 100 Hz that
@@ -267,6 +274,13 @@ def test_forged_sensor_stream_after_the_sensor_goes_quiet_across_processes() -> 
     assert implausible >= len(forged) // 2, ctl["bad_events"]  # refused by plausibility, not by chance
 
 
+@pytest.mark.matrix(
+    case="counter-jump forgery (+30000), auth off, separate processes (udp_multicast, private netns)",
+    injected="3 one-shot SENSOR frames from an attacker process, sample counter + 30000, y = 0.9 m, taking "
+             "the next real alive counter",
+    expected="no command echoes a forged counter; no STALE_COUNTER (no lock-out); real stream ACTIVE again; "
+             "plant within the passive damper's bounds, di/dt within the gate's limit",
+    data_lost="the real frame whose alive counter was taken + resync_frames periods held, per forgery")
 @pytest.mark.slow
 def test_one_shot_counter_jumps_do_not_lock_the_controller_out_across_processes() -> None:
     """Three times in the run (after genuine frames 150, 300, 450), one valid frame with the sample
@@ -299,6 +313,12 @@ def test_one_shot_counter_jumps_do_not_lock_the_controller_out_across_processes(
     _assert_active_at_the_end(att)
 
 
+@pytest.mark.matrix(
+    case="velocity jump to 32 m/s, auth off, separate processes (udp_multicast, private netns)",
+    injected="4 times, an attacker process sends the next sample ahead of the real one with the real y "
+             "and z = 32 m/s",
+    expected="refused (VELOCITY_RANGE counted); no command beyond the real loop's currents; ACTIVE again",
+    data_lost="the implausible sample and the real frame whose alive counter it took")
 @pytest.mark.slow
 def test_velocity_jumps_are_refused_across_processes() -> None:
     """Four times (after genuine frames 150, 250, 350, 450), a valid next sample with the genuine y but
@@ -326,6 +346,12 @@ def test_velocity_jumps_are_refused_across_processes() -> None:
     _assert_active_at_the_end(att)
 
 
+@pytest.mark.matrix(
+    case="garbage flood on the SENSOR id, auth off, separate processes (udp_multicast, private netns)",
+    injected="a flooder process: random 8-byte frames between real frames 100 and 400 (about 12 a period)",
+    expected="commands during the flood <= real frames + 2; plant within the passive damper's bounds; "
+             "ACTIVE again after it",
+    data_lost="CRC-valid garbage (1 in 256) reads as a second sender: fail-safe for most of the flood")
 @pytest.mark.slow
 def test_a_garbage_flood_triggers_no_extra_commands_across_processes() -> None:
     """Random 8-byte frames on the SENSOR id between genuine frames 100 and 400 (several per period):
