@@ -22,6 +22,7 @@ priority, :func:`rt_privileges`); without them it is reported as not applied and
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import dataclasses
@@ -157,6 +158,44 @@ def lock_memory() -> int:
     return 0 if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0 else ctypes.get_errno()
 
 
+class ProcessPolicy:
+    """Under the profile (``decision.profile``), the calling thread - the process's main thread,
+    before the recorder's writer thread or process and the helper threads are started, which
+    inherit it - at SCHED_FIFO at the loop's priority: what ``CPUSchedulingPolicy=fifo`` does for
+    the systemd unit. Without it a SCHED_OTHER writer that holds the GIL the FIFO loop waits for is
+    preempted by every ordinary process (priority inversion on the GIL: p99 37x the recorder-off one
+    in ``benchmarks/loop.py --corners 4``, against 1.7x with the whole process at FIFO).
+
+    :meth:`apply` never raises (a refusal is in :attr:`warning`); :meth:`restore` puts the old
+    policy back (an in-process caller's thread is left as it was)."""
+
+    def __init__(self, decision: RtDecision) -> None:
+        self.decision = decision
+        self.applied: str | None = None
+        self.warning: str | None = None
+        self._old: tuple[int, int] | None = None
+
+    def apply(self) -> ProcessPolicy:
+        prio = self.decision.options.sched_fifo_priority
+        if not self.decision.profile or prio is None or not hasattr(os, "sched_setscheduler"):
+            return self
+        try:
+            old = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            set_scheduler(os.SCHED_FIFO, prio)
+        except OSError as err:
+            self.warning = f"cannot set SCHED_FIFO {prio} for the process's threads: {err}"
+            return self
+        self._old = old
+        self.applied = f"process SCHED_FIFO:{prio}"
+        return self
+
+    def restore(self) -> None:
+        if self._old is not None:
+            with contextlib.suppress(OSError):
+                set_scheduler(*self._old)
+            self._old = None
+
+
 class RtWarning(RuntimeWarning):
     """A real-time setting could not be applied."""
 
@@ -272,5 +311,6 @@ class RtGuard:
             self._old_affinity = None
 
 
-__all__ = ["CONTROLLER_FIFO_PRIORITY", "PROFILE_SWITCH_INTERVAL_S", "RT_MODES", "RtDecision", "RtGuard",
-           "RtPrivileges", "RtWarning", "merge_rt", "realtime_profile", "rt_privileges", "service_rt"]
+__all__ = ["CONTROLLER_FIFO_PRIORITY", "PROFILE_SWITCH_INTERVAL_S", "RT_MODES", "ProcessPolicy", "RtDecision",
+           "RtGuard", "RtPrivileges", "RtWarning", "merge_rt", "realtime_profile", "rt_privileges",
+           "service_rt"]

@@ -122,8 +122,10 @@ def test_control_applies_the_profile_by_default_with_privileges(
     code, err, mcap = _control(tmp_path, capsys)
     assert code == 0, err
     assert "real-time profile applied by default" in err
-    assert (os.SCHED_FIFO, 80) in fake.calls  # the loop's thread asked for SCHED_FIFO 80 ...
-    assert fake.calls[-1][0] != os.SCHED_FIFO  # ... and got its old policy back at the end
+    # the process's main thread first (the recorder's writer inherits it, as under the unit's
+    # CPUSchedulingPolicy=fifo), then the loop's thread; both got their old policy back at the end
+    assert fake.calls[0] == (os.SCHED_FIFO, 80) and fake.calls.count((os.SCHED_FIFO, 80)) == 2, fake.calls
+    assert fake.calls[-1][0] != os.SCHED_FIFO and len(fake.calls) == 4
     assert fake.locked == 1
     decision, records = _recorded(mcap)
     assert decision["profile"] is True and "applied by default" in decision["reason"]

@@ -368,7 +368,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.errors import ControllerError
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
-    from controller.rt import service_rt
+    from controller.rt import ProcessPolicy, service_rt
 
     rt = service_rt(cfg.rt, args.rt)  # a deployment's default: the profile where privileged
     cfg = cfg.replace(rt=rt.options)
@@ -394,6 +394,9 @@ def run(args: argparse.Namespace) -> int:
     logs = start_logging(args)  # --log-format json: JSON lines on stdout, the metrics the last one
     signals = StopSignals("mrhil control").install()  # SIGTERM -> exit 0, SIGINT -> 130 (bridge.signals)
     stop = signals.event
+    policy = ProcessPolicy(rt).apply()  # as the unit's CPUSchedulingPolicy: the recorder inherits it
+    if policy.warning is not None:
+        print(f"mrhil control: {policy.warning}", file=sys.stderr)
     try:
         if record_path:
             from bridge.mcap_log import open_recorder
@@ -435,6 +438,7 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError(str(err)) from err
     finally:
         signals.restore()
+        policy.restore()
         if logs is not None:
             logs.close()
         if arming is not None:
