@@ -129,6 +129,7 @@ def test_control_applies_the_profile_by_default_with_privileges(
     assert fake.locked == 1
     decision, records = _recorded(mcap)
     assert decision["profile"] is True and "applied by default" in decision["reason"]
+    assert decision["process"] == "process SCHED_FIFO:80"
     assert len(records) == 1
     level, rec = records[0]
     assert rec["record"] == "rt" and rec["profile"] is True and rec["refused"] == []
@@ -146,6 +147,7 @@ def test_control_without_privileges_reports_the_profile_not_applied(
     assert fake.calls == [] and fake.locked == 0  # nothing was tried
     decision, records = _recorded(mcap)
     assert decision["profile"] is False and "not applied" in decision["reason"]
+    assert decision["process"] is None
     assert [r for _, r in records] == [{"record": "rt", "applied": [], "refused": [], "profile": False,
                                         "reason": decision["reason"]}]
 

@@ -402,7 +402,8 @@ def run(args: argparse.Namespace) -> int:
             from bridge.mcap_log import open_recorder
 
             meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
-                    "bus_settings": bus_settings.effective(), "rt_decision": rt.as_record()}
+                    "bus_settings": bus_settings.effective(),
+                    "rt_decision": {**rt.as_record(), "process": policy.applied or policy.warning}}
             try:
                 if rotate_bytes is not None or rotate_s is not None:
                     from bridge.mcap_log.rotate import RotatingRecorder
