@@ -34,7 +34,8 @@ misses per corner and over all, controller process and loop-thread CPU, recorder
 average at the start; then the recorder on/off p99 ratio per profile. Profiles: default, rt (the
 loop thread's profile), unit (as deployed by ``deploy/mrhil-controller.service``: SCHED_FIFO 80 for
 every thread of the process, then the loop's profile - so the recorder's writer, which holds the GIL
-the loop waits for, is not preempted by ordinary processes: no priority inversion on the GIL).
+the loop waits for, is not preempted by ordinary processes: no priority inversion on the GIL; what
+``mrhil control`` now does by default where privileged, ``controller.rt.ProcessPolicy``).
 
     .venv/bin/python benchmarks/loop.py                          # virtual bus, 1 kHz and 100 Hz, 60 s each
     .venv/bin/python benchmarks/loop.py --rates 1000 --duration 10 --profiles rt
