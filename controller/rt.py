@@ -14,7 +14,7 @@ Where a setting is not permitted (no CAP_SYS_NICE, RLIMIT_MEMLOCK, no such CPU, 
 skipped and a warning string is collected and emitted with ``warnings.warn`` - never raised.
 
 The real-time profile (:func:`realtime_profile`: SCHED_FIFO 80, mlockall, gc frozen, PM QoS CPU
-latency 0 us, GIL switch interval 100 us) is what ``mrhil hil --rt`` gives the loop and what a
+latency 0 us) is what ``mrhil hil --rt`` gives the loop and what a
 deployment (``mrhil control``, the systemd unit) gets *by default* where the process has the
 privileges for it (:func:`service_rt`: root, CAP_SYS_NICE or an RLIMIT_RTPRIO that permits the
 priority, :func:`rt_privileges`); without them it is reported as not applied and nothing fails.
@@ -42,9 +42,6 @@ CPU_DMA_LATENCY_PATH = "/dev/cpu_dma_latency"
 
 
 CONTROLLER_FIFO_PRIORITY = 80
-PROFILE_SWITCH_INTERVAL_S = 1e-4
-"""The profile's GIL switch interval, s: a loop woken while another thread of its process (a
-recorder's writer) holds the GIL waits at most about this long for it, not CPython's 5 ms."""
 _CAP_SYS_NICE = 23  # linux/capability.h
 
 
@@ -52,7 +49,7 @@ def realtime_profile() -> RtOptions:
     """The controller loop's RtOptions under the real-time profile (``--rt``, and a privileged
     service by default)."""
     return RtOptions(sched_fifo_priority=CONTROLLER_FIFO_PRIORITY, mlockall=True, gc_freeze=True,
-                     cpu_dma_latency_us=0, switch_interval_s=PROFILE_SWITCH_INTERVAL_S)
+                     cpu_dma_latency_us=0)
 
 
 def merge_rt(explicit: RtOptions, profile: RtOptions) -> RtOptions:
@@ -311,6 +308,6 @@ class RtGuard:
             self._old_affinity = None
 
 
-__all__ = ["CONTROLLER_FIFO_PRIORITY", "PROFILE_SWITCH_INTERVAL_S", "RT_MODES", "ProcessPolicy", "RtDecision",
+__all__ = ["CONTROLLER_FIFO_PRIORITY", "RT_MODES", "ProcessPolicy", "RtDecision",
            "RtGuard", "RtPrivileges", "RtWarning", "merge_rt", "realtime_profile", "rt_privileges",
            "service_rt"]

@@ -2,7 +2,7 @@
 
 The profile itself lives with the loop it tunes (``controller.rt.realtime_profile``: SCHED_FIFO 80,
 ``mlockall``, gc frozen for the run, a PM QoS CPU latency request of 0 us - idle CPUs poll instead of
-halting while the run lasts - and a GIL switch interval of 100 us); a deployment gets it by default
+halting while the run lasts); a deployment gets it by default
 where it has the privileges (``controller.rt.service_rt``). Nothing is pinned: on the 2-vCPU machine
 this was measured on, pinning the controller to one CPU and the plant, recorder and monitor to the
 other gave a higher p99 (1 kHz, 20 s runs: 201 / 249 us pinned against 182 / 178 us unpinned), because

@@ -133,8 +133,7 @@ def test_control_applies_the_profile_by_default_with_privileges(
     assert len(records) == 1
     level, rec = records[0]
     assert rec["record"] == "rt" and rec["profile"] is True and rec["refused"] == []
-    assert {"SCHED_FIFO:80", "mlockall", "gc frozen+disabled", "cpu_dma_latency=0us",
-            "switchinterval=0.0001s"} <= set(rec["applied"])
+    assert {"SCHED_FIFO:80", "mlockall", "gc frozen+disabled", "cpu_dma_latency=0us"} <= set(rec["applied"])
     assert "WARN" not in _level_name(level)
 
 

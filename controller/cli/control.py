@@ -250,10 +250,10 @@ def add_subparser(subparsers: Any) -> None:
                    help="hold a PM QoS CPU latency request while running (/dev/cpu_dma_latency; 0: idle "
                         "CPUs poll instead of sleeping; default: the config's [rt], else none)")
     p.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
-                   help="the real-time profile (SCHED_FIFO 80, mlockall, gc frozen, CPU latency 0 us, GIL "
-                        "switch 100 us; [rt] settings win): auto applies it where the process has the "
-                        "privileges (root, CAP_SYS_NICE or RLIMIT_RTPRIO), else reports it as not applied "
-                        "(default: auto)")
+                   help="the real-time profile (SCHED_FIFO 80 for the process and its loop, mlockall, gc "
+                        "frozen, CPU latency 0 us; [rt] settings win): auto applies it where the process "
+                        "has the privileges (root, CAP_SYS_NICE or RLIMIT_RTPRIO), else reports it as not "
+                        "applied (default: auto)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
                    help="split the recording into STEM-000.mcap, ... of about MB megabytes (default: the "
