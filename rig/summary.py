@@ -411,8 +411,11 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  real-time settings (controller): {', '.join(rts.get('applied') or []) or 'none'}")
         for w in rts.get("warnings") or []:
             lines.append(f"          not applied: {w}")
+    lockstep_note = (" (lockstep: commands slower than one period of wall time; the plant waits for each, "
+                     "so the simulation is unaffected)"
+                     if s.get("mode") == "lockstep" and s.get("controller_deadline_misses") else "")
     lines.append(
-        f"  deadline misses: controller {s.get('controller_deadline_misses')}, "
+        f"  deadline misses: controller {s.get('controller_deadline_misses')}{lockstep_note}, "
         f"plant {s.get('plant_deadline_misses')}; faults: {s.get('faults') or 'none'}"
     )
     from rig.corner_summary import format_corners

@@ -161,3 +161,14 @@ def test_read_series_of_the_short_run_matches_the_periods(tmp_path: Path) -> Non
     series = read_plant_series(mcap, 0.001)
     span = float(series.t_s[-1])
     assert s["segments"][0]["classification"]["periods"] == _periods(span, 0.1)
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_controller_misses_in_lockstep_are_said_to_leave_the_simulation_unaffected(mode: str) -> None:
+    from rig.summary import format_summary
+
+    s = {"mode": mode, "bus": "virtual:x", "sensor_rate_hz": 1000.0, "h_s": 0.001, "q1": 0.98, "q2": 0.98,
+         "omega": OMEGA, "controller_deadline_misses": 7, "plant_deadline_misses": 0, "segments": []}
+    line = next(ln for ln in format_summary(s).splitlines() if "deadline misses" in ln)
+    assert "controller 7" in line
+    assert ("the simulation is unaffected" in line) == (mode == "lockstep")
