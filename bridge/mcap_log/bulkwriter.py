@@ -182,7 +182,8 @@ class BulkWriter:
         """One message (``log_time``, ``publish_time``: ns)."""
         size = _MSG_HEADER.size + len(data)
         buf, pos = self.reserve(size)
-        _MSG_HEADER.pack_into(buf, pos, Opcode.MESSAGE, size - 9, channel_id, 0, log_time, publish_time)
+        _MSG_HEADER.pack_into(buf, pos, Opcode.MESSAGE, size - 9, channel_id, 0, log_time,  # type: ignore[arg-type]
+                              publish_time)  # an ndarray is a writable buffer (numpy stubs lack __buffer__)
         buf[pos + _MSG_HEADER.size: pos + size] = np.frombuffer(data, dtype=np.uint8)
         self._pos = pos + size
         self._single.append((channel_id, log_time, pos))

@@ -71,7 +71,7 @@ class FrameBatch:
         self._decoder = decoder
         self._cap = int(capacity)
         self._rows = np.zeros(self._cap, dtype=FRAME_DTYPE)
-        mv = memoryview(self._rows).cast("B")
+        mv = memoryview(self._rows).cast("B")  # type: ignore[arg-type]  # numpy's stubs lack __buffer__
         self._mv = mv
         self._slots = [[mv[i * FD_FRAME_BYTES:(i + 1) * FD_FRAME_BYTES]] for i in range(self._cap)]
         self._n = 0
@@ -115,6 +115,11 @@ class FrameBatch:
     @property
     def decoder(self) -> BulkDecoder | None:
         return self._decoder
+
+    @property
+    def pending(self) -> int:
+        """Frames in the batch, not written yet."""
+        return self._n
 
     @property
     def full(self) -> bool:

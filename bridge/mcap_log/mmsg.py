@@ -77,7 +77,7 @@ class MmsgReader:
             h.iovlen = 1
             h.control = cbase + i * _CTRL_BYTES
             h.controllen = _CTRL_BYTES
-        self._view = np.frombuffer(self._hdrs, dtype=_HDR_DTYPE)
+        self._view = np.frombuffer(memoryview(self._hdrs).cast("B"), dtype=_HDR_DTYPE)
         self._errno = ctypes.get_errno
 
     def read(self, start: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, int]:

@@ -130,7 +130,7 @@ class RecorderProcess:
                "chunk_size": int(chunk_size), "flush_interval_s": float(flush_interval_s),
                "compression": compression}
         self._pipe_bytes = int(pipe_bytes)
-        self._proc, self._wfd, self._out = self._spawn(cfg, source, float(start_timeout_s))
+        self._proc, self._wfd, self._out = self._spawn(cfg)
         ready = self._read_line(float(start_timeout_s))
         if not ready.get("ready"):
             self._reap()
@@ -141,8 +141,7 @@ class RecorderProcess:
         self.source_address: str | None = ready.get("source")
 
     # ----------------------------------------------------------------- start
-    def _spawn(self, cfg: dict[str, Any], source: str | None,
-               timeout_s: float) -> tuple[subprocess.Popen[bytes], int, IO[bytes]]:
+    def _spawn(self, cfg: dict[str, Any]) -> tuple[subprocess.Popen[bytes], int, IO[bytes]]:
         try:
             part_fd = os.open(self.part_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         except OSError as err:

@@ -15,9 +15,11 @@ once its socket is open, and ``{"done": true, "stats": {...}}`` after the file i
 when the pipe reaches end of file (the parent closed it, or died), or 2 s after a SIGTERM; SIGINT
 is ignored (a terminal's Ctrl-C reaches the whole process group: the parent decides when to stop).
 
-Loop: every ``_ROUND_S`` (5 ms) it drains the socket (``recvmsg_into`` per frame into a row of a
-numpy buffer, no ``can.Message``), drains the pipe, encodes the batch in bulk and appends it to the
-chunk in progress; the chunk is closed every ``flush_interval_s`` or ``chunk_size`` bytes.
+Loop: every ``_ROUND_S`` (20 ms) it drains the socket (``recvmmsg`` into the rows of a numpy
+buffer, :mod:`bridge.mcap_log.mmsg`; no ``can.Message``), drains the pipe, decodes
+(:mod:`bridge.mcap_log.bulkdecode`) and encodes the batch in bulk and appends it to the chunk in
+progress; the chunk is closed every ``flush_interval_s`` or ``chunk_size`` bytes. Rounds, not a
+wake-up per frame: the per-round cost is paid once for a few hundred frames.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import json
 import os
 import resource
 import signal
+import socket
 import sys
 import time
 from typing import Any
@@ -38,7 +41,9 @@ from bridge.mcap_log.framebatch import FrameBatch
 from bridge.mcap_log.timebase import SimClock, TimeBase
 
 _ROUND_S = 0.02  # one drain/encode round every 20 ms (a socket buffer of 8 MiB holds ~0.4 s at 20k frames/s)
+_MIN_ROUND_S = 0.002
 _TERM_GRACE_S = 2.0
+_FRAME_TRUESIZE = 1024  # bytes of receive buffer one frame takes in the kernel (skb overhead), about
 
 
 def _sys_cpu() -> float:
@@ -91,6 +96,10 @@ class RecorderCore:
         if source:
             self.source = open_frame_socket(parse_source(source))
         channel = self.source.channel if self.source is not None else ""
+        self.buffer_frames = 0  # frames the socket's receive buffer holds, about
+        if self.source is not None:
+            rcvbuf = self.source.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+            self.buffer_frames = rcvbuf // _FRAME_TRUESIZE
         self.batch = FrameBatch(self.writer, self.channels, self.clock, decoder, channel)
         self.batch.warm_up()
         self.state_fd = int(cfg["state_fd"])
@@ -189,14 +198,25 @@ class RecorderCore:
     def _event(self, level: str, text: str) -> None:
         self._write_item((I.EVENT, time.time_ns(), level, "recorder", text))
 
+    def _round_s(self, frames: int, elapsed_s: float) -> float:
+        """The wait before the next round: ``_ROUND_S``, shorter when the socket's receive buffer
+        would be more than a quarter full by then at the rate just seen (a SocketCAN socket
+        without CAP_NET_ADMIN gets ``rmem_max``, ~200 KiB: a few hundred frames)."""
+        if frames <= 0 or elapsed_s <= 0 or self.buffer_frames <= 0:
+            return _ROUND_S
+        rate = frames / elapsed_s
+        return max(_MIN_ROUND_S, min(_ROUND_S, 0.25 * self.buffer_frames / rate))
+
     def run(self) -> None:
         """Rounds until the pipe's end of file (or the SIGTERM grace ends)."""
         flush_s = float(self.cfg["flush_interval_s"])
-        last_flush = time.monotonic()
+        last_flush = last_round = time.monotonic()
         while True:
             t0 = time.monotonic()
+            seen = self.batch.frames_seen + self.batch.pending
             self._drain_socket()
             self._drain_pipe()
+            frames = self.batch.frames_seen + self.batch.pending - seen
             self.batch.process()
             if t0 - last_flush >= flush_s:
                 self.writer.flush()
@@ -205,7 +225,9 @@ class RecorderCore:
                 self._drain_socket()
                 self.batch.process()
                 return
-            rest = _ROUND_S - (time.monotonic() - t0)
+            wait = self._round_s(frames, t0 - last_round)
+            last_round = t0
+            rest = wait - (time.monotonic() - t0)
             if rest > 0:
                 time.sleep(rest)
 
@@ -219,6 +241,7 @@ class RecorderCore:
             "states_written": self.states_written,
             "rejected": self.rejected, "bad_records": self.bad_records, "socket_drops": self.socket_drops,
             "handover_lost": self.client_lost, "client": self.client_final,
+            "socket_buffer_frames": self.buffer_frames,
             "cpu_s": time.process_time(), "cpu_run_s": time.process_time() - self.cpu_ready,
             "cpu_sys_run_s": _sys_cpu() - self.sys_ready,
             "bytes": self.writer.bytes_written,
