@@ -307,3 +307,58 @@ def test_open_recorder_goes_out_of_process_where_another_process_sees_the_bus(tm
     assert forced.completed
     with pytest.raises(LogInitializationError, match="mrhil-no-such-if0"):
         open_recorder(tmp_path / "c.mcap", CONTRACT, {}, interface="socketcan", channel="mrhil-no-such-if0")
+
+
+def test_sigterm_to_the_process_group_finishes_the_file_after_the_controller(tmp_path: Path) -> None:
+    """systemd stops a unit with SIGTERM to every process: the recorder keeps taking records for a
+    grace period (the controller's last fail-safe command and STOPPED event), then finishes."""
+    path = tmp_path / "term.mcap"
+    rec = RecorderProcess(path, CONTRACT, {})
+    os.kill(rec.pid, signal.SIGTERM)
+    rec.controller_event(time.time_ns(), ControllerEventKind.STOPPED, 7, "fail-safe sent")
+    rec.wake()
+    rec.close(timeout_s=20)
+    assert rec.completed, rec.outcome()
+    with LogReader(path) as log:
+        assert [(e.kind, e.counter) for e in log.controller_events()] == [(ControllerEventKind.STOPPED, 7)]
+
+
+def test_a_killed_controller_leaves_a_finished_part_file(tmp_path: Path) -> None:
+    """The control process dies (SIGKILL): the pipe's end of file tells the recorder, which finishes
+    ``PATH.part`` (summary, footer) for ``mrhil record --recover``."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "orphan.mcap"
+    code = (
+        "import sys, time\n"
+        "from bridge.contract import load_contract\n"
+        "from bridge.mcap_log import RecorderProcess\n"
+        f"rec = RecorderProcess({str(path)!r}, load_contract(), {{}})\n"
+        "for i in range(50):\n"
+        "    rec.controller_state(time.time_ns(), counter=i, y_m=0.0)\n"
+        "rec.wake()\n"
+        "print(rec.pid, flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        child = int(proc.stdout.readline())
+    finally:
+        proc.kill()
+        proc.wait(10)
+    part = Path(str(path) + ".part")
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # (the orphan is reaped by whoever adopts it: not waited for here)
+        try:
+            with LogReader(part) as log:
+                if log.complete:
+                    break
+        except Exception:
+            pass
+        time.sleep(0.1)
+    else:
+        pytest.fail(f"the recorder process {child} did not finish {part} after its parent died")
+    with LogReader(part) as log:
+        assert log.complete and log.topics()[S.TOPIC_CONTROLLER] == 50
