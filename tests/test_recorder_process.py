@@ -362,3 +362,24 @@ def test_a_killed_controller_leaves_a_finished_part_file(tmp_path: Path) -> None
         pytest.fail(f"the recorder process {child} did not finish {part} after its parent died")
     with LogReader(part) as log:
         assert log.complete and log.topics()[S.TOPIC_CONTROLLER] == 50
+
+
+def test_the_recorder_does_not_inherit_the_parents_scheduling_policy(tmp_path: Path) -> None:
+    """A real-time controller's SCHED_FIFO would be inherited by the process it starts; the recorder
+    drops back to SCHED_OTHER (checked with SCHED_BATCH, which needs no privilege)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os, time\n"
+        "from bridge.contract import load_contract\n"
+        "from bridge.mcap_log import RecorderProcess\n"
+        "os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))\n"
+        f"rec = RecorderProcess({str(tmp_path / 'p.mcap')!r}, load_contract(), {{}})\n"
+        "print(os.sched_getscheduler(0), os.sched_getscheduler(rec.pid), flush=True)\n"
+        "rec.close()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         check=True)
+    parent, child = map(int, out.stdout.split())
+    assert parent == os.SCHED_BATCH and child == os.SCHED_OTHER

@@ -133,6 +133,8 @@ class RecorderProcess:
         self._proc, self._wfd, self._out = self._spawn(cfg)
         ready = self._read_line(float(start_timeout_s))
         if not ready.get("ready"):
+            with contextlib.suppress(OSError):
+                os.close(self._wfd)
             self._reap()
             self._unlink_part()
             why = ready.get("error", "it exited before it was ready")

@@ -258,9 +258,20 @@ class RecorderCore:
         self.stream.close()
 
 
+def _leave_real_time() -> None:
+    """Run as an ordinary process whatever the parent was: a SCHED_FIFO policy inherited from a
+    real-time controller would let the recorder compete with the control loop."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
 def main() -> int:
     """Entry point of the recorder process (see the module docstring); exit 0 once the file is finished."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _leave_real_time()
     cfg = json.loads(sys.stdin.readline())
     try:
         core = RecorderCore(cfg)
