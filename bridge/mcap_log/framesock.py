@@ -99,7 +99,8 @@ def open_frame_socket(spec: SourceSpec) -> FrameSocket:
         sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
         try:
             sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FD_FRAMES, 1)
-            sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_ERR_FILTER, 0x1FFFFFFF)
+            # linux/can/raw.h CAN_RAW_ERR_FILTER = 2; CPython 3.11 does not export it
+            sock.setsockopt(socket.SOL_CAN_RAW, getattr(socket, "CAN_RAW_ERR_FILTER", 2), 0x1FFFFFFF)
             _common_options(sock)
             sock.bind((spec.channel,))
         except OSError:
