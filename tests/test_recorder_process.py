@@ -383,3 +383,37 @@ def test_the_recorder_does_not_inherit_the_parents_scheduling_policy(tmp_path: P
                          check=True)
     parent, child = map(int, out.stdout.split())
     assert parent == os.SCHED_BATCH and child == os.SCHED_OTHER
+
+
+def test_the_recorder_process_rotates_into_complete_files(tmp_path: Path) -> None:
+    """rotate_bytes / rotate_s as RotatingRecorder: STEM-000.mcap, ... each a complete log with the
+    DBC and its rotation index; every frame in exactly one file; an earlier series is removed."""
+    from bridge.mcap_log.rotate import part_path, recording_files, rotation_metadata
+
+    series = tmp_path / "run.mcap"
+    stale = part_path(series, 99)
+    stale.write_bytes(b"old")
+    frames = _stream(6000)
+    with RecorderProcess(series, CONTRACT, {"run": "rot"}, source=TAP, rotate_bytes=160 * 1024) as rec:
+        assert rec.source_address is not None
+        tap = FrameTapSender(rec.source_address)
+        for i, msg in enumerate(frames):
+            tap.send(msg)
+            if i % 300 == 0:
+                time.sleep(0.03)
+        rec.controller_state(time.time_ns(), counter=1, y_m=0.0)
+        tap.close()
+        time.sleep(0.1)
+    assert rec.completed and rec.stats()["process"]["socket_drops"] == 0, rec.outcome()
+    files = recording_files(series)
+    assert len(files) >= 3 and files == rec.files and rec.path == os.fspath(files[-1]) and not stale.exists()
+    total = 0
+    for i, f in enumerate(files):
+        with LogReader(f) as log:
+            assert log.complete and log.dbc_text() == CONTRACT.dbc_text and log.run_metadata()["run"] == "rot"
+            rot = rotation_metadata(log.run_metadata())
+            assert rot is not None and rot["index"] == i and rot["first"] == "run-000.mcap"
+            total += log.topics()[S.TOPIC_CAN_RX]
+    assert total == len(frames)
+    with pytest.raises(LogInitializationError, match="rotate_bytes"):
+        RecorderProcess(series, CONTRACT, {}, rotate_bytes=100)

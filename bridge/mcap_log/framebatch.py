@@ -116,6 +116,11 @@ class FrameBatch:
     def decoder(self) -> BulkDecoder | None:
         return self._decoder
 
+    def use_writer(self, writer: BulkWriter) -> None:
+        """Write to ``writer`` from now on (the next file of a rotated log; same channel ids)."""
+        self.process()
+        self._writer = writer
+
     @property
     def pending(self) -> int:
         """Frames in the batch, not written yet."""

@@ -35,6 +35,7 @@ import sys
 import threading
 import time
 from collections.abc import Mapping
+from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 import can
@@ -44,6 +45,7 @@ from bridge.mcap_log import handover as H
 from bridge.mcap_log import items as I
 from bridge.mcap_log.errors import LogInitializationError, LogOperationError
 from bridge.mcap_log.recorder import _COMPRESSION, PART_SUFFIX, _keep_leftover, _metadata_strings
+from bridge.mcap_log.rotate import check_rotation, part_path, remove_old_parts
 from bridge.mcap_log.timebase import TimeBase
 
 if TYPE_CHECKING:
@@ -67,7 +69,10 @@ class RecorderProcess:
     ignored), ``"forward"`` (the default without one) or ``"ignore"``; decode: write the decoded
     signals too; handover_s: the longest a record waits in this process's buffer;
     start_timeout_s: how long to wait for the process to open its socket; pipe_bytes: the hand-over
-    pipe's capacity (the kernel rounds it up to pages; default 1 MiB, the usual ``pipe-max-size``).
+    pipe's capacity (the kernel rounds it up to pages; default 1 MiB, the usual ``pipe-max-size``);
+    rotate_bytes/rotate_s: split the log into ``STEM-000.mcap``, ``STEM-001.mcap``, ... as
+    :class:`~bridge.mcap_log.rotate.RotatingRecorder` does (done in the recorder process; after
+    :meth:`close`, :attr:`files` lists them and :attr:`path` is the last).
 
     Raises
     ------
@@ -93,6 +98,8 @@ class RecorderProcess:
         start_timeout_s: float = 60.0,
         dbc_text: str | None = None,
         pipe_bytes: int = _PIPE_BYTES,
+        rotate_bytes: int | None = None,
+        rotate_s: float | None = None,
     ) -> None:
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
@@ -101,10 +108,19 @@ class RecorderProcess:
             raise LogInitializationError(
                 f"frames={frames!r} is not 'bus' (needs a source), 'forward' or 'ignore'")
         self.path = os.fspath(path)
-        self.part_path = self.path + PART_SUFFIX
         if os.path.isdir(self.path):
             raise LogInitializationError(f"{self.path!r} is a directory, not a file to record to; name one "
                                          "(e.g. DIR/run.mcap)")
+        self.files: list[Path] = []
+        rotation: dict[str, Any] = {}
+        if rotate_bytes is not None or rotate_s is not None:  # a series of files (bridge.mcap_log.rotate)
+            check_rotation(rotate_bytes, rotate_s)
+            series = Path(self.path)
+            remove_old_parts(series)
+            self.path = os.fspath(part_path(series, 0))
+            rotation = {"series": os.fspath(series), "rotate_bytes": rotate_bytes,
+                        "rotate_s": None if rotate_s is None else float(rotate_s)}
+        self.part_path = self.path + PART_SUFFIX
         self.time_base = time_base if time_base is not None else TimeBase()
         self._forward = frames == "forward"
         self._handover_s = float(handover_s)
@@ -128,7 +144,7 @@ class RecorderProcess:
                "metadata": _metadata_strings(metadata, self.time_base),
                "time_base": self.time_base.as_metadata(), "source": source, "decode": bool(decode),
                "chunk_size": int(chunk_size), "flush_interval_s": float(flush_interval_s),
-               "compression": compression}
+               "compression": compression, "part_path": self.part_path, **rotation}
         self._pipe_bytes = int(pipe_bytes)
         self._proc, self._wfd, self._out = self._spawn(cfg)
         ready = self._read_line(float(start_timeout_s))
@@ -380,8 +396,14 @@ class RecorderProcess:
         self._reap(max(0.1, deadline - time.monotonic()))
         if done.get("done"):
             self.child_stats = dict(done.get("stats") or {})
+            self.files = [Path(f) for f in self.child_stats.get("files", [])]
+            current = self.child_stats.get("current_part")
+            if current and current != self.part_path:  # a rotated log: its last file
+                self.part_path = str(current)
+                self.path = self.part_path[: -len(PART_SUFFIX)]
             try:
                 os.replace(self.part_path, self.path)
+                self.files.append(Path(self.path))
                 self._completed = True
                 fsync_dir(os.path.dirname(os.path.abspath(self.path)))
             except OSError as err:
@@ -454,17 +476,25 @@ def open_recorder(
     channel: str | None = None,
     out_of_process: bool | None = None,
     time_base: TimeBase | None = None,
+    rotate_bytes: int | None = None,
+    rotate_s: float | None = None,
 ) -> RecorderProcess | Recorder:
     """The recorder a control process should use for a bus: a :class:`RecorderProcess` reading the
     bus on its own socket where another process can see it (``out_of_process=None``: SocketCAN),
     else the in-process :class:`~bridge.mcap_log.Recorder` (a ``virtual`` bus, lockstep runs).
     ``out_of_process=True`` forces the process (frames forwarded through the pipe where it cannot
-    see the bus); ``False`` forces the in-process recorder. Raises :class:`LogInitializationError`."""
+    see the bus); ``False`` forces the in-process recorder. ``rotate_bytes``/``rotate_s`` split the
+    log into a series (:mod:`bridge.mcap_log.rotate`) in either. Raises :class:`LogInitializationError`."""
     from bridge.mcap_log.recorder import Recorder
+    from bridge.mcap_log.rotate import RotatingRecorder
 
     source = out_of_process_source(interface, channel)
     if out_of_process is None:
         out_of_process = source is not None
     if out_of_process:
-        return RecorderProcess(path, contract, metadata, source=source, time_base=time_base)
+        return RecorderProcess(path, contract, metadata, source=source, time_base=time_base,
+                               rotate_bytes=rotate_bytes, rotate_s=rotate_s)
+    if rotate_bytes is not None or rotate_s is not None:
+        return RotatingRecorder(path, contract, metadata, rotate_bytes=rotate_bytes, rotate_s=rotate_s,
+                                time_base=time_base)
     return Recorder(path, contract, metadata, time_base=time_base)

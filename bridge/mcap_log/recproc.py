@@ -31,7 +31,8 @@ import signal
 import socket
 import sys
 import time
-from typing import Any
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -39,6 +40,9 @@ from bridge.mcap_log import handover as H
 from bridge.mcap_log import items as I
 from bridge.mcap_log.framebatch import FrameBatch
 from bridge.mcap_log.timebase import SimClock, TimeBase
+
+if TYPE_CHECKING:
+    from bridge.mcap_log.bulkwriter import BulkWriter
 
 _ROUND_S = 0.02  # one drain/encode round every 20 ms (a socket buffer of 8 MiB holds ~0.4 s at 20k frames/s)
 _MIN_ROUND_S = 0.002
@@ -71,20 +75,22 @@ class RecorderCore:
         )
 
         self.cfg = cfg
-        self.stream = os.fdopen(int(cfg["part_fd"]), "wb", buffering=1 << 16)
-        self.writer = BulkWriter(self.stream, chunk_size=int(cfg["chunk_size"]),
-                                 compression=cfg["compression"])
-        self.writer.start(profile="x-mrhil", library=f"mrhil/{__version__}")
-        self.channels: dict[str, int] = register_channels(self.writer)  # type: ignore[arg-type]
-        self.writer.add_metadata(METADATA_NAME, dict(cfg["metadata"]))
+        self._version = __version__
+        self._register = register_channels
+        self._dbc_names = (DBC_ATTACHMENT_NAME, DBC_MEDIA_TYPE, METADATA_NAME)
+        self._bulk_writer = BulkWriter
         base = TimeBase.from_metadata(cfg.get("time_base")) or TimeBase()
         self.clock = SimClock(base)
         text = cfg.get("dbc_text")
-        if text is not None:
-            now = time.time_ns()
-            self.writer.add_attachment(now, self.clock.stamp(now, 0)[0], DBC_ATTACHMENT_NAME, DBC_MEDIA_TYPE,
-                                       text.encode())
-        self.stream.flush()
+        series = cfg.get("series")
+        self.series = None if series is None else Path(series)
+        self.rotate_bytes: int | None = cfg.get("rotate_bytes")
+        self.rotate_s: float | None = cfg.get("rotate_s")
+        self.index = 0
+        self.files: list[str] = []
+        self.part = str(cfg.get("part_path", ""))
+        self.stream, self.writer, self.channels = self._open_file(
+            os.fdopen(int(cfg["part_fd"]), "wb", buffering=1 << 16), 0)
         decoder = None
         if cfg.get("decode", True) and text is not None:
             from bridge.contract import load_contract
@@ -221,6 +227,8 @@ class RecorderCore:
             if t0 - last_flush >= flush_s:
                 self.writer.flush()
                 last_flush = t0
+            if not self.eof and self._rotation_due():
+                self._rotate()
             if self.eof or (self.term_at is not None and t0 >= self.term_at):
                 self._drain_socket()
                 self.batch.process()
@@ -244,8 +252,58 @@ class RecorderCore:
             "socket_buffer_frames": self.buffer_frames,
             "cpu_s": time.process_time(), "cpu_run_s": time.process_time() - self.cpu_ready,
             "cpu_sys_run_s": _sys_cpu() - self.sys_ready,
-            "bytes": self.writer.bytes_written,
+            "bytes": self.writer.bytes_written, "files": list(self.files), "current_part": self.part,
         }
+
+    def _open_file(self, stream: IO[bytes], index: int) -> tuple[IO[bytes], BulkWriter, dict[str, int]]:
+        """Header, schemas, channels, the metadata record (with ``rotation`` when the log is split)
+        and the DBC attachment of file ``index``."""
+        attachment, media, meta_name = self._dbc_names
+        writer = self._bulk_writer(stream, chunk_size=int(self.cfg["chunk_size"]),
+                                   compression=self.cfg["compression"])
+        writer.start(profile="x-mrhil", library=f"mrhil/{self._version}")
+        channels: dict[str, int] = self._register(writer)  # type: ignore[arg-type]
+        meta = dict(self.cfg["metadata"])
+        if self.series is not None:
+            from bridge.mcap_log.rotate import rotation_entry
+
+            entry = rotation_entry(self.series, index, self.rotate_bytes, self.rotate_s)
+            meta["rotation"] = json.dumps(entry, default=str, sort_keys=True)
+        writer.add_metadata(meta_name, meta)
+        text = self.cfg.get("dbc_text")
+        if text is not None:
+            now = time.time_ns()
+            writer.add_attachment(now, self.clock.stamp(now, self.clock.at_wall(now))[0], attachment, media,
+                                  text.encode())
+        stream.flush()
+        self.opened_at = time.monotonic()
+        return stream, writer, channels
+
+    def _rotation_due(self) -> bool:
+        if self.series is None:
+            return False
+        if self.rotate_s is not None and time.monotonic() - self.opened_at >= self.rotate_s:
+            return True
+        return self.rotate_bytes is not None and self.writer.bytes_written >= self.rotate_bytes
+
+    def _rotate(self) -> None:
+        """Finish the file in progress, rename it from ``.part`` and open the next one of the series."""
+        from bridge.files import fsync_dir
+        from bridge.mcap_log.recorder import PART_SUFFIX
+        from bridge.mcap_log.rotate import part_path
+
+        assert self.series is not None
+        self.finish()
+        final = self.part[: -len(PART_SUFFIX)]
+        os.replace(self.part, final)
+        fsync_dir(os.path.dirname(os.path.abspath(final)))
+        self.files.append(final)
+        self.index += 1
+        self.part = os.fspath(part_path(self.series, self.index)) + PART_SUFFIX
+        self.stream, self.writer, channels = self._open_file(open(self.part, "wb", buffering=1 << 16),
+                                                             self.index)
+        assert channels == self.channels
+        self.batch.use_writer(self.writer)
 
     def finish(self) -> None:
         """Write the run's counters (metadata ``mrhil_recorder``), the summary and the footer; fsync."""

@@ -50,7 +50,8 @@ if TYPE_CHECKING:
     from bridge.contract import Contract
     from bridge.mcap_log.timebase import TimeBase
 
-__all__ = ["RotatingRecorder", "part_path", "recording_files", "rotation_metadata"]
+__all__ = ["RotatingRecorder", "check_rotation", "part_path", "recording_files", "remove_old_parts",
+           "rotation_entry", "rotation_metadata"]
 
 _CHECK_EVERY = 64  # messages between two size checks (a size check is a tell() on the stream)
 
@@ -77,6 +78,44 @@ def recording_files(path: str | os.PathLike[str]) -> list[Path]:
         out.append(q)
         index += 1
     return out
+
+
+def check_rotation(rotate_bytes: int | None, rotate_s: float | None) -> None:
+    """Raise LogInitializationError naming a bad limit (bytes: an integer >= 4096; seconds: finite > 0)."""
+    if rotate_bytes is not None and (
+        isinstance(rotate_bytes, bool) or not isinstance(rotate_bytes, int) or rotate_bytes < 4096
+    ):
+        raise LogInitializationError(f"rotate_bytes must be an integer >= 4096, got {rotate_bytes!r}")
+    if rotate_s is not None and (
+        isinstance(rotate_s, bool)
+        or not isinstance(rotate_s, (int, float))
+        or not 0.0 < rotate_s < float("inf")
+    ):
+        raise LogInitializationError(f"rotate_s must be a finite number of seconds > 0, got {rotate_s!r}")
+
+
+def remove_old_parts(series: Path) -> None:
+    """Remove the parts (and their ``.part`` files) of an earlier series ``series``.
+
+    Raises LogInitializationError naming a part that cannot be removed."""
+    pattern = _part_pattern(series)
+    folder = series.parent if str(series.parent) else Path(".")
+    if not folder.is_dir():
+        return
+    for entry in folder.iterdir():
+        name = entry.name[: -len(PART_SUFFIX)] if entry.name.endswith(PART_SUFFIX) else entry.name
+        if pattern.fullmatch(name):
+            try:
+                entry.unlink()
+            except OSError as err:
+                raise LogInitializationError(f"cannot remove the old part {str(entry)!r}: {err}") from err
+
+
+def rotation_entry(series: Path, index: int, rotate_bytes: int | None,
+                   rotate_s: float | None) -> dict[str, Any]:
+    """The ``rotation`` value of file ``index``'s metadata record (read back by :func:`rotation_metadata`)."""
+    return {"index": index, "series": series.name, "first": part_path(series, 0).name,
+            "rotate_bytes": rotate_bytes, "rotate_s": rotate_s}
 
 
 class RotatingRecorder(Recorder):
@@ -107,16 +146,7 @@ class RotatingRecorder(Recorder):
         time_base: TimeBase | None = None,
         blocking: bool = False,
     ) -> None:
-        if rotate_bytes is not None and (
-            isinstance(rotate_bytes, bool) or not isinstance(rotate_bytes, int) or rotate_bytes < 4096
-        ):
-            raise LogInitializationError(f"rotate_bytes must be an integer >= 4096, got {rotate_bytes!r}")
-        if rotate_s is not None and (
-            isinstance(rotate_s, bool)
-            or not isinstance(rotate_s, (int, float))
-            or not 0.0 < rotate_s < float("inf")
-        ):
-            raise LogInitializationError(f"rotate_s must be a finite number of seconds > 0, got {rotate_s!r}")
+        check_rotation(rotate_bytes, rotate_s)
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
         self.series = Path(path)
@@ -149,27 +179,11 @@ class RotatingRecorder(Recorder):
 
     def _remove_old_parts(self) -> None:
         """Remove the parts of an earlier series of this name (a plain Recorder replaces its file)."""
-        pattern = _part_pattern(self.series)
-        folder = self.series.parent if str(self.series.parent) else Path(".")
-        if not folder.is_dir():
-            return
-        for entry in folder.iterdir():
-            name = entry.name[: -len(PART_SUFFIX)] if entry.name.endswith(PART_SUFFIX) else entry.name
-            if pattern.fullmatch(name):
-                try:
-                    entry.unlink()
-                except OSError as err:
-                    raise LogInitializationError(f"cannot remove the old part {str(entry)!r}: {err}") from err
+        remove_old_parts(self.series)
 
     def _file_metadata(self, index: int) -> dict[str, Any]:
         meta = dict(self._user_meta)
-        meta["rotation"] = {
-            "index": index,
-            "series": self.series.name,
-            "first": part_path(self.series, 0).name,
-            "rotate_bytes": self.rotate_bytes,
-            "rotate_s": self.rotate_s,
-        }
+        meta["rotation"] = rotation_entry(self.series, index, self.rotate_bytes, self.rotate_s)
         return meta
 
     # ------------------------------------------------------------------ writer thread

@@ -404,15 +404,10 @@ def run(args: argparse.Namespace) -> int:
             meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
                     "bus_settings": bus_settings.effective(),
                     "rt_decision": {**rt.as_record(), "process": policy.applied or policy.warning}}
-            try:
-                if rotate_bytes is not None or rotate_s is not None:
-                    from bridge.mcap_log.rotate import RotatingRecorder
-
-                    recorder = RotatingRecorder(record_path, contract, meta, rotate_bytes=rotate_bytes,
-                                                rotate_s=rotate_s)
-                else:  # on SocketCAN a recorder process reads the bus itself (issue #15)
-                    recorder = open_recorder(record_path, contract, meta, interface=bus_settings.interface,
-                                             channel=bus_settings.channel)
+            try:  # on SocketCAN a recorder process reads the bus itself (issue #15); rotation in either
+                recorder = open_recorder(record_path, contract, meta, interface=bus_settings.interface,
+                                         channel=bus_settings.channel, rotate_bytes=rotate_bytes,
+                                         rotate_s=rotate_s)
             except Exception as err:
                 raise CommandError(f"cannot record to {record_path!r}: {err}") from err
         if arming is not None:
