@@ -417,3 +417,27 @@ def test_the_recorder_process_rotates_into_complete_files(tmp_path: Path) -> Non
     assert total == len(frames)
     with pytest.raises(LogInitializationError, match="rotate_bytes"):
         RecorderProcess(series, CONTRACT, {}, rotate_bytes=100)
+
+
+def test_frames_sent_from_this_host_are_tx_only_for_the_kinds_the_node_sends(tmp_path: Path) -> None:
+    """On SocketCAN every frame sent by a socket of this host arrives flagged as local - the plant's
+    sensors on the same host too: ``tx_kinds`` says which of them the recording node sent."""
+    encs = Encoder(CONTRACT, corner=0)
+    frames = [encs.sensor(k, 0.0, 0.0) if k % 2 else encs.damper_command(k, 0.0, 0.0) for k in range(200)]
+    for tx_kinds, want_tx in ((("DAMPER_CMD", "CTRL_STATUS"), 100), (None, 200)):
+        path = tmp_path / f"dir-{want_tx}.mcap"
+        with RecorderProcess(path, CONTRACT, {}, source=TAP, tx_kinds=tx_kinds) as rec:
+            assert rec.source_address is not None
+            tap = FrameTapSender(rec.source_address)
+            for msg in frames:
+                tap.send(msg, "local")
+            tap.send(frames[1], "rx")  # from the wire: rx whatever its kind
+            tap.close()
+            time.sleep(0.1)
+        with LogReader(path) as log:
+            tx = [msg.arbitration_id for d, msg in log.frames() if d == "tx"]
+            assert len(tx) == want_tx and log.topics()[S.TOPIC_CAN_RX] == 201 - want_tx
+            if tx_kinds is not None:
+                assert set(tx) == {CONTRACT.frame_id("DAMPER_CMD", 0)}
+    with pytest.raises(LogInitializationError, match="NO_SUCH_KIND"):
+        RecorderProcess(tmp_path / "x.mcap", CONTRACT, {}, source=TAP, tx_kinds=("NO_SUCH_KIND",))

@@ -46,6 +46,7 @@ _ANC_BYTES = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
 _STAMP = struct.Struct("<qq")
 _RX, _TX = S.Direction.Value("RX"), S.Direction.Value("TX")
 _DONTROUTE = socket.MSG_DONTROUTE
+_LOCAL = 3  # a SocketCAN frame sent by a socket of this host (MSG_DONTROUTE): tx or rx by its id
 _ROW_HEAD = struct.Struct("<IBBBB")
 
 _CAN = ColumnSpec.of(S.CanFrame.DESCRIPTOR)
@@ -62,11 +63,16 @@ def _f64(values: np.ndarray) -> np.ndarray:
 
 
 class FrameBatch:
-    """Frames waiting to be written (see the module docstring). ``capacity``: rows per batch."""
+    """Frames waiting to be written (see the module docstring). ``capacity``: rows per batch;
+    ``tx_ids``: the ids the recording node sends: a SocketCAN frame sent from this host is ``tx``
+    when its id is one of them (None: every frame sent from this host), else ``rx`` (a plant
+    process on the same host sends too)."""
 
     def __init__(self, writer: BulkWriter, channels: dict[str, int], clock: SimClock,
-                 decoder: BulkDecoder | None, channel_name: str, capacity: int = 4096) -> None:
+                 decoder: BulkDecoder | None, channel_name: str, capacity: int = 4096,
+                 tx_ids: list[int] | None = None) -> None:
         self._writer = writer
+        self._tx_ids = None if tx_ids is None else np.array(sorted(tx_ids), dtype=np.int64)
         self._clock = clock
         self._decoder = decoder
         self._cap = int(capacity)
@@ -149,7 +155,7 @@ class FrameBatch:
                 end = n + got
                 self._sizes[n:end] = lens
                 self._stamps[n:end] = np.where(stamps != 0, stamps, time.time_ns())
-                self._dirs[n:end] = 0 if direction_in_frame else np.where(flags & _DONTROUTE, _TX, _RX)
+                self._dirs[n:end] = 0 if direction_in_frame else np.where(flags & _DONTROUTE, _LOCAL, _RX)
                 self._chans[n:end] = 0
                 self._n = end
             if self._n < self._cap:
@@ -176,7 +182,7 @@ class FrameBatch:
                         ovfl = max(ovfl, int.from_bytes(d[:4], "little"))
                 stamps[n] = stamp or time.time_ns()
                 sizes[n] = nbytes
-                dirs[n] = 0 if direction_in_frame else (_TX if flags & _DONTROUTE else _RX)
+                dirs[n] = 0 if direction_in_frame else (_LOCAL if flags & _DONTROUTE else _RX)
                 chans[n] = 0
                 n += 1
             self._n = n
@@ -250,7 +256,12 @@ class FrameBatch:
         length = np.minimum(rows["len"].astype(np.int64), np.where(is_fd, 64, 8))
         dirs = self._dirs[:n].copy()
         if (dirs == 0).any():  # frame tap: the direction is in the row
-            dirs = np.where(dirs == 0, np.where(rows["res0"] == 2, _TX, _RX), dirs)
+            res0 = rows["res0"]
+            dirs = np.where(dirs == 0, np.where(res0 == 2, _TX, np.where(res0 == 3, _LOCAL, _RX)), dirs)
+        local = dirs == _LOCAL
+        if local.any():  # sent from this host: tx when the recording node sends that id (or any id)
+            mine = local if self._tx_ids is None else local & np.isin(ids, self._tx_ids)
+            dirs = np.where(mine, _TX, np.where(local, _RX, dirs))
         if self._decoder is not None:
             self._decode(n, t_ns, ids, eff, rtr, err, length)
         sim, known = self._clock.at_wall_many(t_ns)

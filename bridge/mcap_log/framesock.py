@@ -13,7 +13,8 @@ flags`` (FD: BRS 0x01, ESI 0x02), two reserved bytes, the data), stamped by the 
 * ``frametap:HOST:PORT``: a UDP socket bound to a loopback address (PORT 0: any free port) that
   takes the same datagrams from a sender of this host (:class:`FrameTapSender`; tests, benchmarks,
   or a bridge from a bus a second process cannot open). The first reserved byte carries the
-  direction (1 rx, 2 tx).
+  direction: 1 rx, 2 tx, 3 "local" (what SocketCAN's ``MSG_DONTROUTE`` says: sent from this host,
+  recorded as tx or rx by the recorder's ``tx_kinds``).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
 _RCVBUF_BYTES = 8 << 20
 _HEAD = struct.Struct("<IBBBB")
+_TAP_DIRECTION = {"rx": 1, "tx": 2, "local": 3}
 
 
 @dataclass(frozen=True)
@@ -120,8 +122,8 @@ def open_frame_socket(spec: SourceSpec) -> FrameSocket:
 
 
 def pack_frame(msg: can.Message, direction: str = "rx") -> bytes:
-    """``msg`` as a ``struct can_frame`` (or ``canfd_frame`` when FD) datagram; ``direction`` rx/tx
-    in the first reserved byte (the frame tap's convention)."""
+    """``msg`` as a ``struct can_frame`` (or ``canfd_frame`` when FD) datagram; ``direction``
+    ``"rx"``, ``"tx"`` or ``"local"`` in the first reserved byte (the frame tap's convention)."""
     can_id = msg.arbitration_id & (0x1FFFFFFF if msg.is_extended_id else 0x7FF)
     if msg.is_extended_id:
         can_id |= CAN_EFF_FLAG
@@ -133,7 +135,7 @@ def pack_frame(msg: can.Message, direction: str = "rx") -> bytes:
     flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
     size = FD_FRAME_BYTES if msg.is_fd else CLASSIC_FRAME_BYTES
     head = _HEAD.pack(can_id, len(data) if data else msg.dlc, flags if msg.is_fd else 0,
-                      2 if direction == "tx" else 1, 0)
+                      _TAP_DIRECTION.get(direction, 1), 0)
     return (head + data).ljust(size, b"\0")
 
 

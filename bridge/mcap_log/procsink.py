@@ -61,6 +61,21 @@ _PIPE_BYTES = 1 << 20  # the default pipe-max-size: ~3,000 controller states of 
 _FLUSH_AT = H.PIPE_BUF - 512
 
 
+def _ids_of(contract: Contract | None, kinds: tuple[str, ...] | None) -> list[int] | None:
+    """The frame ids of ``kinds`` (every corner) in ``contract``; None without kinds.
+
+    Raises LogInitializationError for kinds without a contract or a kind the contract lacks."""
+    if kinds is None:
+        return None
+    if contract is None:
+        raise LogInitializationError(f"tx_kinds={kinds!r} needs a contract")
+    ids = [m.frame_id for m in contract.by_frame_id.values() if m.kind in kinds]
+    missing = set(kinds) - {m.kind for m in contract.by_frame_id.values()}
+    if missing:
+        raise LogInitializationError(f"tx_kinds: the contract has no {sorted(missing)} messages")
+    return sorted(ids)
+
+
 class RecorderProcess:
     """Record to ``path`` from a separate process (see the module docstring); a :class:`RecordSink`.
 
@@ -70,6 +85,9 @@ class RecorderProcess:
     signals too; handover_s: the longest a record waits in this process's buffer;
     start_timeout_s: how long to wait for the process to open its socket; pipe_bytes: the hand-over
     pipe's capacity (the kernel rounds it up to pages; default 1 MiB, the usual ``pipe-max-size``);
+    tx_kinds: the message kinds this node sends (e.g. ``("DAMPER_CMD", "CTRL_STATUS")`` for a
+    controller): a frame sent from this host is recorded as tx when it is one of them, else rx
+    (None: every frame sent from this host is tx);
     rotate_bytes/rotate_s: split the log into ``STEM-000.mcap``, ``STEM-001.mcap``, ... as
     :class:`~bridge.mcap_log.rotate.RotatingRecorder` does (done in the recorder process; after
     :meth:`close`, :attr:`files` lists them and :attr:`path` is the last).
@@ -100,6 +118,7 @@ class RecorderProcess:
         pipe_bytes: int = _PIPE_BYTES,
         rotate_bytes: int | None = None,
         rotate_s: float | None = None,
+        tx_kinds: tuple[str, ...] | None = None,
     ) -> None:
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
@@ -144,7 +163,8 @@ class RecorderProcess:
                "metadata": _metadata_strings(metadata, self.time_base),
                "time_base": self.time_base.as_metadata(), "source": source, "decode": bool(decode),
                "chunk_size": int(chunk_size), "flush_interval_s": float(flush_interval_s),
-               "compression": compression, "part_path": self.part_path, **rotation}
+               "compression": compression, "part_path": self.part_path, **rotation,
+               "tx_ids": _ids_of(contract, tx_kinds)}
         self._pipe_bytes = int(pipe_bytes)
         self._proc, self._wfd, self._out = self._spawn(cfg)
         ready = self._read_line(float(start_timeout_s))
@@ -478,13 +498,16 @@ def open_recorder(
     time_base: TimeBase | None = None,
     rotate_bytes: int | None = None,
     rotate_s: float | None = None,
+    tx_kinds: tuple[str, ...] | None = None,
 ) -> RecorderProcess | Recorder:
     """The recorder a control process should use for a bus: a :class:`RecorderProcess` reading the
     bus on its own socket where another process can see it (``out_of_process=None``: SocketCAN),
     else the in-process :class:`~bridge.mcap_log.Recorder` (a ``virtual`` bus, lockstep runs).
     ``out_of_process=True`` forces the process (frames forwarded through the pipe where it cannot
     see the bus); ``False`` forces the in-process recorder. ``rotate_bytes``/``rotate_s`` split the
-    log into a series (:mod:`bridge.mcap_log.rotate`) in either. Raises :class:`LogInitializationError`."""
+    log into a series (:mod:`bridge.mcap_log.rotate`) in either; ``tx_kinds`` as for
+    :class:`RecorderProcess` (the in-process recorder is told the direction per frame).
+    Raises :class:`LogInitializationError`."""
     from bridge.mcap_log.recorder import Recorder
     from bridge.mcap_log.rotate import RotatingRecorder
 
@@ -493,7 +516,7 @@ def open_recorder(
         out_of_process = source is not None
     if out_of_process:
         return RecorderProcess(path, contract, metadata, source=source, time_base=time_base,
-                               rotate_bytes=rotate_bytes, rotate_s=rotate_s)
+                               rotate_bytes=rotate_bytes, rotate_s=rotate_s, tx_kinds=tx_kinds)
     if rotate_bytes is not None or rotate_s is not None:
         return RotatingRecorder(path, contract, metadata, rotate_bytes=rotate_bytes, rotate_s=rotate_s,
                                 time_base=time_base)

@@ -106,7 +106,9 @@ class RecorderCore:
         if self.source is not None:
             rcvbuf = self.source.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
             self.buffer_frames = rcvbuf // _FRAME_TRUESIZE
-        self.batch = FrameBatch(self.writer, self.channels, self.clock, decoder, channel)
+        tx_ids = cfg.get("tx_ids")
+        self.batch = FrameBatch(self.writer, self.channels, self.clock, decoder, channel,
+                                tx_ids=None if tx_ids is None else [int(i) for i in tx_ids])
         self.batch.warm_up()
         self.state_fd = int(cfg["state_fd"])
         os.set_blocking(self.state_fd, False)

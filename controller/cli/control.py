@@ -407,7 +407,7 @@ def run(args: argparse.Namespace) -> int:
             try:  # on SocketCAN a recorder process reads the bus itself (issue #15); rotation in either
                 recorder = open_recorder(record_path, contract, meta, interface=bus_settings.interface,
                                          channel=bus_settings.channel, rotate_bytes=rotate_bytes,
-                                         rotate_s=rotate_s)
+                                         rotate_s=rotate_s, tx_kinds=("DAMPER_CMD", "CTRL_STATUS"))
             except Exception as err:
                 raise CommandError(f"cannot record to {record_path!r}: {err}") from err
         if arming is not None:
