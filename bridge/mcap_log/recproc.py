@@ -15,7 +15,7 @@ once its socket is open, and ``{"done": true, "stats": {...}}`` after the file i
 when the pipe reaches end of file (the parent closed it, or died), or 2 s after a SIGTERM; SIGINT
 is ignored (a terminal's Ctrl-C reaches the whole process group: the parent decides when to stop).
 
-Loop: every ``_ROUND_S`` (20 ms) it drains the socket (``recvmmsg`` into the rows of a numpy
+Loop: every ``_ROUND_S`` (50 ms at most) it drains the socket (``recvmmsg`` into the rows of a numpy
 buffer, :mod:`bridge.mcap_log.mmsg`; no ``can.Message``), drains the pipe, decodes
 (:mod:`bridge.mcap_log.bulkdecode`) and encodes the batch in bulk and appends it to the chunk in
 progress; the chunk is closed every ``flush_interval_s`` or ``chunk_size`` bytes. Rounds, not a
@@ -44,7 +44,7 @@ from bridge.mcap_log.timebase import SimClock, TimeBase
 if TYPE_CHECKING:
     from bridge.mcap_log.bulkwriter import BulkWriter
 
-_ROUND_S = 0.02  # one drain/encode round every 20 ms (a socket buffer of 8 MiB holds ~0.4 s at 20k frames/s)
+_ROUND_S = 0.05  # one drain/encode round every 50 ms at most (shorter when the socket buffer is small)
 _MIN_ROUND_S = 0.002
 _TERM_GRACE_S = 2.0
 _FRAME_TRUESIZE = 1024  # bytes of receive buffer one frame takes in the kernel (skb overhead), about
