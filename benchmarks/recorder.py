@@ -211,11 +211,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per phase (default 10)")
     ap.add_argument("--rates", default="9500,20000", help="frames/s, comma-separated (default 9500,20000)")
+    ap.add_argument("--rate", type=float, help="one rate only (frames/s; the former option)")
     ap.add_argument("--inprocess", action="store_true", help="also measure the in-process Recorder")
     ap.add_argument("--json", action="store_true", help="print the results as JSON only")
     args = ap.parse_args(argv)
     try:
-        rates = [float(r) for r in args.rates.split(",")]
+        rates = [args.rate] if args.rate is not None else [float(r) for r in args.rates.split(",")]
     except ValueError:
         ap.error(f"--rates {args.rates!r} is not a comma-separated list of numbers")
     if any(r <= 0 for r in rates) or args.duration <= 0:
