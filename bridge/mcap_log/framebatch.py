@@ -137,6 +137,11 @@ class FrameBatch:
         return self._n >= self._cap
 
     # ----------------------------------------------------------------- filling
+    def forget_socket(self) -> None:
+        """The socket was replaced (a reopened interface): the next :meth:`drain` sets up its reader."""
+        self._mmsg_fd = -1
+        self._mmsg = None
+
     def drain(self, sock: socket.socket, direction_in_frame: bool) -> int:
         """Read every frame waiting on the non-blocking ``sock`` (processing full batches on the way).
         Returns the largest ``SO_RXQ_OVFL`` count seen (0 if none)."""

@@ -24,6 +24,7 @@ wake-up per frame: the per-round cost is paid once for a few hundred frames.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import resource
@@ -47,6 +48,8 @@ if TYPE_CHECKING:
 _ROUND_S = 0.05  # one drain/encode round every 50 ms at most (shorter when the socket buffer is small)
 _MIN_ROUND_S = 0.002
 _TERM_GRACE_S = 2.0
+_LINK_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO})
+_REOPEN_POLL_S = 0.1  # how often a gone interface is looked for
 _FRAME_TRUESIZE = 1024  # bytes of receive buffer one frame takes in the kernel (skb overhead), about
 
 
@@ -123,6 +126,9 @@ class RecorderCore:
         self.eof = False
         self.term_at: float | None = None
         self._ovfl_seen = 0
+        self._link_lost = False  # a link error was recorded and no frame arrived since
+        self._gone_since: float | None = None  # the interface was unregistered: the socket is closed
+        self._last_look = 0.0
         self.t_start = time.monotonic()
         self.cpu_ready = time.process_time()  # CPU time spent starting (imports, numba cache, DBC)
         self.sys_ready = _sys_cpu()
@@ -137,13 +143,64 @@ class RecorderCore:
         src = self.source
         if src is None:
             return
-        ovfl = self.batch.drain(src.sock, src.direction_in_frame)
+        if self._gone_since is not None and not self._reopen():
+            return
+        src = self.source
+        assert src is not None
+        before = self.batch.frames_seen + self.batch.pending
+        try:
+            ovfl = self.batch.drain(src.sock, src.direction_in_frame)
+        except OSError as err:
+            self._link_error(err)
+            return
+        if self._link_lost and self.batch.frames_seen + self.batch.pending > before:
+            self._link_lost = False
+            self._event("info", f"recorder: link back on {src.channel} (frames arrive again)")
         if ovfl > self._ovfl_seen:  # SO_RXQ_OVFL: the kernel's running count of frames it dropped
             lost = ovfl - self._ovfl_seen
             self._ovfl_seen = ovfl
             self.socket_drops += lost
             self._event("warning", f"recorder: the kernel dropped {lost} frames of {src.address} "
                                    f"(receive buffer full; {self.socket_drops} in all)")
+
+    def _link_error(self, err: OSError) -> None:
+        """A receive error of the frame socket: the link down (ENETDOWN: the socket stays and hears
+        again once the interface is up) or the interface gone (ENODEV/ENXIO: a new socket once an
+        interface of that name exists again); recorded once per outage. Anything else is raised."""
+        from bridge.reopen import GONE_ERRNOS
+
+        if err.errno not in _LINK_ERRNOS:
+            raise err
+        src = self.source
+        assert src is not None
+        if not self._link_lost:
+            self._link_lost = True
+            self._event("warning", f"recorder: link lost on {src.channel}: {err}")
+        if err.errno in GONE_ERRNOS:
+            src.sock.close()
+            self._gone_since = time.monotonic()
+
+    def _reopen(self) -> bool:
+        """Look for the gone interface (every ``_REOPEN_POLL_S``) and open a new socket on it."""
+        from bridge.mcap_log.framesock import open_frame_socket, parse_source
+        from bridge.reopen import interface_exists
+
+        now = time.monotonic()
+        if now - self._last_look < _REOPEN_POLL_S:
+            return False
+        self._last_look = now
+        src = self.source
+        assert src is not None
+        if not interface_exists(src.channel):
+            return False
+        try:
+            self.source = open_frame_socket(parse_source(str(self.cfg["source"])))
+        except OSError:
+            return False  # there, but not up yet: the next look
+        self.batch.forget_socket()
+        self._gone_since = None
+        self._event("info", f"recorder: interface {src.channel} is back: a new socket")
+        return True
 
     def _drain_pipe(self) -> None:
         while True:
