@@ -9,6 +9,7 @@ import time
 from typing import TYPE_CHECKING, Any
 
 from bridge.cli import CommandError, HelpFormatter, UsageError
+from bridge.cli.service import add_rotation_args
 
 if TYPE_CHECKING:
     from bridge.mcap_log import Recorder
@@ -76,12 +77,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: igno
                    help="stop recording after S seconds (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--dbc", metavar="PATH", help="DBC file of the contract (default: the config's [contract] "
                    "dbc, else the packaged one)")
-    p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
-                   help="split the recording into STEM-000.mcap, ... of about MB megabytes (default: the "
-                        "config's [record] rotate_bytes, else one file)")
-    p.add_argument("--rotate-s", type=float, default=None, metavar="S",
-                   help="split the recording every S seconds (default: the config's [record] rotate_s, else "
-                        "one file)")
+    add_rotation_args(p)
     p.add_argument("--force", action="store_true",
                    help="--import / --recover: replace an existing output file (only by a complete one)")
     p.add_argument("--all-ids", action="store_true", help="record every frame, not only the contract's ids")

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from bridge.logfmt import LogSetup
     from bridge.settings import RecordSettings
 
-__all__ = ["add_log_format_arg", "install_sighup", "rotation_from_args", "start_logging"]
+__all__ = ["add_log_format_arg", "add_rotation_args", "install_sighup", "rotation_from_args", "start_logging"]
 
 
 def add_log_format_arg(p: argparse.ArgumentParser) -> None:
@@ -42,6 +42,17 @@ def start_logging(args: argparse.Namespace) -> LogSetup | None:
     if fmt != "json":
         return None
     return setup_logging("json")
+
+
+def add_rotation_args(p: argparse.ArgumentParser, what: str = "recording", clock: str = "") -> None:
+    """``--rotate-mb MB`` / ``--rotate-s S`` (read by :func:`rotation_from_args`); ``what`` names the
+    file split in the help, ``clock`` qualifies its seconds (e.g. "wall ")."""
+    p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
+                   help=f"split the {what} into STEM-000.mcap, STEM-001.mcap, ... of about MB megabytes "
+                        "(default: the config's [record] rotate_bytes, else one file)")
+    p.add_argument("--rotate-s", type=float, default=None, metavar="S",
+                   help=f"split the {what} every S {clock}seconds (default: the config's [record] rotate_s, "
+                        "else one file)")
 
 
 def rotation_from_args(args: argparse.Namespace, record: RecordSettings | None = None

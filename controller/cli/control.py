@@ -17,7 +17,13 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from bridge.cli import HelpFormatter, show_default
 from bridge.cli.key import KEY_HELP, check_key_option
-from bridge.cli.service import add_log_format_arg, install_sighup, rotation_from_args, start_logging
+from bridge.cli.service import (
+    add_log_format_arg,
+    add_rotation_args,
+    install_sighup,
+    rotation_from_args,
+    start_logging,
+)
 from bridge.signals import StopSignals
 from bridge.strict_json import dumps
 
@@ -255,12 +261,7 @@ def add_subparser(subparsers: Any) -> None:
                         "has the privileges (root, CAP_SYS_NICE or RLIMIT_RTPRIO), else reports it as not "
                         "applied (default: auto)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
-                   help="split the recording into STEM-000.mcap, ... of about MB megabytes (default: the "
-                        "config's [record] rotate_bytes, else one file)")
-    p.add_argument("--rotate-s", type=float, default=None, metavar="S",
-                   help="split the recording every S seconds (default: the config's [record] rotate_s, else "
-                        "one file)")
+    add_rotation_args(p)
     add_log_format_arg(p)
     p.set_defaults(func=run)
 

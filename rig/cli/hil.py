@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 from bridge.cli import HelpFormatter
 from bridge.cli.config import defer_defaults, print_start
 from bridge.cli.key import KEY_HELP, check_key_option
-from bridge.cli.service import add_log_format_arg, rotation_from_args, start_logging
+from bridge.cli.service import add_log_format_arg, add_rotation_args, rotation_from_args, start_logging
 from bridge.strict_json import dumps
 from plant_sim.cli.options import (
     DEFAULT_BUS,
@@ -105,12 +105,7 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--no-velocity", action="store_true",
                    help="displacement-only sensor: the controller estimates z (fractional estimator)")
     add_corner_args(p)
-    p.add_argument("--rotate-mb", type=float, default=None, metavar="MB",
-                   help="split the MCAP into STEM-000.mcap, STEM-001.mcap, ... of about MB megabytes "
-                        "(default: the config's [record] rotate_bytes, else one file)")
-    p.add_argument("--rotate-s", type=float, default=None, metavar="S",
-                   help="split the MCAP every S wall seconds (default: the config's [record] rotate_s, else "
-                        "one file)")
+    add_rotation_args(p, "MCAP", "wall ")
     add_log_format_arg(p)
     add_model_args(p, q_default=DEFAULT_Q, omega_default=DEFAULT_OMEGA)
     add_sensor_args(p)
