@@ -48,6 +48,7 @@ _RX, _TX = S.Direction.Value("RX"), S.Direction.Value("TX")
 _DONTROUTE = socket.MSG_DONTROUTE
 _LOCAL = 3  # a SocketCAN frame sent by a socket of this host (MSG_DONTROUTE): tx or rx by its id
 _ROW_HEAD = struct.Struct("<IBBBB")
+_UDP_DATAGRAM_BYTES = 2048  # a python-can udp_multicast message (CAN FD: ~250 bytes)
 
 _CAN = ColumnSpec.of(S.CanFrame.DESCRIPTOR)
 _SENS = ColumnSpec.of(S.SensorSignals.DESCRIPTOR)
@@ -55,6 +56,12 @@ _CMD = ColumnSpec.of(S.DamperCommand.DESCRIPTOR)
 _STAT = ColumnSpec.of(S.StatusSignals.DESCRIPTOR)
 _NO_BLOB = np.zeros((1, 1), dtype=np.uint8)
 _NO_LEN = np.zeros(1, dtype=np.int64)
+
+
+def _can_id_word(aid: int, ext: bool, rtr: bool, err: bool) -> int:
+    """The kernel's ``can_id`` word: the id with the EFF/RTR/ERR flag bits."""
+    word = int(aid) & (0x1FFFFFFF if ext else 0x7FF)
+    return word | (CAN_EFF_FLAG if ext else 0) | (CAN_RTR_FLAG if rtr else 0) | (CAN_ERR_FLAG if err else 0)
 
 
 def _f64(values: np.ndarray) -> np.ndarray:
@@ -199,11 +206,15 @@ class FrameBatch:
     def add_forwarded(self, item: tuple[Any, ...]) -> None:
         """A raw frame handed over by the control process: ``(RAW, direction, ts_s, id, ext, dlc, data,
         fd, err, rtr, brs, esi, channel)``."""
+        _, direction, ts, aid, ext, dlc, data, fd, err, rtr, brs, esi, chan = item
+        self._add(_can_id_word(aid, ext, rtr, err), dlc, data, fd, brs, esi,
+                  round(float(ts) * 1e9) if ts else time.time_ns(), _TX if direction == "tx" else _RX, chan)
+
+    def _add(self, can_id: int, dlc: int, data: Any, fd: bool, brs: bool, esi: bool, t_ns: int,
+             direction: int, chan: str | None) -> None:
+        """One frame into the next row (``can_id``: the kernel's id word with its flag bits)."""
         if self._n >= self._cap:
             self.process()
-        _, direction, ts, aid, ext, dlc, data, fd, err, rtr, brs, esi, chan = item
-        can_id = int(aid) & (0x1FFFFFFF if ext else 0x7FF)
-        can_id |= (CAN_EFF_FLAG if ext else 0) | (CAN_RTR_FLAG if rtr else 0) | (CAN_ERR_FLAG if err else 0)
         data = bytes(data)[:64]
         off = self._n * FD_FRAME_BYTES
         mv = self._mv
@@ -212,9 +223,9 @@ class FrameBatch:
                             (1 if brs else 0) | (2 if esi else 0), 0, 0)
         mv[off + 8:off + 8 + len(data)] = data
         n = self._n
-        self._stamps[n] = round(float(ts) * 1e9) if ts else time.time_ns()
+        self._stamps[n] = t_ns
         self._sizes[n] = FD_FRAME_BYTES if fd else 16
-        self._dirs[n] = _TX if direction == "tx" else _RX
+        self._dirs[n] = direction
         name = "" if chan is None else str(chan)
         idx = self._chan_names.get(name)
         if idx is None:
@@ -222,6 +233,40 @@ class FrameBatch:
             self._str = string_table(list(self._chan_names))
         self._chans[n] = idx
         self._n = n + 1
+
+    def drain_udp(self, sock: socket.socket, filters: list[tuple[int, int]] | None) -> tuple[int, int]:
+        """Read every datagram waiting on the non-blocking udp_multicast ``sock`` (python-can's
+        ``msgpack`` messages, kernel-stamped), keeping the frames that match ``filters`` (the
+        kernel's ``(id & mask) == (fid & mask)`` on the id word; error frames always) as "local".
+        Returns (largest ``SO_RXQ_OVFL`` count seen, datagrams that were not a python-can message)."""
+        import msgpack
+
+        recv = sock.recvmsg
+        unpack = msgpack.unpackb
+        ovfl = bad = 0
+        while True:
+            try:
+                data, anc, _flags, _addr = recv(_UDP_DATAGRAM_BYTES, _ANC_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return ovfl, bad
+            stamp = 0
+            for _lvl, typ, d in anc:
+                if typ == _SCM_TIMESTAMPNS:
+                    sec, nsec = _STAMP.unpack_from(d)
+                    stamp = sec * 1_000_000_000 + nsec
+                elif typ == SO_RXQ_OVFL:
+                    ovfl = max(ovfl, int.from_bytes(d[:4], "little"))
+            try:
+                m = unpack(data, raw=False)
+                word = _can_id_word(m["arbitration_id"], m["is_extended_id"], m["is_remote_frame"],
+                                    m["is_error_frame"])
+                if filters is not None and not word & CAN_ERR_FLAG and not any(
+                        (word & mask) == (fid & mask) for fid, mask in filters):
+                    continue
+                self._add(word, m["dlc"], m["data"], m["is_fd"], m["bitrate_switch"],
+                          m["error_state_indicator"], stamp or time.time_ns(), _LOCAL, m.get("channel"))
+            except Exception:  # not python-can's message: counted, never fatal
+                bad += 1
 
     # ----------------------------------------------------------------- writing
     def _encode(self, spec: ColumnSpec, channel: np.ndarray, log: np.ndarray, pub: np.ndarray,

@@ -34,7 +34,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
@@ -59,6 +59,7 @@ __all__ = ["RecorderProcess", "open_recorder", "out_of_process_source"]
 _F_SETPIPE_SZ = 1031
 _PIPE_BYTES = 1 << 20  # the default pipe-max-size: ~3,000 controller states of slack
 _FLUSH_AT = H.PIPE_BUF - 512
+_UDP_DEFAULT_GROUP = "239.74.163.2"  # python-can's udp_multicast DEFAULT_GROUP_IPv4
 
 
 def _ids_of(contract: Contract | None, kinds: tuple[str, ...] | None) -> list[int] | None:
@@ -80,7 +81,10 @@ class RecorderProcess:
     """Record to ``path`` from a separate process (see the module docstring); a :class:`RecordSink`.
 
     source: ``"socketcan:IFACE"``, ``"frametap:127.0.0.1:PORT"`` (PORT 0: any; the real one is
-    :attr:`source_address`) or None; frames: ``"bus"`` (the default with a source: :meth:`frame` is
+    :attr:`source_address`), ``"udp_multicast:GROUP,port=PORT"`` (python-can's udp_multicast bus,
+    joined by the recorder process; a sequence of them for several groups/ports) or None;
+    can_filters: record only the frames these python-can filters match (error frames always);
+    frames: ``"bus"`` (the default with a source: :meth:`frame` is
     ignored), ``"forward"`` (the default without one) or ``"ignore"``; decode: write the decoded
     signals too; handover_s: the longest a record waits in this process's buffer;
     start_timeout_s: how long to wait for the process to open its socket; pipe_bytes: the hand-over
@@ -105,7 +109,7 @@ class RecorderProcess:
         contract: Contract | None = None,
         metadata: Mapping[str, Any] | None = None,
         *,
-        source: str | None = None,
+        source: str | Sequence[str] | None = None,
         frames: str | None = None,
         decode: bool = True,
         chunk_size: int = 32 * 1024,
@@ -119,6 +123,7 @@ class RecorderProcess:
         rotate_bytes: int | None = None,
         rotate_s: float | None = None,
         tx_kinds: tuple[str, ...] | None = None,
+        can_filters: Sequence[Mapping[str, Any]] | None = None,
     ) -> None:
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
@@ -164,7 +169,8 @@ class RecorderProcess:
                "time_base": self.time_base.as_metadata(), "source": source, "decode": bool(decode),
                "chunk_size": int(chunk_size), "flush_interval_s": float(flush_interval_s),
                "compression": compression, "part_path": self.part_path, **rotation,
-               "tx_ids": _ids_of(contract, tx_kinds)}
+               "tx_ids": _ids_of(contract, tx_kinds),
+               "can_filters": None if can_filters is None else [dict(f) for f in can_filters]}
         self._pipe_bytes = int(pipe_bytes)
         self._proc, self._wfd, self._out = self._spawn(cfg)
         ready = self._read_line(float(start_timeout_s))
@@ -478,12 +484,24 @@ class RecorderProcess:
         self.close()
 
 
-def out_of_process_source(interface: str, channel: str | None) -> str | None:
+def out_of_process_source(interface: str, channel: str | None,
+                          options: Mapping[str, Any] | None = None) -> str | None:
     """The recorder-process source that sees the bus ``interface``/``channel`` on its own socket
-    (``"socketcan:CH"``), or None where another process cannot (``virtual`` lives in one
-    interpreter; vendor drivers such as pcan open a device once)."""
+    (``"socketcan:CH"``; ``"udp_multicast:GROUP,port=P"`` for an IPv4 group, python-can's defaults
+    where unset), or None where another process cannot (``virtual`` lives in one interpreter;
+    vendor drivers such as pcan open a device once; IPv6 groups are recorded in-process)."""
     if interface == "socketcan" and channel:
         return f"socketcan:{channel}"
+    if interface == "udp_multicast":
+        from bridge.mcap_log.framesock import UDP_DEFAULT_PORT, parse_source
+
+        port = (options or {}).get("port", UDP_DEFAULT_PORT)
+        spec = f"udp_multicast:{channel or _UDP_DEFAULT_GROUP},port={port}"
+        try:
+            parse_source(spec)
+        except ValueError:
+            return None
+        return spec
     return None
 
 
@@ -494,6 +512,7 @@ def open_recorder(
     *,
     interface: str = "virtual",
     channel: str | None = None,
+    options: Mapping[str, Any] | None = None,
     out_of_process: bool | None = None,
     time_base: TimeBase | None = None,
     rotate_bytes: int | None = None,
@@ -501,7 +520,8 @@ def open_recorder(
     tx_kinds: tuple[str, ...] | None = None,
 ) -> RecorderProcess | Recorder:
     """The recorder a control process should use for a bus: a :class:`RecorderProcess` reading the
-    bus on its own socket where another process can see it (``out_of_process=None``: SocketCAN),
+    bus on its own socket where another process can see it (``out_of_process=None``: SocketCAN,
+    udp_multicast; ``options`` the bus's, for a udp port),
     else the in-process :class:`~bridge.mcap_log.Recorder` (a ``virtual`` bus, lockstep runs).
     ``out_of_process=True`` forces the process (frames forwarded through the pipe where it cannot
     see the bus); ``False`` forces the in-process recorder. ``rotate_bytes``/``rotate_s`` split the
@@ -511,7 +531,7 @@ def open_recorder(
     from bridge.mcap_log.recorder import Recorder
     from bridge.mcap_log.rotate import RotatingRecorder
 
-    source = out_of_process_source(interface, channel)
+    source = out_of_process_source(interface, channel, options)
     if out_of_process is None:
         out_of_process = source is not None
     if out_of_process:

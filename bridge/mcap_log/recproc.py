@@ -30,6 +30,7 @@ import os
 import resource
 import signal
 import socket
+import struct
 import sys
 import time
 from pathlib import Path
@@ -44,6 +45,7 @@ from bridge.mcap_log.timebase import SimClock, TimeBase
 
 if TYPE_CHECKING:
     from bridge.mcap_log.bulkwriter import BulkWriter
+    from bridge.mcap_log.framesock import FrameSocket
 
 _ROUND_S = 0.05  # one drain/encode round every 50 ms at most (shorter when the socket buffer is small)
 _MIN_ROUND_S = 0.002
@@ -69,7 +71,6 @@ class RecorderCore:
     def __init__(self, cfg: dict[str, Any]) -> None:
         from bridge._version import __version__
         from bridge.mcap_log.bulkwriter import BulkWriter
-        from bridge.mcap_log.framesock import open_frame_socket, parse_source
         from bridge.mcap_log.recorder import (
             DBC_ATTACHMENT_NAME,
             DBC_MEDIA_TYPE,
@@ -100,14 +101,15 @@ class RecorderCore:
             from bridge.mcap_log.bulkdecode import BulkDecoder
 
             decoder = BulkDecoder(load_contract(dbc_text=text, fd=bool(cfg.get("fd", False))))
-        self.source = None
-        source = cfg.get("source")
-        if source:
-            self.source = open_frame_socket(parse_source(source))
+        self.sources = _open_sources(cfg.get("source"), cfg.get("can_filters"))
+        self.source = self.sources[0] if self.sources else None  # socketcan, frametap: the only one
+        self._udp_filters = _udp_filters(cfg.get("can_filters"))
+        self._udp_ovfl = [0] * len(self.sources)
+        self.bad_datagrams = 0
         channel = self.source.channel if self.source is not None else ""
-        self.buffer_frames = 0  # frames the socket's receive buffer holds, about
-        if self.source is not None:
-            rcvbuf = self.source.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        self.buffer_frames = 0  # frames the smallest receive buffer holds, about
+        if self.sources:
+            rcvbuf = min(s.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) for s in self.sources)
             self.buffer_frames = rcvbuf // _FRAME_TRUESIZE
         tx_ids = cfg.get("tx_ids")
         self.batch = FrameBatch(self.writer, self.channels, self.clock, decoder, channel,
@@ -143,6 +145,9 @@ class RecorderCore:
         src = self.source
         if src is None:
             return
+        if src.msgpack:
+            self._drain_udp()
+            return
         if self._gone_since is not None and not self._reopen():
             return
         src = self.source
@@ -162,6 +167,18 @@ class RecorderCore:
             self.socket_drops += lost
             self._event("warning", f"recorder: the kernel dropped {lost} frames of {src.address} "
                                    f"(receive buffer full; {self.socket_drops} in all)")
+
+    def _drain_udp(self) -> None:
+        """Every udp_multicast socket (python-can datagrams): frames, kernel drops, bad datagrams."""
+        for i, src in enumerate(self.sources):
+            ovfl, bad = self.batch.drain_udp(src.sock, self._udp_filters)
+            self.bad_datagrams += bad
+            if ovfl > self._udp_ovfl[i]:
+                lost = ovfl - self._udp_ovfl[i]
+                self._udp_ovfl[i] = ovfl
+                self.socket_drops += lost
+                self._event("warning", f"recorder: the kernel dropped {lost} datagrams of {src.address} "
+                                       f"(receive buffer full; {self.socket_drops} in all)")
 
     def _link_error(self, err: OSError) -> None:
         """A receive error of the frame socket: the link down (ENETDOWN: the socket stays and hears
@@ -194,7 +211,9 @@ class RecorderCore:
         if not interface_exists(src.channel):
             return False
         try:
-            self.source = open_frame_socket(parse_source(str(self.cfg["source"])))
+            self.source = open_frame_socket(parse_source(str(self.cfg["source"])),
+                                            self.cfg.get("can_filters"))
+            self.sources = [self.source]
         except OSError:
             return False  # there, but not up yet: the next look
         self.batch.forget_socket()
@@ -307,6 +326,7 @@ class RecorderCore:
             "decode_rejects": {} if b.decoder is None else b.decoder.reject_counts(),
             "states_written": self.states_written,
             "rejected": self.rejected, "bad_records": self.bad_records, "socket_drops": self.socket_drops,
+            "bad_datagrams": self.bad_datagrams,
             "handover_lost": self.client_lost, "client": self.client_final,
             "socket_buffer_frames": self.buffer_frames,
             "cpu_s": time.process_time(), "cpu_run_s": time.process_time() - self.cpu_ready,
@@ -373,6 +393,38 @@ class RecorderCore:
         self.stream.flush()
         os.fsync(self.stream.fileno())
         self.stream.close()
+
+
+def _open_sources(source: str | list[str] | None,
+                  can_filters: list[dict[str, Any]] | None) -> list[FrameSocket]:
+    """The frame sockets of ``source``: one spec, or several udp_multicast groups/ports (a bus whose
+    directions use ports of their own). Raises ValueError (a bad spec, several of another kind)
+    and OSError (the socket)."""
+    from bridge.mcap_log.framesock import open_frame_socket, parse_source
+
+    specs = [] if not source else [source] if isinstance(source, str) else list(source)
+    parsed = [parse_source(str(s)) for s in specs]
+    if len(parsed) > 1 and any(p.kind != "udp_multicast" for p in parsed):
+        raise ValueError(f"sources {specs!r}: several sources must all be udp_multicast groups")
+    opened: list[FrameSocket] = []
+    try:
+        for spec in parsed:
+            opened.append(open_frame_socket(spec, can_filters))
+    except (OSError, ValueError):
+        for sock in opened:
+            sock.sock.close()
+        raise
+    return opened
+
+
+def _udp_filters(can_filters: list[dict[str, Any]] | None) -> list[tuple[int, int]] | None:
+    """``can_filters`` as (id word, mask) pairs, the kernel's form (None: keep every frame)."""
+    if can_filters is None:
+        return None
+    from bridge.mcap_log.framesock import kernel_filters
+
+    raw = kernel_filters(can_filters)
+    return [struct.unpack_from("=II", raw, 8 * i) for i in range(len(raw) // 8)]
 
 
 def _leave_real_time() -> None:

@@ -405,9 +405,10 @@ def run(args: argparse.Namespace) -> int:
             meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
                     "bus_settings": bus_settings.effective(),
                     "rt_decision": {**rt.as_record(), "process": policy.applied or policy.warning}}
-            try:  # on SocketCAN a recorder process reads the bus itself (issue #15); rotation in either
+            try:  # on SocketCAN/udp_multicast a recorder process reads the bus itself (issue #15)
                 recorder = open_recorder(record_path, contract, meta, interface=bus_settings.interface,
-                                         channel=bus_settings.channel, rotate_bytes=rotate_bytes,
+                                         channel=bus_settings.channel, options=bus_settings.options,
+                                         rotate_bytes=rotate_bytes,
                                          rotate_s=rotate_s, tx_kinds=("DAMPER_CMD", "CTRL_STATUS"))
             except Exception as err:
                 raise CommandError(f"cannot record to {record_path!r}: {err}") from err
