@@ -24,6 +24,7 @@ HELP = "record a CAN bus to MCAP; --recover a damaged log; --import/--export can
 EPILOG = """\
 modes:
   mrhil record --bus SPEC --out FILE.mcap [--duration S] [--rotate-mb MB] [--rotate-s S]
+               [--recorder auto|process|in-process]
   mrhil record --config FILE.toml [--out FILE.mcap] [--duration S]
       record the contract's frames (raw, both directions as seen, plus decoded signals) from a
       live bus until --duration elapses or Ctrl-C / SIGTERM (exit 130 / 0); the DBC is attached
@@ -33,6 +34,10 @@ modes:
       holds), the contract its [contract] (DBC, id overrides, FD), --out its [record] path and the
       rotation its [record] rotate_bytes / rotate_s; the flags given win. --rotate-mb / --rotate-s
       split the log into FILE-000.mcap, FILE-001.mcap, ... (no frame lost or doubled at a split).
+      On socketcan and IPv4 udp_multicast a recorder process (python -m bridge.mcap_log.recproc)
+      reads the bus on its own socket and writes in bulk; this command only waits (--recorder
+      in-process: record here, as on virtual and vendor buses). A recorder process that dies is
+      an error (exit 1) saying what is on disk.
   mrhil record --recover FILE [--out REPAIRED]
       read a truncated or damaged log (e.g. FILE.mcap.part after a crash) and write a repaired
       copy (default: FILE without .part, or FILE.recovered.mcap); prints how much was lost.
@@ -86,7 +91,17 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:  # type: igno
         "--direction",
         choices=("rx", "tx"),
         default="rx",
-        help="direction recorded for frames seen on the bus (default: rx)",
+        help="direction recorded for frames seen on the bus (default: rx); with the recorder process "
+             "tx means 'sent from this host' (every frame on udp_multicast; on socketcan the other "
+             "nodes' frames stay rx)",
+    )
+    p.add_argument(
+        "--recorder",
+        choices=("auto", "process", "in-process"),
+        default="auto",
+        help="auto (default): a recorder process reading the bus on its own socket where a second "
+             "process can see the bus (socketcan, IPv4 udp_multicast), else in this process; process: "
+             "that or a usage error; in-process: python-can's bus read by this process",
     )
     p.set_defaults(func=run)
 
@@ -187,9 +202,37 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
+    """``--bus`` / ``--config``: record the live bus, out of process where a second process can see
+    the bus (``--recorder auto``/``process``), else in this process. Returns the exit status."""
+    from bridge.bus import settings_of
+    from bridge.errors import BusSpecError
+    from bridge.mcap_log.procsink import out_of_process_source
+
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration must be > 0, got {args.duration!r}")
+    try:
+        bus_settings = settings_of(args.bus_target)
+    except BusSpecError as err:
+        raise UsageError(f"--bus: {err}") from err
+    source = out_of_process_source(bus_settings.interface, bus_settings.channel, bus_settings.options)
+    if args.recorder == "process" and source is None:
+        raise UsageError(f"--recorder process: no second process can see the bus {args.bus!r} "
+                         f"({bus_settings.interface}: only socketcan and IPv4 udp_multicast buses can be "
+                         "recorded out of process); use --recorder in-process or auto")
+    contract = _contract(args)
+    meta = {"mode": "record", "bus": args.bus, "dbc": contract.source, "all_ids": args.all_ids,
+            "bus_settings": bus_settings.effective()}
+    if source is not None and args.recorder != "in-process":
+        return _record_process(args, contract, source, {**meta, "recorder": "process"})
+    return _record_in_process(args, contract, {**meta, "recorder": "in-process"})
+
+
+def _record_in_process(args: argparse.Namespace, contract: Any, meta: dict[str, Any]) -> int:
+    """Record in this process: python-can's bus read here, every frame through the
+    :class:`~bridge.mcap_log.Recorder` (a virtual bus, vendor drivers, ``--recorder in-process``)."""
     import can
 
-    from bridge.bus import classify_error_frame, open_bus, settings_of
+    from bridge.bus import classify_error_frame, open_bus
     from bridge.codec import Decoder
     from bridge.errors import BridgeInitializationError
     from bridge.linkwatch import LinkMonitor
@@ -197,9 +240,6 @@ def _record(args: argparse.Namespace) -> int:
     from bridge.mcap_log.decoded import record_decoded
     from bridge.signals import StopSignals
 
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be > 0, got {args.duration!r}")
-    contract = _contract(args)
     try:
         if args.all_ids:
             bus = open_bus(args.bus_target, contract=contract, can_filters=None)
@@ -212,8 +252,6 @@ def _record(args: argparse.Namespace) -> int:
             raise UsageError(f"--bus: {err}") from err
         raise CommandError(f"cannot open bus {args.bus!r}: {err}") from err
     decoder = None if args.no_decode else Decoder(contract)
-    meta = {"mode": "record", "bus": args.bus, "dbc": contract.source, "all_ids": args.all_ids,
-            "bus_settings": settings_of(args.bus_target).effective()}
     link = LinkMonitor("mrhil record")  # link loss: one event per outage, keep recording
     frames = 0
     t_start = time.monotonic()
@@ -276,6 +314,98 @@ def _record(args: argparse.Namespace) -> int:
         raise CommandError(rec.outcome())
     print(rec.outcome())
     return stop.exit_code()
+
+
+def _record_process(args: argparse.Namespace, contract: Any, source: str, meta: dict[str, Any]) -> int:
+    """Record with a :class:`~bridge.mcap_log.procsink.RecorderProcess` that reads the bus on its own
+    socket (``source``): this process does no per-frame work, it only waits for Ctrl-C / SIGTERM,
+    ``--duration`` (counted from the moment the recorder listens) or the recorder's death.
+
+    ``--direction rx`` is ``tx_kinds=()`` (every frame rx, as the in-process path records it);
+    ``--direction tx`` is ``tx_kinds=None``: every frame sent from this host is tx - on
+    udp_multicast, whose datagrams do not say their sender, that is every frame (as in-process); on
+    SocketCAN, which says it, the frames of other nodes stay rx. Raises CommandError when the
+    recorder cannot start, dies, or leaves no file."""
+    from bridge.mcap_log import LogInitializationError
+    from bridge.mcap_log.procsink import RecorderProcess
+    from bridge.signals import StopSignals
+
+    with StopSignals("mrhil record") as stop:
+        try:
+            rec = RecorderProcess(args.out, contract, meta, source=source,
+                                  can_filters=None if args.all_ids else contract.receive_filters(None),
+                                  tx_kinds=() if args.direction == "rx" else None, decode=not args.no_decode,
+                                  rotate_bytes=args.rotate_bytes, rotate_s=args.rotate_s)
+        except LogInitializationError as err:
+            raise CommandError(f"cannot record {args.bus!r}: {err}") from err
+        t_start = time.monotonic()
+        print(f"recording {args.bus} to {args.out} (recorder process {rec.pid} on {source}; Ctrl-C to stop)",
+              flush=True)
+        deadline = None if args.duration is None else t_start + args.duration
+        died = None
+        try:
+            while not stop.stopped and (died := _ended(rec.pid)) is None:
+                left = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
+                if left <= 0:
+                    break
+                stop.event.wait(left)
+        finally:
+            rec.close()
+    wall = time.monotonic() - t_start
+    if died is not None:
+        raise CommandError(f"the recorder process {died} while recording {args.bus!r}: {rec.outcome()}")
+    if stop.stopped:
+        print(stop.note())
+    _print_process_summary(rec.stats(), wall, decoded=not args.no_decode)
+    if not rec.completed:
+        raise CommandError(rec.outcome())
+    print(rec.outcome())
+    return stop.exit_code()
+
+
+def _ended(pid: int) -> str | None:
+    """None while child ``pid`` runs (a stopped one included), else how it ended: ``"(pid N) was
+    killed by SIGKILL"`` / ``"(pid N) exited with status 1"``. Peeks (``WNOWAIT``): the child is
+    left for its ``Popen`` to reap."""
+    import signal
+
+    try:
+        info = os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
+    except ChildProcessError:  # reaped already
+        return f"(pid {pid}) ended"
+    if info is None:
+        return None
+    if info.si_code in (os.CLD_KILLED, os.CLD_DUMPED):
+        try:
+            name = signal.Signals(info.si_status).name
+        except ValueError:
+            name = f"signal {info.si_status}"
+        return f"(pid {pid}) was killed by {name}"
+    return f"(pid {pid}) exited with status {info.si_status}"
+
+
+def _print_process_summary(stats: dict[str, Any], wall_s: float, *, decoded: bool) -> None:
+    """The summary of a recording by the recorder process, in the shape of the in-process one,
+    from its ``stats()`` (frames/s = frames seen / ``wall_s``, the seconds since it listened)."""
+    proc = stats.get("process") or {}
+    frames = int(proc.get("frames_seen", 0))
+    written = int(proc.get("raw_written", 0)) + int(proc.get("decoded_written", 0))
+    lost = int(proc.get("socket_drops", 0))
+    rate = frames / wall_s if wall_s > 0 else 0.0
+    print(f"recorded {frames} frames in {wall_s:.2f} s ({rate:.0f} frames/s), "
+          f"{written} messages written, {lost + int(stats.get('dropped', 0))} dropped")
+    if decoded:
+        counts = dict(proc.get("decode_rejects") or {})
+        ok = int(counts.pop("OK", 0))
+        rejects = {k: v for k, v in counts.items() if v}
+        print(f"decoded {ok} frames; rejected: {rejects or 'none'}")
+    if lost:
+        print(f"the kernel dropped {lost} frames (receive buffer full): recorded as events")
+    if proc.get("bad_datagrams"):
+        print(f"{proc['bad_datagrams']} datagram(s) that are not CAN frames were skipped")
+    cpu = proc.get("cpu_run_s")
+    if cpu is not None:
+        print(f"recorder process: {cpu:.2f} s CPU")
 
 
 def _open_recorder(args: argparse.Namespace, contract: Any, meta: dict[str, Any]) -> Recorder:
