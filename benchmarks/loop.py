@@ -207,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="with --corners: comma-separated off, on (the in-process Recorder) and process "
                          "(bridge.mcap_log.procsink.RecorderProcess)")
     ap.add_argument("--rounds", type=int, default=1, help="with --corners: repeat every case")
+    ap.add_argument("--probe", action="store_true",
+                    help="with --corners: a platform probe process beside every case (cyclictest-style, "
+                         "SCHED_FIFO 99 where permitted; benchmarks/platform_probe.py)")
     args = ap.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]

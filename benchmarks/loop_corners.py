@@ -88,6 +88,13 @@ class CornerBus:
             return self.sensor
         return f"udp_multicast pair ({self.sensor} / {self.command})"
 
+    def recorder_sources(self) -> list[str]:
+        """The recorder process's sources: the bus itself (its own socket: SocketCAN, or both ports
+        of the udp_multicast pair joined by the recorder), never frames handed over by the loop."""
+        if self.sensor == self.command:
+            return [self.sensor]
+        return [self.sensor, self.command]
+
     def controller_bus(self, contract: Contract) -> can.BusABC:
         from bridge.bus import open_bus
 
@@ -151,8 +158,8 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
     if record is not None and recorder_kind == "process":
         from bridge.mcap_log.procsink import RecorderProcess
 
-        source = bus_spec.sensor if bus_spec.sensor.startswith("socketcan:") else None
-        rec = RecorderProcess(record, contract, meta, source=source)
+        rec = RecorderProcess(record, contract, meta, source=bus_spec.recorder_sources(),
+                              tx_kinds=("DAMPER_CMD", "CTRL_STATUS"))
     elif record is not None:
         from bridge.mcap_log import Recorder
 
@@ -265,8 +272,10 @@ def _wait(conn: Any, timeout_s: float, what: str, procs: tuple[Any, ...]) -> Non
 
 
 def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
-                    recorder: str, out_dir: Path, switch_interval_s: float | None = None) -> dict[str, Any]:
-    """One run: a fresh controller process and a fresh feeder process; what each measured."""
+                    recorder: str, out_dir: Path, switch_interval_s: float | None = None,
+                    probe: bool = False) -> dict[str, Any]:
+    """One run: a fresh controller process and a fresh feeder process; what each measured
+    (``probe``: with a platform probe process beside them, ``benchmarks/platform_probe.py``)."""
     ctx = mp.get_context("spawn")
     c_conn, c_child = ctx.Pipe()
     f_conn, f_child = ctx.Pipe()
@@ -282,6 +291,12 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         for conn, what in ((c_conn, "controller"), (f_conn, "feeder")):
             _wait(conn, 180.0, f"the {what} process did not start", (cp, fp))
             conn.recv()
+        platform = None
+        if probe:
+            from platform_probe import PlatformProbe
+
+            platform = PlatformProbe(1.0 / rate_hz)
+            platform.start()
         time.sleep(0.3)  # the loop goes live (real-time settings, gc) before the first frame
         load = os.getloadavg()
         steal0 = steal_s()
@@ -291,6 +306,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         time.sleep(0.001)  # answered (a longer wait would count timeouts of a run that is over)
         c_conn.send("stop")
         steal1 = steal_s()
+        probed = None if platform is None else platform.stop().as_dict()
         if not f_conn.poll(30.0):
             raise RuntimeError("the feeder did not report")
         feeder = f_conn.recv()[1]
@@ -316,6 +332,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
                 "latency_max_us": m["latency_max_us"], "deadline_misses": m["deadline_misses"],
                 "latency_samples": m["latency_samples"]},
         "per_corner": per_corner, "superseded": m["superseded"], "timeouts": m["timeouts"],
+        "platform_probe": probed,
         "tx_failures": m["tx_failures"], "recorder_stats": ctl["recorder"],
         "controller_cpu_pct": 100.0 * ctl["process_cpu_s"] / ctl["wall_s"],
         "loop_thread_cpu_pct": 100.0 * ctl["loop_thread_cpu_s"] / ctl["wall_s"],
@@ -348,6 +365,13 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
               f"recorder {r['recorder_stats'] or 'off'}; feeder: {f['late_ticks']} of {f['ticks']} ticks "
               f"late, {f.get('tx_failed', 0)} sends failed, round trip p50 {f['round_trip_p50_us']:.1f} us "
               f"p99 {f['round_trip_p99_us']:.1f} us")
+        pp = r.get("platform_probe")
+        if pp:
+            print(f"    platform probe ({pp['policy']}, {pp['ticks']} ticks): wake-up late p50 "
+                  f"{pp['late_p50_us']:.1f} us p99 {pp['late_p99_us']:.1f} us "
+                  f"max {pp['late_max_us']:.1f} us; "
+                  f"{pp['over_period']} more than a period late ({pp['stall_ms']:.1f} ms in all, "
+                  f"{100.0 * pp['stall_ms'] / 1e3 / r['duration_s']:.3f} % of the run)")
         if r["rt_applied"] or r["rt_warnings"]:
             print(f"    rt applied: {', '.join(r['rt_applied']) or 'none'}"
                   + (f"; not applied: {'; '.join(r['rt_warnings'])}" if r["rt_warnings"] else ""))
@@ -404,7 +428,7 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
                     for rec in recorders:
                         try:
                             r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
-                                                Path(tmp), args.switch_interval)
+                                                Path(tmp), args.switch_interval, args.probe)
                         except RuntimeError as err:  # reported; the other cases still run
                             print(f"profile {profile}, recorder {rec}: FAILED: {err}", file=sys.stderr,
                                   flush=True)

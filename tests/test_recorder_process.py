@@ -364,25 +364,31 @@ def test_a_killed_controller_leaves_a_finished_part_file(tmp_path: Path) -> None
         assert log.complete and log.topics()[S.TOPIC_CONTROLLER] == 50
 
 
-def test_the_recorder_does_not_inherit_the_parents_scheduling_policy(tmp_path: Path) -> None:
-    """A real-time controller's SCHED_FIFO would be inherited by the process it starts; the recorder
-    drops back to SCHED_OTHER (checked with SCHED_BATCH, which needs no privilege)."""
+def test_the_recorder_runs_in_the_background_whatever_the_parents_policy(tmp_path: Path) -> None:
+    """A real-time controller's SCHED_FIFO would be inherited by the process it starts, and at the
+    loop's nice 0 it would take CPUs the loop needs: the recorder runs SCHED_BATCH at nice 10
+    (the parent SCHED_FIFO where this test may set it, else as it is), the parent keeps its own."""
     import subprocess
     import sys
 
+    from bridge.mcap_log.recproc import RECORDER_NICE
+
     code = (
-        "import os, time\n"
+        "import contextlib, os, time\n"
         "from bridge.contract import load_contract\n"
         "from bridge.mcap_log import RecorderProcess\n"
-        "os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))\n"
+        "with contextlib.suppress(PermissionError):\n"
+        "    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))\n"
         f"rec = RecorderProcess({str(tmp_path / 'p.mcap')!r}, load_contract(), {{}})\n"
-        "print(os.sched_getscheduler(0), os.sched_getscheduler(rec.pid), flush=True)\n"
+        "print(os.sched_getscheduler(0), os.sched_getscheduler(rec.pid),\n"
+        "      os.getpriority(os.PRIO_PROCESS, 0), os.getpriority(os.PRIO_PROCESS, rec.pid), flush=True)\n"
         "rec.close()\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          check=True)
-    parent, child = map(int, out.stdout.split())
-    assert parent == os.SCHED_BATCH and child == os.SCHED_OTHER
+    parent, child, parent_nice, child_nice = map(int, out.stdout.split())
+    assert parent in (os.SCHED_FIFO, os.SCHED_OTHER) and parent_nice == os.getpriority(os.PRIO_PROCESS, 0)
+    assert child == os.SCHED_BATCH and child_nice >= RECORDER_NICE
 
 
 def test_the_recorder_process_rotates_into_complete_files(tmp_path: Path) -> None:

@@ -427,12 +427,27 @@ def _udp_filters(can_filters: list[dict[str, Any]] | None) -> list[tuple[int, in
     return [struct.unpack_from("=II", raw, 8 * i) for i in range(len(raw) // 8)]
 
 
-def _leave_real_time() -> None:
-    """Run as an ordinary process whatever the parent was: a SCHED_FIFO policy inherited from a
-    real-time controller would let the recorder compete with the control loop."""
+RECORDER_NICE = 10  # the recorder's CPU weight under contention: ~1/9 of a nice-0 control loop's
+
+
+def _background_policy() -> None:
+    """Run in the background whatever the parent was: ``SCHED_BATCH`` at nice ``RECORDER_NICE``.
+
+    A SCHED_FIFO policy inherited from a real-time controller would let the recorder compete with
+    the control loop; and at the loop's own nice 0 a recorder round (a few ms of decoding and
+    encoding) takes a CPU the loop needs when the machine is busy. Batch at nice 10 yields to the
+    loop at every wake-up, and the socket (8 MiB) and pipe (1 MiB) buffers cover the seconds it may
+    wait. Neither change needs a privilege (a process may always lower its own priority)."""
     try:
         if os.sched_getscheduler(0) != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, 0)
+        if now < RECORDER_NICE:
+            os.setpriority(os.PRIO_PROCESS, 0, RECORDER_NICE)
     except (AttributeError, OSError):
         pass
 
@@ -440,7 +455,7 @@ def _leave_real_time() -> None:
 def main() -> int:
     """Entry point of the recorder process (see the module docstring); exit 0 once the file is finished."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _leave_real_time()
+    _background_policy()
     cfg = json.loads(sys.stdin.readline())
     try:
         core = RecorderCore(cfg)
