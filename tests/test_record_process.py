@@ -223,3 +223,14 @@ def test_socketcan_interface_that_cannot_be_opened_is_named(tmp_path: Path, caps
     err = capsys.readouterr().err  # type: ignore[attr-defined]
     assert "socketcan:nosuchcan9" in err and "recorder process" in err, err
     assert not out.exists() and not Path(f"{out}.part").exists()
+
+
+def test_unwritable_out_is_named_and_nothing_starts(tmp_path: Path, capsys: object) -> None:
+    """--out in a directory that does not exist: exit 1 naming the file; no recorder process left."""
+    if not _inside("test_unwritable_out_is_named_and_nothing_starts"):
+        return
+    out = tmp_path / "no" / "dir.mcap"
+    assert main(["record", "--bus", _spec(), "--out", str(out), "--duration", "1"]) == 1
+    err = capsys.readouterr().err  # type: ignore[attr-defined]
+    assert f"{out}.part" in err, err
+    assert _recorder_children(os.getpid()) == []
