@@ -323,9 +323,10 @@ def test_sigterm_to_the_process_group_finishes_the_file_after_the_controller(tmp
         assert [(e.kind, e.counter) for e in log.controller_events()] == [(ControllerEventKind.STOPPED, 7)]
 
 
-def test_a_killed_controller_leaves_a_finished_part_file(tmp_path: Path) -> None:
-    """The control process dies (SIGKILL): the pipe's end of file tells the recorder, which finishes
-    ``PATH.part`` (summary, footer) for ``mrhil record --recover``."""
+def test_a_killed_controller_leaves_a_finished_file_saying_so(tmp_path: Path) -> None:
+    """The control process dies (SIGKILL): the pipe's end of file without a FINAL record and the
+    re-parenting tell the recorder, which finishes the log, says in it that the controller died,
+    and renames ``PATH.part`` to ``PATH`` itself (no ``.part`` left for a reader to miss)."""
     import subprocess
     import sys
 
@@ -345,23 +346,22 @@ def test_a_killed_controller_leaves_a_finished_part_file(tmp_path: Path) -> None
     try:
         assert proc.stdout is not None
         child = int(proc.stdout.readline())
+        time.sleep(0.3)  # the states are in the pipe
     finally:
         proc.kill()
         proc.wait(10)
     part = Path(str(path) + ".part")
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:  # (the orphan is reaped by whoever adopts it: not waited for here)
-        try:
-            with LogReader(part) as log:
-                if log.complete:
-                    break
-        except Exception:
-            pass
+    while time.monotonic() < deadline and not path.exists():  # the orphan is reaped by whoever adopts it
         time.sleep(0.1)
-    else:
-        pytest.fail(f"the recorder process {child} did not finish {part} after its parent died")
-    with LogReader(part) as log:
+    if not path.exists():
+        pytest.fail(f"the recorder process {child} did not finish and rename {part} after its parent died "
+                    f"(part exists: {part.exists()})")
+    assert not part.exists()
+    with LogReader(path) as log:
         assert log.complete and log.topics()[S.TOPIC_CONTROLLER] == 50
+        texts = [m.message.message for m in log.messages([S.TOPIC_EVENTS])]
+    assert any(f"control process (pid {proc.pid}) ended without closing" in t for t in texts), texts
 
 
 def test_the_recorder_runs_in_the_background_whatever_the_parents_policy(tmp_path: Path) -> None:

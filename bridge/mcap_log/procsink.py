@@ -20,7 +20,9 @@ pipe as well (decoded there), so a bus a second process cannot open still record
 
 Files: the parent creates ``PATH.part`` (so every open-time error is a
 :class:`LogInitializationError` here, as with :class:`~bridge.mcap_log.Recorder`) and renames it to
-``PATH`` once the recorder process reported the file finished and fsynced.
+``PATH`` once the recorder process reported the file finished and fsynced. Should this process
+die without closing (killed, crashed), the recorder sees the pipe's end of file without the FINAL
+record, writes an ``/events`` error saying so, finishes the file and renames it itself.
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ Protocol with the parent: one JSON line of configuration on stdin; the file to w
 descriptor (``part_fd``, the parent created ``PATH.part``) and the hand-over pipe another
 (``state_fd``); the process answers one JSON line ``{"ready": ..., "source": ADDRESS}`` on stdout
 once its socket is open, and ``{"done": true, "stats": {...}}`` after the file is finished. It ends
-when the pipe reaches end of file (the parent closed it, or died), or 2 s after a SIGTERM; SIGINT
+when the pipe reaches end of file (the parent closed it, or died: then it renames the finished file
+itself), or 2 s after a SIGTERM; SIGINT
 is ignored (a terminal's Ctrl-C reaches the whole process group: the parent decides when to stop).
 
 Loop: every ``_ROUND_S`` (50 ms at most) it drains the socket (``recvmmsg`` into the rows of a numpy
@@ -50,6 +51,7 @@ if TYPE_CHECKING:
 _ROUND_S = 0.05  # one drain/encode round every 50 ms at most (shorter when the socket buffer is small)
 _MIN_ROUND_S = 0.002
 _TERM_GRACE_S = 2.0
+_ORPHAN_WAIT_S = 2.0  # after the pipe's end of file without a FINAL record: is the parent gone?
 _LINK_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO})
 _REOPEN_POLL_S = 0.1  # how often a gone interface is looked for
 _FRAME_TRUESIZE = 1024  # bytes of receive buffer one frame takes in the kernel (skb overhead), about
@@ -384,6 +386,24 @@ class RecorderCore:
         assert channels == self.channels
         self.batch.use_writer(self.writer)
 
+    def orphaned(self, parent: int) -> None:
+        """The control process (``parent``) ended without closing the log (killed, crashed): say so
+        in the file, which this process then finishes and renames itself."""
+        self._event("error", f"recorder: the control process (pid {parent}) ended without closing the log "
+                             "(killed or crashed); the recorder finished the file itself")
+
+    def rename_finished(self) -> None:
+        """``PATH.part`` -> ``PATH`` (what the parent's ``close`` does; the parent is gone)."""
+        from bridge.files import fsync_dir
+        from bridge.mcap_log.recorder import PART_SUFFIX
+
+        if not self.part.endswith(PART_SUFFIX):
+            return
+        final = self.part[: -len(PART_SUFFIX)]
+        os.replace(self.part, final)
+        fsync_dir(os.path.dirname(os.path.abspath(final)))
+        self.files.append(final)
+
     def finish(self) -> None:
         """Write the run's counters (metadata ``mrhil_recorder``), the summary and the footer; fsync."""
         stats = self.stats()
@@ -467,17 +487,43 @@ def main() -> int:
         core.term_at = time.monotonic() + _TERM_GRACE_S
 
     signal.signal(signal.SIGTERM, on_term)
+    parent = os.getppid()
     print(json.dumps({"ready": True, "source": core.address}), flush=True)
+    orphaned = False
     try:
         core.run()
+        orphaned = not core.client_final and _parent_gone(parent)
+        if orphaned:
+            core.orphaned(parent)
         core.finish()
+        if orphaned:
+            core.rename_finished()
     except Exception as err:
-        print(json.dumps({"done": False, "error": f"{type(err).__name__}: {err}"}), flush=True)
+        _answer({"done": False, "error": f"{type(err).__name__}: {err}"})
         return 1
     stats = core.stats()
     stats["wall_s"] = time.monotonic() - core.t_start
-    print(json.dumps({"done": True, "stats": stats}), flush=True)
+    _answer({"done": True, "stats": stats})
     return 0
+
+
+def _parent_gone(parent: int, wait_s: float = _ORPHAN_WAIT_S) -> bool:
+    """True once this process was re-parented (the control process that started it exited); the
+    pipe's end of file comes a moment before the re-parenting, so wait up to ``wait_s`` for it."""
+    deadline = time.monotonic() + wait_s
+    while os.getppid() == parent:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def _answer(reply: dict[str, Any]) -> None:
+    """The last line to the parent (gone already when it died: nothing to tell)."""
+    try:
+        print(json.dumps(reply), flush=True)
+    except OSError:
+        pass
 
 
 if __name__ == "__main__":
