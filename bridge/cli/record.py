@@ -12,6 +12,8 @@ from bridge.cli import CommandError, HelpFormatter, UsageError
 from bridge.cli.service import add_rotation_args
 
 if TYPE_CHECKING:
+    from bridge.codec import Decoder
+    from bridge.linkwatch import LinkMonitor
     from bridge.mcap_log import Recorder
 
 # ``--recover`` exit codes (the dispatcher's own: 1 a runtime failure such as an unwritable copy, 2 usage)
@@ -297,11 +299,21 @@ def _record_in_process(args: argparse.Namespace, contract: Any, meta: dict[str, 
                 rec.close()
         finally:
             bus.shutdown()
-    wall = time.monotonic() - t_start
     if stop.stopped:
         print(stop.note())
+    _print_in_process_summary(rec, frames, time.monotonic() - t_start, decoder, link)
+    if not rec.completed:
+        raise CommandError(rec.outcome())
+    print(rec.outcome())
+    return stop.exit_code()
+
+
+def _print_in_process_summary(rec: Recorder, frames: int, wall_s: float, decoder: Decoder | None,
+                              link: LinkMonitor) -> None:
+    """Frames, frames/s over ``wall_s``, messages written and dropped, decoded counts and rejects,
+    link losses."""
     print(
-        f"recorded {frames} frames in {wall:.2f} s ({frames / wall if wall > 0 else 0:.0f} frames/s), "
+        f"recorded {frames} frames in {wall_s:.2f} s ({frames / wall_s if wall_s > 0 else 0:.0f} frames/s), "
         f"{rec.written} messages written, {rec.dropped} dropped"
     )
     if decoder is not None:
@@ -310,10 +322,6 @@ def _record_in_process(args: argparse.Namespace, contract: Any, meta: dict[str, 
         print(f"decoded {ok} frames; rejected: {rejects or 'none'}")
     if link.losses:
         print(f"link lost {link.losses} time(s) ({link.failures} failed receives): recorded as events")
-    if not rec.completed:
-        raise CommandError(rec.outcome())
-    print(rec.outcome())
-    return stop.exit_code()
 
 
 def _record_process(args: argparse.Namespace, contract: Any, source: str, meta: dict[str, Any]) -> int:
