@@ -108,6 +108,7 @@ class RecorderCore:
         self._udp_filters = _udp_filters(cfg.get("can_filters"))
         self._udp_ovfl = [0] * len(self.sources)
         self.bad_datagrams = 0
+        self.link_losses = 0  # outages of the link (one per loss, however long)
         channel = self.source.channel if self.source is not None else ""
         self.buffer_frames = 0  # frames the smallest receive buffer holds, about
         if self.sources:
@@ -194,6 +195,7 @@ class RecorderCore:
         assert src is not None
         if not self._link_lost:
             self._link_lost = True
+            self.link_losses += 1
             self._event("warning", f"recorder: link lost on {src.channel}: {err}")
         if err.errno in GONE_ERRNOS:
             src.sock.close()
@@ -328,7 +330,7 @@ class RecorderCore:
             "decode_rejects": {} if b.decoder is None else b.decoder.reject_counts(),
             "states_written": self.states_written,
             "rejected": self.rejected, "bad_records": self.bad_records, "socket_drops": self.socket_drops,
-            "bad_datagrams": self.bad_datagrams,
+            "bad_datagrams": self.bad_datagrams, "link_losses": self.link_losses,
             "handover_lost": self.client_lost, "client": self.client_final,
             "socket_buffer_frames": self.buffer_frames,
             "cpu_s": time.process_time(), "cpu_run_s": time.process_time() - self.cpu_ready,
