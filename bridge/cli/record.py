@@ -411,6 +411,8 @@ def _print_process_summary(stats: dict[str, Any], wall_s: float, *, decoded: boo
         print(f"the kernel dropped {lost} frames (receive buffer full): recorded as events")
     if proc.get("bad_datagrams"):
         print(f"{proc['bad_datagrams']} datagram(s) that are not CAN frames were skipped")
+    if proc.get("link_losses"):
+        print(f"link lost {proc['link_losses']} time(s): recorded as events")
     cpu = proc.get("cpu_run_s")
     if cpu is not None:
         print(f"recorder process: {cpu:.2f} s CPU")
