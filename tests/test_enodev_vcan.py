@@ -214,7 +214,8 @@ def test_plant_controller_and_recorder_ride_through_an_unplugged_vcan0(channel: 
         assert len(gone) >= 1 and len(back) == len(gone), (name, gone, back)
         assert all(o["fields"]["channel"] == ch for o in gone + back)
         assert all(_epoch(o["ts"]) >= t_add - 0.01 for o in back), (t_add, back)  # only once it was there
-    for path, who in ((plant_log, "plant"), (ctl_log, "controller"), (rec_log, "mrhil record")):
+    # mrhil record records through its recorder process, which names itself "recorder"
+    for path, who in ((plant_log, "plant"), (ctl_log, "controller"), (rec_log, "recorder")):
         events = _events(path)
         lost = [e for e in events if e.startswith(f"{who}: link lost")]
         again = [e for e in events if e.startswith(f"{who}: link back")]

@@ -143,7 +143,8 @@ def test_plant_controller_and_recorder_ride_through_vcan0_down(tmp_path: Path) -
     assert any(t > t_up + 0.5 for t in watch.commands), "no DAMPER_CMD frame after the link came back"
     assert not any(t_down + 0.1 < t < t_up - 0.1 for t in watch.sensors)  # the link really was down
     # each node recorded the loss and the recovery, once
-    for path, who in ((plant_log, "plant"), (ctl_log, "controller"), (rec_log, "mrhil record")):
+    # mrhil record records through its recorder process, which names itself "recorder"
+    for path, who in ((plant_log, "plant"), (ctl_log, "controller"), (rec_log, "recorder")):
         events = _events(path)
         lost = [e for e in events if e.startswith(f"{who}: link lost")]
         back = [e for e in events if e.startswith(f"{who}: link back")]

@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import os
 import socket
 import sys
 
@@ -97,7 +98,7 @@ class MmsgReader:
             err = self._errno()
             if err in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
                 return 0, empty, empty, empty, 0
-            raise OSError(err, f"recvmmsg: {errno.errorcode.get(err, err)}")
+            raise OSError(err, f"recvmmsg: {os.strerror(err)} ({errno.errorcode.get(err, err)})")
         v = view[:got]
         ctrl = self._ctrl[start:start + got]
         head = ctrl[:, :16].copy().view("<u8").reshape(got, 2)  # cmsg_len, (level | type << 32)
