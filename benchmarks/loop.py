@@ -207,6 +207,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="with --corners: comma-separated off, on (the in-process Recorder) and process "
                          "(bridge.mcap_log.procsink.RecorderProcess)")
     ap.add_argument("--rounds", type=int, default=1, help="with --corners: repeat every case")
+    ap.add_argument("--feeder-nice", type=int, default=0, choices=range(0, 20), metavar="0..19",
+                    help="with --corners, default profile: the feeder (the plant stand-in, another ECU "
+                         "on a car) runs at this nice value, e.g. 10 to make it yield to the controller "
+                         "(default 0: it competes as an equal)")
     ap.add_argument("--probe", action="store_true",
                     help="with --corners: a platform probe process beside every case (cyclictest-style, "
                          "SCHED_FIFO 99 where permitted; benchmarks/platform_probe.py)")

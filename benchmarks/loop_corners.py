@@ -187,7 +187,7 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
 
 
 def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
-                 conn: Any) -> None:
+                 conn: Any, feeder_nice: int = 0) -> None:
     """The plant stand-in: every period the SENSOR frames of every corner back to back (y = A sin,
     z = dy/dt, the sample counter), paced on ``perf_counter``; a thread reads the commands and
     times each one against its sensor frame (round trip, ns)."""
@@ -201,9 +201,15 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     encs = [Encoder(contract, corner=c) for c in range(corners)]
     tx, rx = bus_spec.feeder_buses(contract)
     tx_failed = 0
-    if profile in ("rt", "unit"):  # the plant is another ECU: a steady clock, below the controller's
+    # The plant is another ECU: on a car it takes none of this computer's CPU. Here it must share
+    # it: below the controller's SCHED_FIFO 80 in the rt profiles (a steady clock); with the default
+    # settings at ``feeder_nice`` (--feeder-nice; set before the receive thread starts, which
+    # inherits it: nice is per thread on Linux).
+    if profile in ("rt", "unit"):
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
+    elif feeder_nice:
+        os.setpriority(os.PRIO_PROCESS, 0, max(os.getpriority(os.PRIO_PROCESS, 0), feeder_nice))
     period = 1.0 / rate_hz
     n = int(duration_s * rate_hz)
     sent_ns = np.zeros((corners, 65536), dtype=np.int64)
@@ -273,7 +279,7 @@ def _wait(conn: Any, timeout_s: float, what: str, procs: tuple[Any, ...]) -> Non
 
 def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
                     recorder: str, out_dir: Path, switch_interval_s: float | None = None,
-                    probe: bool = False) -> dict[str, Any]:
+                    probe: bool = False, feeder_nice: int = 0) -> dict[str, Any]:
     """One run: a fresh controller process and a fresh feeder process; what each measured
     (``probe``: with a platform probe process beside them, ``benchmarks/platform_probe.py``)."""
     ctx = mp.get_context("spawn")
@@ -283,15 +289,16 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     cp = ctx.Process(target=_controller_main,
                      args=(bus_spec, rate_hz, corners, profile, record, switch_interval_s, c_child, recorder),
                      daemon=True)
-    fp = ctx.Process(target=_feeder_main, args=(bus_spec, rate_hz, corners, duration_s, profile, f_child),
+    fp = ctx.Process(target=_feeder_main,
+                     args=(bus_spec, rate_hz, corners, duration_s, profile, f_child, feeder_nice),
                      daemon=True)
     cp.start()
     fp.start()
+    platform = None
     try:
         for conn, what in ((c_conn, "controller"), (f_conn, "feeder")):
             _wait(conn, 180.0, f"the {what} process did not start", (cp, fp))
             conn.recv()
-        platform = None
         if probe:
             from platform_probe import PlatformProbe
 
@@ -313,6 +320,8 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         _wait(c_conn, 60.0, "the controller did not stop", (cp,))
         ctl = c_conn.recv()[1]
     finally:
+        if platform is not None:
+            platform.kill()  # a case that failed leaves no FIFO 99 probe behind
         for proc in (fp, cp):
             proc.join(10.0)
             if proc.is_alive():
@@ -324,6 +333,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     return {
         "bus": bus_spec.label, "rate_hz": rate_hz, "corners": corners, "duration_s": duration_s,
         "profile": profile, "recorder": recorder, "load_avg_1min": load[0],
+        "feeder_nice": feeder_nice if profile == "default" else None,
         "final_states": sorted({c["final_state"] for c in m["corners"].values()}),
         "bad_events": m["bad_events"],
         "host_steal_s": None if steal0 is None or steal1 is None else steal1 - steal0,
@@ -358,7 +368,9 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
         f = r["feeder"]
         steal = r["host_steal_s"]
         steal_text = "n/a" if steal is None else f"{steal * 1e3:.0f} ms"
-        print(f"    load avg {r['load_avg_1min']:.2f}, steal {steal_text}; "
+        nice = r.get("feeder_nice")
+        print(f"    load avg {r['load_avg_1min']:.2f}, steal {steal_text}"
+              + ("" if nice is None else f", feeder at nice {nice}") + "; "
               f"controller process CPU {r['controller_cpu_pct']:.1f} % (loop thread "
               f"{r['loop_thread_cpu_pct']:.1f} %); superseded {r['superseded']}, timeouts {r['timeouts']}, "
               f"final {'/'.join(r['final_states'])}, bad events {r['bad_events'] or 'none'}; "
@@ -371,7 +383,7 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
                   f"{pp['late_p50_us']:.1f} us p99 {pp['late_p99_us']:.1f} us "
                   f"max {pp['late_max_us']:.1f} us; "
                   f"{pp['over_period']} more than a period late ({pp['stall_ms']:.1f} ms in all, "
-                  f"{100.0 * pp['stall_ms'] / 1e3 / r['duration_s']:.3f} % of the run)")
+                  f"{100.0 * pp['stall_ms'] / 1e3 / pp['span_s']:.3f} % of its {pp['span_s']:.1f} s)")
         if r["rt_applied"] or r["rt_warnings"]:
             print(f"    rt applied: {', '.join(r['rt_applied']) or 'none'}"
                   + (f"; not applied: {'; '.join(r['rt_warnings'])}" if r["rt_warnings"] else ""))
@@ -428,7 +440,8 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
                     for rec in recorders:
                         try:
                             r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
-                                                Path(tmp), args.switch_interval, args.probe)
+                                                Path(tmp), args.switch_interval, args.probe,
+                                                args.feeder_nice)
                         except RuntimeError as err:  # reported; the other cases still run
                             print(f"profile {profile}, recorder {rec}: FAILED: {err}", file=sys.stderr,
                                   flush=True)

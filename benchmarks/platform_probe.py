@@ -36,12 +36,13 @@ class ProbeResult:
     late_p99_us: float
     late_max_us: float
     over_period: int  # wake-ups more than one period late
+    span_s: float  # wall time the probe ran
     stall_windows_ns: list[tuple[int, int]]  # (start, end) wall ns of every such wake-up's delay
 
     def as_dict(self) -> dict[str, Any]:
         return {"policy": self.policy, "ticks": self.ticks, "late_p50_us": self.late_p50_us,
                 "late_p99_us": self.late_p99_us, "late_max_us": self.late_max_us,
-                "over_period": self.over_period, "stall_ms": self.stall_ms()}
+                "over_period": self.over_period, "stall_ms": self.stall_ms(), "span_s": self.span_s}
 
     def stall_ms(self) -> float:
         """Wall time covered by the probe's over-period delays, ms."""
@@ -93,6 +94,12 @@ class PlatformProbe:
         self.policy = self._conn.recv()[1]
         self._conn.send("go")
 
+    def kill(self) -> None:
+        """End the probe process now (after :meth:`stop`, or instead of it when a case failed)."""
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._proc.join(5.0)
+
     def stop(self) -> ProbeResult:
         self._conn.send("stop")
         if not self._conn.poll(30.0):
@@ -104,5 +111,6 @@ class PlatformProbe:
         over = late > period_ns
         windows = [(int(d), int(d + x)) for d, x in zip(due_wall[over], late[over], strict=True)]
         pct = np.percentile(late, [50.0, 99.0]) / 1e3 if late.size else [np.nan, np.nan]
+        span = float(due_wall[-1] + late[-1] - due_wall[0]) / 1e9 + self.period_s if late.size else 0.0
         return ProbeResult(policy, int(late.size), float(pct[0]), float(pct[1]),
-                           float(late.max()) / 1e3 if late.size else np.nan, int(over.sum()), windows)
+                           float(late.max()) / 1e3 if late.size else np.nan, int(over.sum()), span, windows)
