@@ -199,7 +199,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profiles", default="default,rt",
                     help="comma-separated: default (the controller's defaults), rt (mrhil hil --rt: the loop "
                          "thread's profile) and, with --corners, unit (as deployed: the systemd unit's "
-                         "CPUSchedulingPolicy=fifo 80 for every thread of the process, then the profile)")
+                         "CPUSchedulingPolicy=fifo 80 for every thread of the process, then the profile) and "
+                         "pmqos (a diagnosis: the controller's defaults while the benchmark holds "
+                         "/dev/cpu_dma_latency at 0 us system-wide, so that idle CPUs do not halt)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--corners", type=int, default=1,
                     help="corners on the one controller process (> 1: controller and feeder processes)")
@@ -218,8 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]
     for p in profiles:
-        if p not in ("default", "rt", "unit"):
-            ap.error(f"--profiles: unknown profile {p!r} (default, rt, unit)")
+        if p not in ("default", "pmqos", "rt", "unit"):
+            ap.error(f"--profiles: unknown profile {p!r} (default, pmqos, rt, unit)")
         if p == "unit" and args.corners == 1:
             ap.error("--profiles unit: only with --corners (the controller in its own process)")
     for x in args.recorder.split(","):

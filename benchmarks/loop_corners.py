@@ -208,7 +208,7 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     if profile in ("rt", "unit"):
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
-    elif feeder_nice:
+    elif feeder_nice:  # default, pmqos
         os.setpriority(os.PRIO_PROCESS, 0, max(os.getpriority(os.PRIO_PROCESS, 0), feeder_nice))
     period = 1.0 / rate_hz
     n = int(duration_s * rate_hz)
@@ -277,6 +277,18 @@ def _wait(conn: Any, timeout_s: float, what: str, procs: tuple[Any, ...]) -> Non
             raise RuntimeError(f"{what} ({'; '.join(dead) or f'{timeout_s:g} s'})")
 
 
+def _hold_cpu_latency() -> int:
+    """Open ``/dev/cpu_dma_latency`` and request 0 us (PM QoS, held while the descriptor is open): the
+    ``pmqos`` diagnosis, what idle CPUs that never halt change for a controller at its defaults.
+    Raises RuntimeError naming the cause where the request cannot be made (it needs root)."""
+    try:
+        fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+        os.write(fd, (0).to_bytes(4, sys.byteorder))
+    except OSError as err:
+        raise RuntimeError(f"profile pmqos: cannot hold /dev/cpu_dma_latency at 0 us: {err}") from err
+    return fd
+
+
 def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
                     recorder: str, out_dir: Path, switch_interval_s: float | None = None,
                     probe: bool = False, feeder_nice: int = 0) -> dict[str, Any]:
@@ -295,7 +307,10 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     cp.start()
     fp.start()
     platform = None
+    pmqos: int | None = None
     try:
+        if profile == "pmqos":
+            pmqos = _hold_cpu_latency()
         for conn, what in ((c_conn, "controller"), (f_conn, "feeder")):
             _wait(conn, 180.0, f"the {what} process did not start", (cp, fp))
             conn.recv()
@@ -322,6 +337,8 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     finally:
         if platform is not None:
             platform.kill()  # a case that failed leaves no FIFO 99 probe behind
+        if pmqos is not None:
+            os.close(pmqos)  # the request ends with the descriptor
         for proc in (fp, cp):
             proc.join(10.0)
             if proc.is_alive():
@@ -333,7 +350,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     return {
         "bus": bus_spec.label, "rate_hz": rate_hz, "corners": corners, "duration_s": duration_s,
         "profile": profile, "recorder": recorder, "load_avg_1min": load[0],
-        "feeder_nice": feeder_nice if profile == "default" else None,
+        "feeder_nice": feeder_nice if profile in ("default", "pmqos") else None,
         "final_states": sorted({c["final_state"] for c in m["corners"].values()}),
         "bad_events": m["bad_events"],
         "host_steal_s": None if steal0 is None or steal1 is None else steal1 - steal0,
