@@ -212,6 +212,7 @@ class ControlLoop:
         last_index = len(slots) - 1  # the corner whose command ends a period's burst (frames come in order)
         woke_at = 0.0  # wall s of the last wake() hint to the recorder
         frames = tx_fail = foreign_ts = 0
+        held = -1  # the corner whose timeout hold this iteration made
         clock = time.time
         guard = self._begin()
         t_start = clock()
@@ -278,6 +279,7 @@ class ControlLoop:
                         slot = slots[deadlines.index(first)]
                         slot.timeouts += 1
                         deadlines[slot.index] = first + period_s
+                        held = slot.index
                         out = slot.controller.on_timeout(int(clock() * 1e9))
                 cmd = None
                 latency_ns = -1
@@ -309,6 +311,10 @@ class ControlLoop:
                                 slot.lat_max = latency_ns
                             if latency_ns > period_ns:
                                 slot.misses += 1
+                if held >= 0:  # a loop a period behind (a hold and its send slower than a period)
+                    if deadlines[held] <= clock():  # skips the stale holds: the next one a period
+                        deadlines[held] = clock() + period_s  # from now, not a burst that never
+                    held = -1  # gives the CPU up (at SCHED_FIFO it would starve every other task)
                 # ---- off the critical path: recording, state changes, heartbeat, gains
                 if rec is not None and slot is not None:
                     if newer_queued:  # what controller.replay needs to skip this output too

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 import uuid
@@ -400,3 +401,44 @@ def test_frames_queued_before_the_loop_is_live_are_not_timed_and_only_the_newest
 def test_answer_newest_off_answers_every_queued_frame() -> None:
     echoes, m = _queued_then_live(CFG.replace(answer_newest=False), 3, 2)
     assert echoes == [0, 1, 2, 3, 4] and m.superseded == 0 and m.latency_excluded == 3
+
+
+def test_a_loop_behind_on_timeout_holds_skips_the_stale_ones_instead_of_bursting() -> None:
+    """The sensor is silent and every hold takes two periods of CPU (a machine too slow for the
+    rate; a 1-CPU guest). A loop that caught up one period at a time would always be behind: holds
+    back to back, the CPU never given up (at SCHED_FIFO it starves every other task). Instead the
+    next hold is a period after the late one: the loop waits between holds."""
+    period = 1e-3
+    cfg = CFG.replace(sensor_rate_hz=1.0 / period, timeout_periods=2.0)
+    from bridge.bus import open_bus
+
+    spec = f"virtual:behind-{uuid.uuid4().hex[:8]}"
+    bus = open_bus(spec, contract=CONTRACT, kinds=("SENSOR",))
+    loop = ControlLoop(cfg, CONTRACT, bus)
+    ctl = loop.slots[0].controller
+    real = ctl.on_timeout
+    spans: list[tuple[float, float]] = []
+
+    def slow_hold(t_ns: int) -> Any:
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < 2 * period:  # CPU, not sleep: as a slow machine
+            pass
+        out = real(t_ns)
+        spans.append((t0, time.perf_counter()))
+        return out
+
+    ctl.on_timeout = slow_hold  # type: ignore[method-assign]
+    sensor = open_bus(spec, contract=CONTRACT)
+    try:
+        loop.warm_up()
+        enc = Encoder(CONTRACT)
+        for k in range(3):  # a sensor that then goes quiet: the deadlines start from these
+            sensor.send(enc.sensor(k, 0.01, 0.1))
+        loop.run(duration_s=0.4)
+    finally:
+        bus.shutdown()
+        sensor.shutdown()
+    gaps = sorted(b0 - a1 for (_a0, a1), (b0, _b1) in itertools.pairwise(spans))
+    assert len(gaps) >= 10, spans
+    median = gaps[len(gaps) // 2]
+    assert median >= 0.5 * period, f"median gap between holds {median * 1e6:.0f} us"
