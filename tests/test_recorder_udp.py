@@ -16,9 +16,10 @@ import time
 from pathlib import Path
 
 import can
-import pytest
-
 import netns
+import pytest
+from test_recorder_process import _decoded, _stream
+
 from bridge.bus import open_bus, send
 from bridge.codec import Decoder
 from bridge.contract import load_contract
@@ -27,7 +28,6 @@ from bridge.mcap_log import schemas as S
 from bridge.mcap_log.decoded import record_decoded
 from bridge.mcap_log.framesock import CAN_EFF_FLAG, kernel_filters, parse_source
 from bridge.mcap_log.procsink import RecorderProcess, open_recorder, out_of_process_source
-from test_recorder_process import _decoded, _stream
 
 CONTRACT = load_contract()
 TX_KINDS = ("DAMPER_CMD", "CTRL_STATUS")
