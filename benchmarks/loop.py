@@ -35,12 +35,19 @@ average at the start; then the recorder on/off p99 ratio per profile. Profiles: 
 loop thread's profile), unit (as deployed by ``deploy/mrhil-controller.service``: SCHED_FIFO 80 for
 every thread of the process, then the loop's profile - so the recorder's writer, which holds the GIL
 the loop waits for, is not preempted by ordinary processes: no priority inversion on the GIL; what
-``mrhil control`` now does by default where privileged, ``controller.rt.ProcessPolicy``).
+``mrhil control`` now does by default where privileged, ``controller.rt.ProcessPolicy``), and pmqos
+(a diagnosis: the defaults while the benchmark holds ``/dev/cpu_dma_latency`` at 0 us, so that idle
+CPUs poll instead of halting: on a KVM/Firecracker guest a halted vCPU's wake-up is a VM exit).
+Recorder "process": ``RecorderProcess`` joining the bus itself (SocketCAN, or both udp ports), so
+no frame crosses from the loop. ``--probe``: a cyclictest-style probe process (SCHED_FIFO 99, a
+wake-up every period, ``benchmarks/platform_probe.py``) beside every case: its lateness and the
+time it was more than a period late are the floor the machine sets for any loop in it.
 
     .venv/bin/python benchmarks/loop.py                          # virtual bus, 1 kHz and 100 Hz, 60 s each
     .venv/bin/python benchmarks/loop.py --rates 1000 --duration 10 --profiles rt
     .venv/bin/mrhil vcan run -- .venv/bin/python benchmarks/loop.py --bus socketcan:vcan0
-    .venv/bin/python benchmarks/loop.py --corners 4 --rates 1000 --duration 30 --profiles default,rt,unit
+    .venv/bin/python benchmarks/loop.py --corners 4 --rates 1000 --duration 20 --profiles default,rt,unit \
+        --recorder off,on,process --probe
     .venv/bin/mrhil vcan run --timeout 500 --memory 2048M -- .venv/bin/python benchmarks/loop.py \
         --bus socketcan:vcan0 --corners 4 --rates 1000 --duration 15
 """
