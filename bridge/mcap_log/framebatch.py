@@ -58,6 +58,19 @@ _NO_BLOB = np.zeros((1, 1), dtype=np.uint8)
 _NO_LEN = np.zeros(1, dtype=np.int64)
 
 
+def _ancillary(anc: list[tuple[int, int, bytes]], ovfl: int) -> tuple[int, int]:
+    """The kernel receive stamp (ns, 0 if none) and the larger of ``ovfl`` and the ``SO_RXQ_OVFL``
+    count in a datagram's ancillary data."""
+    stamp = 0
+    for _lvl, typ, d in anc:
+        if typ == _SCM_TIMESTAMPNS:
+            sec, nsec = _STAMP.unpack_from(d)
+            stamp = sec * 1_000_000_000 + nsec
+        elif typ == SO_RXQ_OVFL:
+            ovfl = max(ovfl, int.from_bytes(d[:4], "little"))
+    return stamp, ovfl
+
+
 def _can_id_word(aid: int, ext: bool, rtr: bool, err: bool) -> int:
     """The kernel's ``can_id`` word: the id with the EFF/RTR/ERR flag bits."""
     word = int(aid) & (0x1FFFFFFF if ext else 0x7FF)
@@ -185,13 +198,7 @@ class FrameBatch:
                     nbytes, anc, flags, _ = recv(slots[n], _ANC_BYTES)
                 except (BlockingIOError, InterruptedError):
                     break
-                stamp = 0
-                for _lvl, typ, d in anc:
-                    if typ == _SCM_TIMESTAMPNS:
-                        sec, nsec = _STAMP.unpack_from(d)
-                        stamp = sec * 1_000_000_000 + nsec
-                    elif typ == SO_RXQ_OVFL:
-                        ovfl = max(ovfl, int.from_bytes(d[:4], "little"))
+                stamp, ovfl = _ancillary(anc, ovfl)
                 stamps[n] = stamp or time.time_ns()
                 sizes[n] = nbytes
                 dirs[n] = 0 if direction_in_frame else (_LOCAL if flags & _DONTROUTE else _RX)
@@ -249,13 +256,7 @@ class FrameBatch:
                 data, anc, _flags, _addr = recv(_UDP_DATAGRAM_BYTES, _ANC_BYTES)
             except (BlockingIOError, InterruptedError):
                 return ovfl, bad
-            stamp = 0
-            for _lvl, typ, d in anc:
-                if typ == _SCM_TIMESTAMPNS:
-                    sec, nsec = _STAMP.unpack_from(d)
-                    stamp = sec * 1_000_000_000 + nsec
-                elif typ == SO_RXQ_OVFL:
-                    ovfl = max(ovfl, int.from_bytes(d[:4], "little"))
+            stamp, ovfl = _ancillary(anc, ovfl)
             try:
                 m = unpack(data, raw=False)
                 word = _can_id_word(m["arbitration_id"], m["is_extended_id"], m["is_remote_frame"],
