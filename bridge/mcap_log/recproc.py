@@ -371,16 +371,12 @@ class RecorderCore:
 
     def _rotate(self) -> None:
         """Finish the file in progress, rename it from ``.part`` and open the next one of the series."""
-        from bridge.files import fsync_dir
         from bridge.mcap_log.recorder import PART_SUFFIX
         from bridge.mcap_log.rotate import part_path
 
         assert self.series is not None
         self.finish()
-        final = self.part[: -len(PART_SUFFIX)]
-        os.replace(self.part, final)
-        fsync_dir(os.path.dirname(os.path.abspath(final)))
-        self.files.append(final)
+        self.rename_finished()
         self.index += 1
         self.part = os.fspath(part_path(self.series, self.index)) + PART_SUFFIX
         self.stream, self.writer, channels = self._open_file(open(self.part, "wb", buffering=1 << 16),
