@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import threading
@@ -223,7 +224,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--probe", action="store_true",
                     help="with --corners: a platform probe process beside every case (cyclictest-style, "
                          "SCHED_FIFO 99 where permitted; benchmarks/platform_probe.py)")
+    ap.add_argument("--loop-cpu", default="none",
+                    help="with --corners: comma-separated none (the loop's thread floats) and CPU numbers "
+                         "(the loop's thread pinned there, [rt] cpu_affinity; the recorder process and the "
+                         "feeder on the other CPUs, as mrhil control places its recorder)")
     args = ap.parse_args(argv)
+    try:
+        args.loop_cpu = [None if x == "none" else (int(x),) for x in args.loop_cpu.split(",") if x]
+    except ValueError:
+        ap.error(f"--loop-cpu: expected none or CPU numbers, got {args.loop_cpu!r}")
+    allowed = os.sched_getaffinity(0)
+    for pin in args.loop_cpu:
+        if pin is not None and pin[0] not in allowed:
+            ap.error(f"--loop-cpu: CPU {pin[0]} is not one of this process's CPUs {sorted(allowed)}")
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]
     for p in profiles:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import math
 import multiprocessing as mp
@@ -38,14 +39,19 @@ ROOT = Path(__file__).resolve().parent.parent
 __all__ = ["CornerBus", "SplitBus", "corners_main", "run_corner_case", "steal_s", "udp_pair"]
 
 
-def steal_s() -> float | None:
-    """Host steal time of all CPUs so far, s (``/proc/stat``), or None where unavailable."""
+def steal_s(cpu: int | None = None) -> float | None:
+    """Host steal time so far, s (``/proc/stat``): of all CPUs, or of CPU ``cpu``; None where
+    unavailable."""
+    name = "cpu" if cpu is None else f"cpu{cpu}"
     try:
         with open("/proc/stat") as f:
-            fields = f.readline().split()
-        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+            for line in f:
+                fields = line.split()
+                if fields and fields[0] == name:
+                    return int(fields[8]) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return None
+    return None
 
 
 _CMD_PORT_OFFSET = 1  # udp: commands on their own port, so that no process reads its own frames
@@ -124,24 +130,28 @@ def udp_pair() -> CornerBus:
 
 
 def corner_configs_for(rate_hz: float, corners: int, profile: str,
-                       switch_interval_s: float | None = None) -> list[ControllerConfig]:
+                       switch_interval_s: float | None = None,
+                       loop_cpus: tuple[int, ...] | None = None) -> list[ControllerConfig]:
     """The controller settings of the run: K1 = 0, K2 = 2, the frame's velocity, ``profile`` rt
-    (``switch_interval_s``: an explicit ``[rt] switch_interval_s``, winning over the profile's)."""
+    (``switch_interval_s``: an explicit ``[rt] switch_interval_s``, winning over the profile's;
+    ``loop_cpus``: ``[rt] cpu_affinity``, the loop thread pinned)."""
     from controller.config import ControllerConfig, RtOptions
     from rig.rt_profile import merge_rt, realtime_profile
 
     base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=rate_hz)
-    rt = RtOptions(switch_interval_s=switch_interval_s)
+    rt = RtOptions(switch_interval_s=switch_interval_s, cpu_affinity=loop_cpus)
     base = base.replace(rt=merge_rt(rt, realtime_profile()) if profile in ("rt", "unit") else rt)
     return [base.replace(corner=c) for c in range(corners)]
 
 
 def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile: str, record: str | None,
-                     switch_interval_s: float | None, conn: Any, recorder_kind: str = "on") -> None:
+                     switch_interval_s: float | None, conn: Any, recorder_kind: str = "on",
+                     loop_cpus: tuple[int, ...] | None = None) -> None:
     """The controller process: ``ControlLoop`` over ``corners`` corners (as ``mrhil control
     --corners``), recorder on when ``record`` names a file (``recorder_kind`` "on": the in-process
-    ``Recorder``; "process": ``bridge.mcap_log.procsink.RecorderProcess``, reading the bus itself on
-    SocketCAN, else handed the frames); runs until the parent says stop."""
+    ``Recorder``; "process": ``bridge.mcap_log.procsink.RecorderProcess`` reading the bus itself,
+    on the CPUs the loop is not pinned to, as ``mrhil control`` starts it); runs until the parent
+    says stop."""
     from bridge.contract import load_contract
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
@@ -151,15 +161,15 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
 
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CONTROLLER_FIFO_PRIORITY))
     contract = load_contract()
-    cfgs = corner_configs_for(rate_hz, corners, profile, switch_interval_s)
+    cfgs = corner_configs_for(rate_hz, corners, profile, switch_interval_s, loop_cpus)
     bus = bus_spec.controller_bus(contract)
     rec = None
     meta = {**config_metadata(cfgs[0]), "bus": bus_spec.label}
     if record is not None and recorder_kind == "process":
-        from bridge.mcap_log.procsink import RecorderProcess
+        from bridge.mcap_log.procsink import RecorderProcess, recorder_cpus
 
         rec = RecorderProcess(record, contract, meta, source=bus_spec.recorder_sources(),
-                              tx_kinds=("DAMPER_CMD", "CTRL_STATUS"))
+                              tx_kinds=("DAMPER_CMD", "CTRL_STATUS"), cpu_affinity=recorder_cpus(loop_cpus))
     elif record is not None:
         from bridge.mcap_log import Recorder
 
@@ -181,22 +191,32 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
     if rec is not None:
         rec.close()
         rec_stats = {"dropped": int(rec.dropped), "bytes": Path(record).stat().st_size if record else 0}
+        if getattr(rec, "policy", ""):
+            rec_stats["policy"] = rec.policy
     bus.shutdown()
     conn.send(("done", {"metrics": m.as_dict(), "process_cpu_s": cpu, "loop_thread_cpu_s": thr,
                         "wall_s": wall, "recorder": rec_stats}))
 
 
 def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
-                 conn: Any, feeder_nice: int = 0) -> None:
+                 conn: Any, feeder_nice: int = 0, loop_cpus: tuple[int, ...] | None = None,
+                 feeder_pinned: bool = False) -> None:
     """The plant stand-in: every period the SENSOR frames of every corner back to back (y = A sin,
     z = dy/dt, the sample counter), paced on ``perf_counter``; a thread reads the commands and
-    times each one against its sensor frame (round trip, ns)."""
+    times each one against its sensor frame (round trip, ns). With ``loop_cpus`` it keeps off the
+    loop's CPUs (another ECU on a car)."""
     import numpy as np
 
     from bridge.bus import send
     from bridge.codec import Decoder, Encoder
     from bridge.contract import load_contract
 
+    if loop_cpus and feeder_pinned:
+        from bridge.mcap_log.procsink import recorder_cpus
+
+        rest = recorder_cpus(loop_cpus)
+        if rest:
+            os.sched_setaffinity(0, set(rest))
     contract = load_contract()
     encs = [Encoder(contract, corner=c) for c in range(corners)]
     tx, rx = bus_spec.feeder_buses(contract)
@@ -291,7 +311,8 @@ def _hold_cpu_latency() -> int:
 
 def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
                     recorder: str, out_dir: Path, switch_interval_s: float | None = None,
-                    probe: bool = False, feeder_nice: int = 0) -> dict[str, Any]:
+                    probe: bool = False, feeder_nice: int = 0,
+                    loop_cpus: tuple[int, ...] | None = None) -> dict[str, Any]:
     """One run: a fresh controller process and a fresh feeder process; what each measured
     (``probe``: with a platform probe process beside them, ``benchmarks/platform_probe.py``)."""
     ctx = mp.get_context("spawn")
@@ -299,10 +320,11 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     f_conn, f_child = ctx.Pipe()
     record = str(out_dir / f"ctl_{profile}_{uuid.uuid4().hex[:6]}.mcap") if recorder != "off" else None
     cp = ctx.Process(target=_controller_main,
-                     args=(bus_spec, rate_hz, corners, profile, record, switch_interval_s, c_child, recorder),
+                     args=(bus_spec, rate_hz, corners, profile, record, switch_interval_s, c_child, recorder,
+                           loop_cpus),
                      daemon=True)
     fp = ctx.Process(target=_feeder_main,
-                     args=(bus_spec, rate_hz, corners, duration_s, profile, f_child, feeder_nice),
+                     args=(bus_spec, rate_hz, corners, duration_s, profile, f_child, feeder_nice, loop_cpus),
                      daemon=True)
     cp.start()
     fp.start()
@@ -322,12 +344,14 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         time.sleep(0.3)  # the loop goes live (real-time settings, gc) before the first frame
         load = os.getloadavg()
         steal0 = steal_s()
+        pin_steal0 = None if not loop_cpus else steal_s(loop_cpus[0])
         f_conn.send("go")
         _wait(f_conn, duration_s + 120.0, "the feeder did not finish its periods", (fp, cp))
         f_conn.recv()  # ("sent", n): the last period's frames are out
         time.sleep(0.001)  # answered (a longer wait would count timeouts of a run that is over)
         c_conn.send("stop")
         steal1 = steal_s()
+        pin_steal1 = None if not loop_cpus else steal_s(loop_cpus[0])
         probed = None if platform is None else platform.stop().as_dict()
         if not f_conn.poll(30.0):
             raise RuntimeError("the feeder did not report")
@@ -350,10 +374,12 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     return {
         "bus": bus_spec.label, "rate_hz": rate_hz, "corners": corners, "duration_s": duration_s,
         "profile": profile, "recorder": recorder, "load_avg_1min": load[0],
+        "loop_cpus": None if loop_cpus is None else list(loop_cpus),
         "feeder_nice": feeder_nice if profile in ("default", "pmqos") else None,
         "final_states": sorted({c["final_state"] for c in m["corners"].values()}),
         "bad_events": m["bad_events"],
         "host_steal_s": None if steal0 is None or steal1 is None else steal1 - steal0,
+        "loop_cpu_steal_s": None if pin_steal0 is None or pin_steal1 is None else pin_steal1 - pin_steal0,
         "rt_applied": m["rt_applied"], "rt_warnings": m["rt_warnings"],
         "all": {"latency_p50_us": m["latency_p50_us"], "latency_p99_us": m["latency_p99_us"],
                 "latency_max_us": m["latency_max_us"], "deadline_misses": m["deadline_misses"],
@@ -371,20 +397,28 @@ def _pct(misses: int, samples: int) -> str:
     return f"{100.0 * misses / samples:.3f} %" if samples else "n/a"
 
 
+def case_label(r: dict[str, Any]) -> str:
+    """The profile of a case, with the loop's CPU where it was pinned (``rt@1``)."""
+    cpus = r.get("loop_cpus")
+    return r["profile"] if not cpus else f"{r['profile']}@{','.join(str(c) for c in cpus)}"
+
+
 def print_corner_table(results: list[dict[str, Any]]) -> None:
     """Every corner of every case, and the recorder-on/off p99 ratio per profile (same run)."""
-    print(f"{'profile':8} {'recorder':8} {'corner':6} {'p50 us':>8} {'p99 us':>8} {'max us':>9} "
+    print(f"{'profile':10} {'recorder':8} {'corner':6} {'p50 us':>8} {'p99 us':>8} {'max us':>9} "
           f"{'misses':>7} {'of':>7} {'miss %':>9}")
     for r in results:
         rows = [*r["per_corner"].items(), ("all", r["all"])]
         for name, c in rows:
-            print(f"{r['profile']:8} {r['recorder']:8} {name:6} "
+            print(f"{case_label(r):10} {r['recorder']:8} {name:6} "
                   f"{c['latency_p50_us']:8.1f} {c['latency_p99_us']:8.1f} {c['latency_max_us']:9.1f} "
                   f"{c['deadline_misses']:7d} {c['latency_samples']:7d} "
                   f"{_pct(c['deadline_misses'], c['latency_samples']):>9}")
         f = r["feeder"]
         steal = r["host_steal_s"]
         steal_text = "n/a" if steal is None else f"{steal * 1e3:.0f} ms"
+        if r.get("loop_cpu_steal_s") is not None:
+            steal_text += f" ({r['loop_cpu_steal_s'] * 1e3:.0f} ms of it the loop's CPU's)"
         nice = r.get("feeder_nice")
         print(f"    load avg {r['load_avg_1min']:.2f}, steal {steal_text}"
               + ("" if nice is None else f", feeder at nice {nice}") + "; "
@@ -404,10 +438,10 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
         if r["rt_applied"] or r["rt_warnings"]:
             print(f"    rt applied: {', '.join(r['rt_applied']) or 'none'}"
                   + (f"; not applied: {'; '.join(r['rt_warnings'])}" if r["rt_warnings"] else ""))
-    for profile in dict.fromkeys(r["profile"] for r in results):
+    for profile in dict.fromkeys(case_label(r) for r in results):
         def p99s(kind: str, profile: str = profile) -> list[float]:
             return [r["all"]["latency_p99_us"] for r in results
-                    if r["profile"] == profile and r["recorder"] == kind]
+                    if case_label(r) == profile and r["recorder"] == kind]
 
         off = p99s("off")
         for kind in ("on", "process"):
@@ -453,22 +487,21 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
     with tempfile.TemporaryDirectory(prefix="mrhil-loop4-") as tmp:
         for rate in rates:
             for _ in range(args.rounds):  # interleaved: a busy moment of the machine hits every case
-                for profile in profiles:
-                    for rec in recorders:
-                        try:
-                            r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
-                                                Path(tmp), args.switch_interval, args.probe,
-                                                args.feeder_nice)
-                        except RuntimeError as err:  # reported; the other cases still run
-                            print(f"profile {profile}, recorder {rec}: FAILED: {err}", file=sys.stderr,
-                                  flush=True)
-                            failed += 1
-                            continue
-                        results.append(r)
-                        if args.json:  # each case as soon as it is measured, should a later one fail
-                            print(json.dumps(r), file=sys.stderr, flush=True)
-                        else:
-                            print_corner_table([r])
+                for profile, pin, rec in itertools.product(profiles, args.loop_cpu, recorders):
+                    try:
+                        r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
+                                            Path(tmp), args.switch_interval, args.probe,
+                                            args.feeder_nice, pin)
+                    except RuntimeError as err:  # reported; the other cases still run
+                        print(f"profile {profile}, loop cpus {pin}, recorder {rec}: FAILED: {err}",
+                              file=sys.stderr, flush=True)
+                        failed += 1
+                        continue
+                    results.append(r)
+                    if args.json:  # each case as soon as it is measured, should a later one fail
+                        print(json.dumps(r), file=sys.stderr, flush=True)
+                    else:
+                        print_corner_table([r])
     if args.json:
         json.dump(results, sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -31,6 +31,8 @@ from controller.config import ControllerConfig
 from controller.errors import ConfigError
 
 if TYPE_CHECKING:
+    import can
+
     from bridge.contract import Contract
     from bridge.mcap_log import RecordSink
     from bridge.secoc import SecureEndpoint
@@ -255,6 +257,10 @@ class CornerSlot:
         "n_lat",
         "name",
         "on_sensor",
+        "rec_cmd",
+        "rec_latency_ns",
+        "rec_msg",
+        "rec_out",
         "secure",
         "sensor_id",
         "sensors",
@@ -291,6 +297,10 @@ class CornerSlot:
         self.verify = secure.verify if secure is not None else None
         self.timeout_s = config.timeout_periods * config.period_s
         self.latency = np.zeros(latency_capacity, dtype=np.int64)
+        self.rec_msg: can.Message | None = None  # an iteration whose recording waits for the burst's end
+        self.rec_cmd: can.Message | None = None
+        self.rec_latency_ns = -1
+        self.rec_out: Any = None
         self.reset()
 
     def reset(self) -> None:

@@ -213,6 +213,8 @@ class ControlLoop:
         woke_at = 0.0  # wall s of the last wake() hint to the recorder
         frames = tx_fail = foreign_ts = 0
         held = -1  # the corner whose timeout hold this iteration made
+        deferred = 0  # bit per slot.index: an iteration whose recording waits for the burst's end
+        flush = self._flush_deferred
         clock = time.time
         guard = self._begin()
         t_start = clock()
@@ -233,6 +235,12 @@ class ControlLoop:
                     wait = t_end - now
                 if wait < 0.0:
                     wait = 0.0
+                if deferred and pending_msg is None and pending_event is None:
+                    pending_msg, pending_event = bus_recv(bus, 0.0)  # the burst's next frame, if queued
+                    if pending_msg is None and pending_event is None:  # none: the loop is idle now
+                        deferred = flush(rec, deferred)
+                        rec.wake()
+                        woke_at = clock()
                 if pending_msg is not None or pending_event is not None:
                     msg, bus_event = pending_msg, pending_event  # polled while catching up
                     pending_msg = pending_event = None
@@ -242,6 +250,8 @@ class ControlLoop:
                 newer_queued = False
                 t_rx_ns = 0
                 if bus_event is not None:
+                    if deferred:
+                        deferred = flush(rec, deferred)
                     self._on_rx_event(bus_event, wait)  # flag it, never raise; do not spin on a dead bus
                 elif msg is None:
                     pass
@@ -254,6 +264,8 @@ class ControlLoop:
                         ts = t_wall  # a driver clock that is not the wall clock: use the receive time
                         foreign_ts += 1
                     t_rx_ns = int(ts * 1e9)
+                    if deferred >> slot.index & 1:  # its last output is not recorded yet
+                        deferred = flush(rec, deferred)
                     reject, frame = decode(authentic)
                     out = slot.on_sensor(reject, frame, t_rx_ns)
                     if out is not None:
@@ -277,6 +289,8 @@ class ControlLoop:
                     first = min(deadlines)
                     if first <= clock():  # the corner whose deadline passed first: a timeout hold
                         slot = slots[deadlines.index(first)]
+                        if deferred >> slot.index & 1:
+                            deferred = flush(rec, deferred)
                         slot.timeouts += 1
                         deadlines[slot.index] = first + period_s
                         held = slot.index
@@ -317,12 +331,22 @@ class ControlLoop:
                     held = -1  # gives the CPU up (at SCHED_FIFO it would starve every other task)
                 # ---- off the critical path: recording, state changes, heartbeat, gains
                 if rec is not None and slot is not None:
-                    if newer_queued:  # what controller.replay needs to skip this output too
-                        self._record_superseded(rec, stale_t_ns, stale_echo)
-                    self._record(rec, slot, msg, out, cmd, latency_ns)
-                    if out is not None and (slot.index == last_index or clock() - woke_at >= period_s):
-                        rec.wake()  # the period's last command is out: the recorder works now, not
-                        woke_at = clock()  # while the other corners' frames of the period wait
+                    if (out is not None and not newer_queued and slot.index != last_index
+                            and out.state is slot.last_state and clock() - woke_at < period_s):
+                        # the other corners' frames of the period may be queued behind this one:
+                        # their commands first, the recording once the burst is out (or idle)
+                        slot.rec_msg, slot.rec_cmd, slot.rec_latency_ns = msg, cmd, latency_ns
+                        slot.rec_out = out  # the controller's own object: not changed before the flush
+                        deferred |= 1 << slot.index
+                    else:
+                        if deferred:
+                            deferred = flush(rec, deferred)
+                        if newer_queued:  # what controller.replay needs to skip this output too
+                            self._record_superseded(rec, stale_t_ns, stale_echo)
+                        self._record(rec, slot, msg, out, cmd, latency_ns)
+                        if out is not None:
+                            rec.wake()  # the period's last command is out: the recorder works now,
+                            woke_at = clock()  # not while the other corners' frames of the period wait
                 if out is not None and slot is not None and out.state is not slot.last_state:
                     self._on_state(slot, out)
                 now = clock()
@@ -331,11 +355,17 @@ class ControlLoop:
                         if s.secure is not None:
                             self._send_security(s.secure.poll(now))
                 if now >= next_status:  # listen-only too: the heartbeat pings the service watchdog
+                    if deferred:
+                        deferred = flush(rec, deferred)
                     next_status = self._heartbeat(now, next_status, frames)
                 if self._gains is not None:
+                    if deferred:
+                        deferred = flush(rec, deferred)
                     self._apply_gains()
                 slot = None
         finally:
+            if deferred:
+                self._flush_deferred(rec, deferred)
             guard.restore()
             self.metrics.frames_received, self.metrics.tx_failures = frames, tx_fail
             commanded = [s for s in slots if s.sent]
@@ -486,6 +516,17 @@ class ControlLoop:
             if self.record_frames:
                 rec.frame(cmd, "tx")
         return True
+
+    def _flush_deferred(self, rec: RecordSink | None, deferred: int) -> int:
+        """Record the iterations whose recording waited for the end of their burst (``deferred``: a
+        bit per ``slot.index``), in corner order - the order a period's frames come in; returns 0.
+        A slot's bit is flushed before that corner is processed again, so its output is intact."""
+        if rec is not None:
+            for slot in self.slots:
+                if deferred >> slot.index & 1:
+                    self._record(rec, slot, slot.rec_msg, slot.rec_out, slot.rec_cmd, slot.rec_latency_ns)
+                    slot.rec_msg = slot.rec_cmd = slot.rec_out = None
+        return 0
 
     @staticmethod
     def _record_superseded(rec: RecordSink, t_ns: int, counter: int) -> None:

@@ -8,6 +8,7 @@ the recording itself is complete: every state and every rx/tx frame reaches the 
 
 from __future__ import annotations
 
+import math
 import time
 import uuid
 from typing import Any
@@ -88,3 +89,106 @@ def test_four_corners_wake_the_recorder_once_a_period() -> None:
 def test_one_corner_wakes_after_every_command() -> None:
     sink, sent = _run((2,), 50)
     assert sent == 50 and sink.wakes == sent  # the one corner is the last of its period
+
+
+class OrderSink(CountingSink):
+    """Notes, for every state recorded, its corner, counter echo and the commands sent by then."""
+
+    def __init__(self, sent: list[int]) -> None:
+        super().__init__()
+        self.sent = sent
+        self.rows: list[tuple[int, int, int, float]] = []
+
+    def controller_state(self, t_ns: int, **fields: Any) -> None:
+        super().controller_state(t_ns, **fields)
+        self.rows.append((int(fields["corner"]), int(fields["counter"]), self.sent[0], time.monotonic()))
+
+
+def _counting_send(monkeypatch: Any) -> list[int]:
+    import bridge.bus
+
+    sent = [0]
+    real = bridge.bus.send
+
+    def send(bus: can.BusABC, msg: can.Message, *a: Any, **k: Any) -> Any:
+        out = real(bus, msg, *a, **k)
+        sent[0] += 1
+        return out
+
+    monkeypatch.setattr(bridge.bus, "send", send)
+    return sent
+
+
+def test_a_periods_commands_all_go_out_before_its_states_are_recorded(monkeypatch: Any) -> None:
+    """Four corners' frames come back to back: recording corner FL's state before FR's command
+    would add the recording to FR's latency (and RL's, RR's). Every state of a period is recorded
+    after the period's fourth command, and each one is the output it was (the counter it echoed)."""
+    sent = _counting_send(monkeypatch)
+    periods = 100
+    ch = f"virtual:defer-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(ch, contract=CONTRACT, kinds=("SENSOR",))
+    sen_bus = open_bus(ch, contract=CONTRACT, kinds=())
+    base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=1000.0, timeout_periods=1e9, answer_newest=False,
+                            status_period_s=1e6)
+    sink = OrderSink(sent)
+    try:
+        loop = ControlLoop([base.replace(corner=c) for c in range(4)], CONTRACT, ctl_bus, recorder=sink)
+        loop.warm_up()
+        encs = [Encoder(CONTRACT, corner=c) for c in range(4)]
+        for k in range(periods):
+            for enc in encs:
+                sen_bus.send(enc.sensor(k, 0.001 * math.sin(0.05 * k), None))  # plausible: no holds
+        m = loop.run(duration_s=1.0 + 4e-3 * periods)
+    finally:
+        ctl_bus.shutdown()
+        sen_bus.shutdown()
+    assert m.commands_sent == 4 * periods and len(sink.rows) == 4 * periods
+    for i, (corner, echo, sent_by_then, _) in enumerate(sink.rows):
+        k = i // 4
+        assert (corner, echo) == (i % 4, k), (i, sink.rows[i])  # in arrival order, each its own output
+        if k:  # (period 0 starts the corners: a state change is recorded at once)
+            assert sent_by_then >= 4 * (k + 1), (i, sink.rows[i])  # after the period's last command
+    assert sink.frames["rx"] == sink.frames["tx"] == 4 * periods
+
+
+def test_a_burst_cut_short_is_recorded_once_the_loop_is_idle(monkeypatch: Any) -> None:
+    """Only three of four corners send (the fourth is silent): nothing ends the burst, so the
+    recording waits for the loop to find the bus idle - within the period, never lost."""
+    import threading
+
+    sent = _counting_send(monkeypatch)
+    periods, gap_s = 20, 0.03
+    ch = f"virtual:idle-{uuid.uuid4().hex[:8]}"
+    ctl_bus = open_bus(ch, contract=CONTRACT, kinds=("SENSOR",))
+    sen_bus = open_bus(ch, contract=CONTRACT, kinds=())
+    base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=1000.0, timeout_periods=1e9, answer_newest=False,
+                            status_period_s=1e6)
+    sink = OrderSink(sent)
+    sent_at: list[float] = []
+    encs = [Encoder(CONTRACT, corner=c) for c in range(3)]
+
+    def feed() -> None:
+        time.sleep(0.2)
+        for k in range(periods):
+            sent_at.append(time.monotonic())
+            for enc in encs:
+                sen_bus.send(enc.sensor(k, 0.001 * math.sin(0.05 * k), None))  # plausible: no holds
+            time.sleep(gap_s)
+
+    try:
+        loop = ControlLoop([base.replace(corner=c) for c in range(4)], CONTRACT, ctl_bus, recorder=sink)
+        loop.warm_up()
+        th = threading.Thread(target=feed)
+        th.start()
+        m = loop.run(duration_s=0.5 + periods * gap_s * 1.5)
+        th.join()
+    finally:
+        ctl_bus.shutdown()
+        sen_bus.shutdown()
+    assert m.commands_sent == 3 * periods and len(sink.rows) == 3 * periods
+    for i, (corner, echo, _, at) in enumerate(sink.rows):
+        k = i // 3
+        assert (corner, echo) == (i % 3, k), (i, sink.rows[i - 4:i + 4])
+        if k + 1 < periods:  # recorded before the next period's frames were sent: the idle flush
+            assert at < sent_at[k + 1], (i, at - sent_at[k])
+    assert sink.wakes >= periods  # and the recorder woken then

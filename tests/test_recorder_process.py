@@ -391,6 +391,33 @@ def test_the_recorder_runs_in_the_background_whatever_the_parents_policy(tmp_pat
     assert child == os.SCHED_BATCH and child_nice >= RECORDER_NICE
 
 
+def test_recorder_cpus_are_the_ones_the_loop_is_not_pinned_to() -> None:
+    from bridge.mcap_log.procsink import recorder_cpus
+
+    assert recorder_cpus((3,), {0, 1, 2, 3}) == (0, 1, 2)
+    assert recorder_cpus((1, 2), {0, 1, 2, 3}) == (0, 3)
+    assert recorder_cpus(None, {0, 1}) is None and recorder_cpus((), {0, 1}) is None  # loop not pinned
+    assert recorder_cpus((0,), {0}) is None  # one CPU: nowhere else to go, the parent's
+    assert recorder_cpus((5,), {0, 1}) == (0, 1)  # pinned outside the allowed set: all of them
+
+
+def test_the_recorder_process_runs_on_the_cpus_it_is_given_and_says_so_in_the_file(tmp_path: Path) -> None:
+    """``cpu_affinity``: the recorder process keeps to those CPUs (mrhil control gives it the ones its
+    loop is not pinned to); what it applied is :attr:`policy`, in its stats and in the file."""
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[-1]
+    path = tmp_path / "aff.mcap"
+    with RecorderProcess(path, CONTRACT, {"run": "aff"}, cpu_affinity=[cpu]) as rec:
+        assert os.sched_getaffinity(rec.pid) == {cpu}
+        assert os.sched_getaffinity(0) == set(allowed)  # the parent keeps its own
+        assert rec.policy.endswith(f"cpus [{cpu}]") and "nice" in rec.policy, rec.policy
+        assert rec.stats()["policy"] == rec.policy
+    with RecorderProcess(tmp_path / "any.mcap", CONTRACT, {}) as other:
+        assert os.sched_getaffinity(other.pid) == set(allowed)  # None: the parent's CPUs
+    with LogReader(path) as log:
+        assert log.run_metadata()["recorder_process"] == rec.policy
+
+
 def test_the_recorder_process_rotates_into_complete_files(tmp_path: Path) -> None:
     """rotate_bytes / rotate_s as RotatingRecorder: STEM-000.mcap, ... each a complete log with the
     DBC and its rotation index; every frame in exactly one file; an earlier series is removed."""

@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from bridge.mcap_log.recorder import Recorder
     from bridge.vocab import ControllerEventKind
 
-__all__ = ["RecorderProcess", "open_recorder", "out_of_process_source"]
+__all__ = ["RecorderProcess", "open_recorder", "out_of_process_source", "recorder_cpus"]
 
 _F_SETPIPE_SZ = 1031
 _PIPE_BYTES = 1 << 20  # the default pipe-max-size: ~3,000 controller states of slack
@@ -96,7 +96,10 @@ class RecorderProcess:
     (None: every frame sent from this host is tx);
     rotate_bytes/rotate_s: split the log into ``STEM-000.mcap``, ``STEM-001.mcap``, ... as
     :class:`~bridge.mcap_log.rotate.RotatingRecorder` does (done in the recorder process; after
-    :meth:`close`, :attr:`files` lists them and :attr:`path` is the last).
+    :meth:`close`, :attr:`files` lists them and :attr:`path` is the last);
+    cpu_affinity: the CPUs the recorder process may run on (:func:`recorder_cpus`: those the control
+    loop is not pinned to), None: the parent's. What the process applied (policy, nice, CPUs) is
+    :attr:`policy`.
 
     Raises
     ------
@@ -126,6 +129,7 @@ class RecorderProcess:
         rotate_s: float | None = None,
         tx_kinds: tuple[str, ...] | None = None,
         can_filters: Sequence[Mapping[str, Any]] | None = None,
+        cpu_affinity: Sequence[int] | None = None,
     ) -> None:
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
@@ -172,7 +176,8 @@ class RecorderProcess:
                "chunk_size": int(chunk_size), "flush_interval_s": float(flush_interval_s),
                "compression": compression, "part_path": self.part_path, **rotation,
                "tx_ids": _ids_of(contract, tx_kinds),
-               "can_filters": None if can_filters is None else [dict(f) for f in can_filters]}
+               "can_filters": None if can_filters is None else [dict(f) for f in can_filters],
+               "cpu_affinity": None if cpu_affinity is None else sorted(int(c) for c in cpu_affinity)}
         self._pipe_bytes = int(pipe_bytes)
         self._proc, self._wfd, self._out = self._spawn(cfg)
         ready = self._read_line(float(start_timeout_s))
@@ -185,6 +190,7 @@ class RecorderProcess:
             raise LogInitializationError(f"recorder process for {self.path!r} (source {source!r}) did not "
                                          f"start: {why}")
         self.source_address: str | None = ready.get("source")
+        self.policy: str = str(ready.get("policy", ""))
 
     # ----------------------------------------------------------------- start
     def _spawn(self, cfg: dict[str, Any]) -> tuple[subprocess.Popen[bytes], int, IO[bytes]]:
@@ -382,7 +388,7 @@ class RecorderProcess:
         return {"written": self._sent, "dropped": self._dropped, "failed": self.failed,
                 "error": None if self.error is None else str(self.error), "process": dict(self.child_stats),
                 "frames_lost": int(self.child_stats.get("socket_drops", 0)),
-                "pid": self._proc.pid}
+                "pid": self._proc.pid, "policy": self.policy}
 
     @property
     def pid(self) -> int:
@@ -507,6 +513,22 @@ def out_of_process_source(interface: str, channel: str | None,
     return None
 
 
+def recorder_cpus(loop_cpus: Sequence[int] | None, allowed: set[int] | None = None) -> tuple[int, ...] | None:
+    """The CPUs for a recorder process beside a control loop pinned to ``loop_cpus``: the process's
+    other CPUs (``allowed``, default ``os.sched_getaffinity(0)``), so that the recorder's rounds
+    never run on the loop's CPU. None (the parent's CPUs) where the loop is not pinned or pinned to
+    every allowed CPU (a one-CPU machine: nowhere else to go)."""
+    if not loop_cpus:
+        return None
+    if allowed is None:
+        try:
+            allowed = os.sched_getaffinity(0)
+        except (AttributeError, OSError):
+            return None
+    rest = sorted(set(allowed) - set(loop_cpus))
+    return tuple(rest) or None
+
+
 def open_recorder(
     path: str | os.PathLike[str],
     contract: Contract | None,
@@ -520,6 +542,7 @@ def open_recorder(
     rotate_bytes: int | None = None,
     rotate_s: float | None = None,
     tx_kinds: tuple[str, ...] | None = None,
+    cpu_affinity: Sequence[int] | None = None,
 ) -> RecorderProcess | Recorder:
     """The recorder a control process should use for a bus: a :class:`RecorderProcess` reading the
     bus on its own socket where another process can see it (``out_of_process=None``: SocketCAN,
@@ -528,7 +551,8 @@ def open_recorder(
     ``out_of_process=True`` forces the process (frames forwarded through the pipe where it cannot
     see the bus); ``False`` forces the in-process recorder. ``rotate_bytes``/``rotate_s`` split the
     log into a series (:mod:`bridge.mcap_log.rotate`) in either; ``tx_kinds`` as for
-    :class:`RecorderProcess` (the in-process recorder is told the direction per frame).
+    :class:`RecorderProcess` (the in-process recorder is told the direction per frame);
+    ``cpu_affinity`` the recorder process's CPUs (the in-process recorder shares the loop's).
     Raises :class:`LogInitializationError`."""
     from bridge.mcap_log.recorder import Recorder
     from bridge.mcap_log.rotate import RotatingRecorder
@@ -538,7 +562,8 @@ def open_recorder(
         out_of_process = source is not None
     if out_of_process:
         return RecorderProcess(path, contract, metadata, source=source, time_base=time_base,
-                               rotate_bytes=rotate_bytes, rotate_s=rotate_s, tx_kinds=tx_kinds)
+                               rotate_bytes=rotate_bytes, rotate_s=rotate_s, tx_kinds=tx_kinds,
+                               cpu_affinity=cpu_affinity)
     if rotate_bytes is not None or rotate_s is not None:
         return RotatingRecorder(path, contract, metadata, rotate_bytes=rotate_bytes, rotate_s=rotate_s,
                                 time_base=time_base)

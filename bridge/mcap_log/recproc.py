@@ -25,6 +25,7 @@ wake-up per frame: the per-round cost is paid once for a few hundred frames.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -448,33 +449,48 @@ def _udp_filters(can_filters: list[dict[str, Any]] | None) -> list[tuple[int, in
 RECORDER_NICE = 10  # the recorder's CPU weight under contention: ~1/9 of a nice-0 control loop's
 
 
-def _background_policy() -> None:
-    """Run in the background whatever the parent was: ``SCHED_BATCH`` at nice ``RECORDER_NICE``.
+def _background_policy(cpu_affinity: list[int] | None = None) -> str:
+    """Run in the background whatever the parent was: ``SCHED_BATCH`` at nice ``RECORDER_NICE``,
+    and on ``cpu_affinity`` where given (the CPUs the control loop is not pinned to); what was
+    applied, as one line ("SCHED_BATCH nice 10 cpus [0]").
 
     A SCHED_FIFO policy inherited from a real-time controller would let the recorder compete with
     the control loop; and at the loop's own nice 0 a recorder round (a few ms of decoding and
     encoding) takes a CPU the loop needs when the machine is busy. Batch at nice 10 yields to the
     loop at every wake-up, and the socket (8 MiB) and pipe (1 MiB) buffers cover the seconds it may
-    wait. Neither change needs a privilege (a process may always lower its own priority)."""
+    wait. Off the loop's CPU it also leaves the loop's caches and wake-ups alone. None of these
+    needs a privilege (a process may always lower its own priority and narrow its CPUs)."""
+    applied = []
     try:
         if os.sched_getscheduler(0) != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        applied.append("SCHED_BATCH")
     except (AttributeError, OSError):
-        pass
+        applied.append("SCHED_OTHER")
     try:
         now = os.getpriority(os.PRIO_PROCESS, 0)
         if now < RECORDER_NICE:
             os.setpriority(os.PRIO_PROCESS, 0, RECORDER_NICE)
+        applied.append(f"nice {os.getpriority(os.PRIO_PROCESS, 0)}")
     except (AttributeError, OSError):
         pass
+    if cpu_affinity:
+        try:
+            os.sched_setaffinity(0, set(cpu_affinity))
+        except (AttributeError, OSError) as err:
+            applied.append(f"cpus {sorted(cpu_affinity)} refused ({err})")
+    with contextlib.suppress(AttributeError, OSError):
+        applied.append(f"cpus {sorted(os.sched_getaffinity(0))}")
+    return " ".join(applied)
 
 
 def main() -> int:
     """Entry point of the recorder process (see the module docstring); exit 0 once the file is finished."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _background_policy()
     cfg = json.loads(sys.stdin.readline())
+    policy = _background_policy(cfg.get("cpu_affinity"))
+    cfg["metadata"] = {**cfg.get("metadata", {}), "recorder_process": policy}  # what it runs at, in the file
     try:
         core = RecorderCore(cfg)
     except Exception as err:  # reported to the parent, which raises LogInitializationError
@@ -486,7 +502,7 @@ def main() -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     parent = os.getppid()
-    print(json.dumps({"ready": True, "source": core.address}), flush=True)
+    print(json.dumps({"ready": True, "source": core.address, "policy": policy}), flush=True)
     orphaned = False
     try:
         core.run()

@@ -401,6 +401,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if record_path:
             from bridge.mcap_log import open_recorder
+            from bridge.mcap_log.procsink import recorder_cpus
 
             meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
                     "bus_settings": bus_settings.effective(),
@@ -409,9 +410,13 @@ def run(args: argparse.Namespace) -> int:
                 recorder = open_recorder(record_path, contract, meta, interface=bus_settings.interface,
                                          channel=bus_settings.channel, options=bus_settings.options,
                                          rotate_bytes=rotate_bytes,
-                                         rotate_s=rotate_s, tx_kinds=("DAMPER_CMD", "CTRL_STATUS"))
+                                         rotate_s=rotate_s, tx_kinds=("DAMPER_CMD", "CTRL_STATUS"),
+                                         cpu_affinity=recorder_cpus(cfg.rt.cpu_affinity))
             except Exception as err:
                 raise CommandError(f"cannot record to {record_path!r}: {err}") from err
+            if getattr(recorder, "policy", ""):  # the recorder process: what it runs at, and where
+                print(f"mrhil control: recorder process pid {recorder.pid}: {recorder.policy}",  # type: ignore[union-attr]
+                      file=sys.stderr)
         if arming is not None:
             arming.start(bus_settings, recorder)  # SIGUSR1 / the enable frame arm it from now on
         try:
