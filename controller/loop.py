@@ -25,7 +25,12 @@ The output not commanded is recorded as a ``ControllerEventKind.SUPERSEDED`` eve
 Nothing on that path logs or does I/O other than the bus; recording (a ``bridge.mcap_log.RecordSink``,
 non-blocking) happens after the command went out, then the sink's ``wake()`` hint - once a period:
 after the last corner's command, or a period after the last hint (a woken writer thread competes for
-the GIL with the frames of the period still waiting). Recording, state
+the GIL with the frames of the period still waiting). With several corners a corner's recording
+waits for the end of its period's burst (the other corners' frames are queued behind it: recording
+FL first would add to FR's, RL's and RR's latency): it is kept in the slot (``rec_*``) and recorded
+after the last corner's command, when the loop polls the bus and finds it idle, before another
+record (a state change, bus event, heartbeat, gains) or before the same corner is handled again -
+in arrival order, never lost. Recording, state
 changes (also logged: ``bridge.logfmt.log_event``), the heartbeat, bus events, gains reloads and the
 metrics are methods. Per corner a CTRL_STATUS heartbeat goes out every ``status_period_s`` (state,
 fault bits plus LOOP_OVERRUN after one of its deadline misses, its miss count); under systemd the loop
