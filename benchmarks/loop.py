@@ -42,6 +42,9 @@ Recorder "process": ``RecorderProcess`` joining the bus itself (SocketCAN, or bo
 no frame crosses from the loop. ``--probe``: a cyclictest-style probe process (SCHED_FIFO 99, a
 wake-up every period, ``benchmarks/platform_probe.py``) beside every case: its lateness and the
 time it was more than a period late are the floor the machine sets for any loop in it.
+``--loop-cpu none,1``: each case unpinned and with the loop's thread pinned to CPU 1 (``[rt]
+cpu_affinity``; the recorder process on the other CPUs, as ``mrhil control`` places it; the feeder
+floats), the case labelled ``rt@1``; the steal of the loop's CPU is printed beside the machine's.
 
     .venv/bin/python benchmarks/loop.py                          # virtual bus, 1 kHz and 100 Hz, 60 s each
     .venv/bin/python benchmarks/loop.py --rates 1000 --duration 10 --profiles rt
@@ -209,7 +212,9 @@ def main(argv: list[str] | None = None) -> int:
                          "thread's profile) and, with --corners, unit (as deployed: the systemd unit's "
                          "CPUSchedulingPolicy=fifo 80 for every thread of the process, then the profile) and "
                          "pmqos (a diagnosis: the controller's defaults while the benchmark holds "
-                         "/dev/cpu_dma_latency at 0 us system-wide, so that idle CPUs do not halt)")
+                         "/dev/cpu_dma_latency at 0 us system-wide, so that idle CPUs do not halt) and "
+                         "gcfreeze (a diagnosis: the defaults with only [rt] gc_freeze, the collector frozen "
+                         "for the run)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--corners", type=int, default=1,
                     help="corners on the one controller process (> 1: controller and feeder processes)")
@@ -240,8 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]
     for p in profiles:
-        if p not in ("default", "pmqos", "rt", "unit"):
-            ap.error(f"--profiles: unknown profile {p!r} (default, pmqos, rt, unit)")
+        if p not in ("default", "gcfreeze", "pmqos", "rt", "unit"):
+            ap.error(f"--profiles: unknown profile {p!r} (default, gcfreeze, pmqos, rt, unit)")
         if p == "unit" and args.corners == 1:
             ap.error("--profiles unit: only with --corners (the controller in its own process)")
     for x in args.recorder.split(","):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import itertools
 import json
 import math
@@ -140,6 +141,8 @@ def corner_configs_for(rate_hz: float, corners: int, profile: str,
 
     base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=rate_hz)
     rt = RtOptions(switch_interval_s=switch_interval_s, cpu_affinity=loop_cpus)
+    if profile == "gcfreeze":  # a diagnosis: the defaults with only the collector frozen for the run
+        rt = dataclasses.replace(rt, gc_freeze=True)
     base = base.replace(rt=merge_rt(rt, realtime_profile()) if profile in ("rt", "unit") else rt)
     return [base.replace(corner=c) for c in range(corners)]
 
@@ -375,7 +378,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         "bus": bus_spec.label, "rate_hz": rate_hz, "corners": corners, "duration_s": duration_s,
         "profile": profile, "recorder": recorder, "load_avg_1min": load[0],
         "loop_cpus": None if loop_cpus is None else list(loop_cpus),
-        "feeder_nice": feeder_nice if profile in ("default", "pmqos") else None,
+        "feeder_nice": feeder_nice if profile in ("default", "gcfreeze", "pmqos") else None,
         "final_states": sorted({c["final_state"] for c in m["corners"].values()}),
         "bad_events": m["bad_events"],
         "host_steal_s": None if steal0 is None or steal1 is None else steal1 - steal0,

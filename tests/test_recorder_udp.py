@@ -203,3 +203,30 @@ def test_kernel_filters_follow_python_cans_socketcan_packing() -> None:
         kernel_filters([{"can_id": 1}])
     with pytest.raises(ValueError, match="at most 512"):
         kernel_filters([{"can_id": 1, "can_mask": 1}] * 513)
+
+
+def test_mrhil_control_puts_its_recorder_off_the_loops_cpu_and_says_so(tmp_path: Path) -> None:
+    """``mrhil control --cpu N --record F`` on udp_multicast: the recorder process runs on the other
+    CPUs (all of them on a one-CPU machine), what it runs at is printed at start and kept in the MCAP."""
+    if not _inside("test_mrhil_control_puts_its_recorder_off_the_loops_cpu_and_says_so"):
+        return
+    import os
+    import subprocess
+    import sys
+
+    group, port = _group()
+    allowed = sorted(os.sched_getaffinity(0))
+    pin = allowed[-1]
+    want = [c for c in allowed if c != pin] or allowed
+    log = tmp_path / "ctl.mcap"
+    out = subprocess.run([sys.executable, "-m", "bridge", "control", "--bus",
+                          f"udp_multicast:{group},port={port}", "--cpu", str(pin), "--rt", "off",
+                          "--duration", "1.0", "--record", str(log)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if "recorder process pid" in ln]
+    assert len(lines) == 1 and lines[0].endswith(f"cpus {want}"), out.stderr
+    with LogReader(log) as reader:
+        assert reader.complete
+        policy = reader.run_metadata()["recorder_process"]
+    assert policy == lines[0].split(": ", 2)[-1] and "SCHED_BATCH" in policy
