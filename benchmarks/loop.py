@@ -37,7 +37,9 @@ every thread of the process, then the loop's profile - so the recorder's writer,
 the loop waits for, is not preempted by ordinary processes: no priority inversion on the GIL; what
 ``mrhil control`` now does by default where privileged, ``controller.rt.ProcessPolicy``), and pmqos
 (a diagnosis: the defaults while the benchmark holds ``/dev/cpu_dma_latency`` at 0 us, so that idle
-CPUs poll instead of halting: on a KVM/Firecracker guest a halted vCPU's wake-up is a VM exit).
+CPUs poll instead of halting: on a KVM/Firecracker guest a halted vCPU's wake-up is a VM exit);
+two more diagnoses: gcfreeze (the defaults with the collector frozen) and rtnopm (the rt profile
+without the PM QoS request: on this project's VM polling idle vCPUs draw 10 ms host stalls).
 Recorder "process": ``RecorderProcess`` joining the bus itself (SocketCAN, or both udp ports), so
 no frame crosses from the loop. ``--probe``: a cyclictest-style probe process (SCHED_FIFO 99, a
 wake-up every period, ``benchmarks/platform_probe.py``) beside every case: its lateness and the
@@ -214,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
                          "pmqos (a diagnosis: the controller's defaults while the benchmark holds "
                          "/dev/cpu_dma_latency at 0 us system-wide, so that idle CPUs do not halt) and "
                          "gcfreeze (a diagnosis: the defaults with only [rt] gc_freeze, the collector frozen "
-                         "for the run)")
+                         "for the run) and rtnopm (a diagnosis: the rt profile without its PM QoS request)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--corners", type=int, default=1,
                     help="corners on the one controller process (> 1: controller and feeder processes)")
@@ -245,8 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]
     for p in profiles:
-        if p not in ("default", "gcfreeze", "pmqos", "rt", "unit"):
-            ap.error(f"--profiles: unknown profile {p!r} (default, gcfreeze, pmqos, rt, unit)")
+        if p not in ("default", "gcfreeze", "pmqos", "rt", "rtnopm", "unit"):
+            ap.error(f"--profiles: unknown profile {p!r} (default, gcfreeze, pmqos, rt, rtnopm, unit)")
         if p == "unit" and args.corners == 1:
             ap.error("--profiles unit: only with --corners (the controller in its own process)")
     for x in args.recorder.split(","):

@@ -143,7 +143,11 @@ def corner_configs_for(rate_hz: float, corners: int, profile: str,
     rt = RtOptions(switch_interval_s=switch_interval_s, cpu_affinity=loop_cpus)
     if profile == "gcfreeze":  # a diagnosis: the defaults with only the collector frozen for the run
         rt = dataclasses.replace(rt, gc_freeze=True)
-    base = base.replace(rt=merge_rt(rt, realtime_profile()) if profile in ("rt", "unit") else rt)
+    if profile in ("rt", "unit"):
+        rt = merge_rt(rt, realtime_profile())
+    elif profile == "rtnopm":  # a diagnosis: the real-time profile without its PM QoS request
+        rt = dataclasses.replace(merge_rt(rt, realtime_profile()), cpu_dma_latency_us=None)
+    base = base.replace(rt=rt)
     return [base.replace(corner=c) for c in range(corners)]
 
 
@@ -228,7 +232,7 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     # it: below the controller's SCHED_FIFO 80 in the rt profiles (a steady clock); with the default
     # settings at ``feeder_nice`` (--feeder-nice; set before the receive thread starts, which
     # inherits it: nice is per thread on Linux).
-    if profile in ("rt", "unit"):
+    if profile in ("rt", "rtnopm", "unit"):
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
     elif feeder_nice:  # default, pmqos
