@@ -51,12 +51,19 @@ class CountingSink:
         self.wakes += 1
 
 
+BASE = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=1000.0, timeout_periods=1e9, answer_newest=False,
+                        status_period_s=1e6)  # no timeouts, every queued frame answered, no heartbeat
+
+
+def _buses(name: str) -> tuple[can.BusABC, can.BusABC]:
+    """The controller's bus (SENSOR frames) and the sensor side's, on a fresh virtual channel."""
+    ch = f"virtual:{name}-{uuid.uuid4().hex[:8]}"
+    return open_bus(ch, contract=CONTRACT, kinds=("SENSOR",)), open_bus(ch, contract=CONTRACT, kinds=())
+
+
 def _run(corners: tuple[int, ...], periods: int) -> tuple[CountingSink, int]:
-    ch = f"virtual:wake-{uuid.uuid4().hex[:8]}"
-    ctl_bus = open_bus(ch, contract=CONTRACT, kinds=("SENSOR",))
-    sen_bus = open_bus(ch, contract=CONTRACT, kinds=())
-    base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=1000.0, timeout_periods=1e9, answer_newest=False,
-                            status_period_s=1e6)
+    ctl_bus, sen_bus = _buses("wake")
+    base = BASE
     sink = CountingSink()
     try:
         loop = ControlLoop([base.replace(corner=c) for c in corners], CONTRACT, ctl_bus, recorder=sink)
@@ -104,6 +111,14 @@ class OrderSink(CountingSink):
         self.rows.append((int(fields["corner"]), int(fields["counter"]), self.sent[0], time.monotonic()))
 
 
+def _in_arrival_order(rows: list[tuple[int, int, int, float]], corners: int, periods: int, sent: int) -> None:
+    """A command per frame, and row i is corner i % corners's output for period i // corners (its
+    counter): in arrival order, each state its own output, none lost or repeated."""
+    assert sent == corners * periods == len(rows), (sent, len(rows))
+    for i, row in enumerate(rows):
+        assert row[:2] == (i % corners, i // corners), (i, rows[max(0, i - 4):i + 4])
+
+
 def _counting_send(monkeypatch: Any) -> list[int]:
     import bridge.bus
 
@@ -125,11 +140,8 @@ def test_a_periods_commands_all_go_out_before_its_states_are_recorded(monkeypatc
     after the period's fourth command, and each one is the output it was (the counter it echoed)."""
     sent = _counting_send(monkeypatch)
     periods = 100
-    ch = f"virtual:defer-{uuid.uuid4().hex[:8]}"
-    ctl_bus = open_bus(ch, contract=CONTRACT, kinds=("SENSOR",))
-    sen_bus = open_bus(ch, contract=CONTRACT, kinds=())
-    base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=1000.0, timeout_periods=1e9, answer_newest=False,
-                            status_period_s=1e6)
+    ctl_bus, sen_bus = _buses("defer")
+    base = BASE
     sink = OrderSink(sent)
     try:
         loop = ControlLoop([base.replace(corner=c) for c in range(4)], CONTRACT, ctl_bus, recorder=sink)
@@ -142,12 +154,10 @@ def test_a_periods_commands_all_go_out_before_its_states_are_recorded(monkeypatc
     finally:
         ctl_bus.shutdown()
         sen_bus.shutdown()
-    assert m.commands_sent == 4 * periods and len(sink.rows) == 4 * periods
-    for i, (corner, echo, sent_by_then, _) in enumerate(sink.rows):
-        k = i // 4
-        assert (corner, echo) == (i % 4, k), (i, sink.rows[i])  # in arrival order, each its own output
-        if k:  # (period 0 starts the corners: a state change is recorded at once)
-            assert sent_by_then >= 4 * (k + 1), (i, sink.rows[i])  # after the period's last command
+    _in_arrival_order(sink.rows, 4, periods, m.commands_sent)
+    for i, (_, echo, sent_by_then, _) in enumerate(sink.rows):
+        if echo:  # (period 0 starts the corners: a state change is recorded at once)
+            assert sent_by_then >= 4 * (echo + 1), (i, sink.rows[i])  # after the period's last command
     assert sink.frames["rx"] == sink.frames["tx"] == 4 * periods
 
 
@@ -158,11 +168,8 @@ def test_a_burst_cut_short_is_recorded_once_the_loop_is_idle(monkeypatch: Any) -
 
     sent = _counting_send(monkeypatch)
     periods, gap_s = 20, 0.03
-    ch = f"virtual:idle-{uuid.uuid4().hex[:8]}"
-    ctl_bus = open_bus(ch, contract=CONTRACT, kinds=("SENSOR",))
-    sen_bus = open_bus(ch, contract=CONTRACT, kinds=())
-    base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=1000.0, timeout_periods=1e9, answer_newest=False,
-                            status_period_s=1e6)
+    ctl_bus, sen_bus = _buses("idle")
+    base = BASE
     sink = OrderSink(sent)
     sent_at: list[float] = []
     encs = [Encoder(CONTRACT, corner=c) for c in range(3)]
@@ -185,10 +192,8 @@ def test_a_burst_cut_short_is_recorded_once_the_loop_is_idle(monkeypatch: Any) -
     finally:
         ctl_bus.shutdown()
         sen_bus.shutdown()
-    assert m.commands_sent == 3 * periods and len(sink.rows) == 3 * periods
-    for i, (corner, echo, _, at) in enumerate(sink.rows):
-        k = i // 3
-        assert (corner, echo) == (i % 3, k), (i, sink.rows[i - 4:i + 4])
-        if k + 1 < periods:  # recorded before the next period's frames were sent: the idle flush
-            assert at < sent_at[k + 1], (i, at - sent_at[k])
+    _in_arrival_order(sink.rows, 3, periods, m.commands_sent)
+    for i, (_, echo, _, at) in enumerate(sink.rows):
+        if echo + 1 < periods:  # recorded before the next period's frames were sent: the idle flush
+            assert at < sent_at[echo + 1], (i, at - sent_at[echo])
     assert sink.wakes >= periods  # and the recorder woken then
