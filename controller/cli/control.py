@@ -401,7 +401,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if record_path:
             from bridge.mcap_log import open_recorder
-            from bridge.mcap_log.procsink import recorder_cpus
+            from bridge.mcap_log.procsink import RecorderProcess, recorder_cpus
 
             meta = {**config_metadata(cfg), "bus": args.bus or bus_settings.spec(),
                     "bus_settings": bus_settings.effective(),
@@ -414,8 +414,8 @@ def run(args: argparse.Namespace) -> int:
                                          cpu_affinity=recorder_cpus(cfg.rt.cpu_affinity))
             except Exception as err:
                 raise CommandError(f"cannot record to {record_path!r}: {err}") from err
-            if getattr(recorder, "policy", ""):  # the recorder process: what it runs at, and where
-                print(f"mrhil control: recorder process pid {recorder.pid}: {recorder.policy}",  # type: ignore[union-attr]
+            if isinstance(recorder, RecorderProcess):  # what the recorder process runs at, and where
+                print(f"mrhil control: recorder process pid {recorder.pid}: {recorder.policy}",
                       file=sys.stderr)
         if arming is not None:
             arming.start(bus_settings, recorder)  # SIGUSR1 / the enable frame arm it from now on
