@@ -41,9 +41,11 @@ CPUs poll instead of halting: on a KVM/Firecracker guest a halted vCPU's wake-up
 two more diagnoses: gcfreeze (the defaults with the collector frozen) and rtnopm (the rt profile
 without the PM QoS request: on this project's VM polling idle vCPUs draw 10 ms host stalls).
 Recorder "process": ``RecorderProcess`` joining the bus itself (SocketCAN, or both udp ports), so
-no frame crosses from the loop. ``--probe``: a cyclictest-style probe process (SCHED_FIFO 99, a
-wake-up every period, ``benchmarks/platform_probe.py``) beside every case: its lateness and the
-time it was more than a period late are the floor the machine sets for any loop in it.
+no frame crosses from the loop, at its default SCHED_IDLE; "process-batch" the same at SCHED_BATCH
+nice 10 (the former policy, for the comparison: ``benchmarks/recorder_yield.py`` isolates it).
+``--probe``: a cyclictest-style probe process (SCHED_FIFO 99, a wake-up every period,
+``benchmarks/platform_probe.py``) beside every case: its lateness and the time it was more than a
+period late are the floor the machine sets for any loop in it.
 ``--loop-cpu none,1``: each case unpinned and with the loop's thread pinned to CPU 1 (``[rt]
 cpu_affinity``; the recorder process on the other CPUs, as ``mrhil control`` places it; the feeder
 floats), the case labelled ``rt@1``; the steal of the loop's CPU is printed beside the machine's.
@@ -221,8 +223,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--corners", type=int, default=1,
                     help="corners on the one controller process (> 1: controller and feeder processes)")
     ap.add_argument("--recorder", default="off,on,process",
-                    help="with --corners: comma-separated off, on (the in-process Recorder) and process "
-                         "(bridge.mcap_log.procsink.RecorderProcess)")
+                    help="with --corners: comma-separated off, on (the in-process Recorder), process "
+                         "(bridge.mcap_log.procsink.RecorderProcess, SCHED_IDLE) and process-batch (the "
+                         "same at SCHED_BATCH nice 10, the former policy)")
     ap.add_argument("--rounds", type=int, default=1, help="with --corners: repeat every case")
     ap.add_argument("--feeder-nice", type=int, default=0, choices=range(0, 20), metavar="0..19",
                     help="with --corners, default profile: the feeder (the plant stand-in, another ECU "
@@ -252,8 +255,8 @@ def main(argv: list[str] | None = None) -> int:
         if p == "unit" and args.corners == 1:
             ap.error("--profiles unit: only with --corners (the controller in its own process)")
     for x in args.recorder.split(","):
-        if x not in ("on", "off", "process"):
-            ap.error(f"--recorder: unknown value {x!r} (off, on, process)")
+        if x not in ("on", "off", "process", "process-batch"):
+            ap.error(f"--recorder: unknown value {x!r} (off, on, process, process-batch)")
     if not 1 <= args.corners <= 4:
         ap.error(f"--corners must be 1..4, got {args.corners}")
     if args.corners > 1 or args.bus == "udp":

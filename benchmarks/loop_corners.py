@@ -172,11 +172,12 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
     bus = bus_spec.controller_bus(contract)
     rec = None
     meta = {**config_metadata(cfgs[0]), "bus": bus_spec.label}
-    if record is not None and recorder_kind == "process":
+    if record is not None and recorder_kind in ("process", "process-batch"):
         from bridge.mcap_log.procsink import RecorderProcess, recorder_cpus
 
         rec = RecorderProcess(record, contract, meta, source=bus_spec.recorder_sources(),
-                              tx_kinds=("DAMPER_CMD", "CTRL_STATUS"), cpu_affinity=recorder_cpus(loop_cpus))
+                              tx_kinds=("DAMPER_CMD", "CTRL_STATUS"), cpu_affinity=recorder_cpus(loop_cpus),
+                              sched="batch" if recorder_kind == "process-batch" else "idle")
     elif record is not None:
         from bridge.mcap_log import Recorder
 
@@ -451,7 +452,7 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
                     if case_label(r) == profile and r["recorder"] == kind]
 
         off = p99s("off")
-        for kind in ("on", "process"):
+        for kind in ("on", "process", "process-batch"):
             on = p99s(kind)
             if on and off:
                 print(f"recorder {kind} / off p99, profile {profile}: {np.median(on) / np.median(off):.2f}x "

@@ -49,11 +49,16 @@ class ProbeResult:
         return sum(b - a for a, b in self.stall_windows_ns) / 1e6
 
 
-def _probe_main(period_s: float, conn: Any) -> None:
+def _probe_main(period_s: float, conn: Any, fifo: bool = True, cpus: tuple[int, ...] | None = None) -> None:
     policy = "SCHED_OTHER"
-    with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(_PROBE_PRIORITY))
-        policy = f"SCHED_FIFO:{_PROBE_PRIORITY}"
+    if cpus:
+        os.sched_setaffinity(0, set(cpus))
+    if fifo:
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(_PROBE_PRIORITY))
+            policy = f"SCHED_FIFO:{_PROBE_PRIORITY}"
+    if cpus:
+        policy += f" cpus {sorted(os.sched_getaffinity(0))}"
     cap = 1 << 20
     late = np.zeros(cap, dtype=np.int64)
     due_wall = np.zeros(cap, dtype=np.int64)
@@ -78,13 +83,14 @@ def _probe_main(period_s: float, conn: Any) -> None:
 
 
 class PlatformProbe:
-    """The probe in its own process (see the module docstring)."""
+    """The probe in its own process (see the module docstring); ``fifo=False`` keeps it at the
+    default policy (a nice-0 task's wake-ups), ``cpus`` pins it."""
 
-    def __init__(self, period_s: float) -> None:
+    def __init__(self, period_s: float, fifo: bool = True, cpus: tuple[int, ...] | None = None) -> None:
         self.period_s = float(period_s)
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_probe_main, args=(self.period_s, child), daemon=True)
+        self._proc = ctx.Process(target=_probe_main, args=(self.period_s, child, fifo, cpus), daemon=True)
         self.policy = ""
 
     def start(self) -> None:

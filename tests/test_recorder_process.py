@@ -364,31 +364,46 @@ def test_a_killed_controller_leaves_a_finished_file_saying_so(tmp_path: Path) ->
     assert any(f"control process (pid {proc.pid}) ended without closing" in t for t in texts), texts
 
 
-def test_the_recorder_runs_in_the_background_whatever_the_parents_policy(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("sched", "policy_name"), [(None, "SCHED_IDLE"), ("batch", "SCHED_BATCH")])
+def test_the_recorder_runs_in_the_background_whatever_the_parents_policy(
+        tmp_path: Path, sched: str | None, policy_name: str) -> None:
     """A real-time controller's SCHED_FIFO would be inherited by the process it starts, and at the
-    loop's nice 0 it would take CPUs the loop needs: the recorder runs SCHED_BATCH at nice 10
-    (the parent SCHED_FIFO where this test may set it, else as it is), the parent keeps its own."""
+    loop's nice 0 it would take CPUs the loop needs: the recorder runs SCHED_IDLE by default
+    (``sched="batch"``: SCHED_BATCH) at nice 10 (the parent SCHED_FIFO where this test may set it,
+    else as it is), the parent keeps its own, and what the recorder applied is reported."""
     import subprocess
     import sys
 
     from bridge.mcap_log.recproc import RECORDER_NICE
 
+    kw = "" if sched is None else f", sched={sched!r}"
     code = (
         "import contextlib, os, time\n"
         "from bridge.contract import load_contract\n"
         "from bridge.mcap_log import RecorderProcess\n"
         "with contextlib.suppress(PermissionError):\n"
         "    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))\n"
-        f"rec = RecorderProcess({str(tmp_path / 'p.mcap')!r}, load_contract(), {{}})\n"
+        f"rec = RecorderProcess({str(tmp_path / 'p.mcap')!r}, load_contract(), {{}}{kw})\n"
         "print(os.sched_getscheduler(0), os.sched_getscheduler(rec.pid),\n"
         "      os.getpriority(os.PRIO_PROCESS, 0), os.getpriority(os.PRIO_PROCESS, rec.pid), flush=True)\n"
+        "print(rec.policy, flush=True)\n"
         "rec.close()\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          check=True)
-    parent, child, parent_nice, child_nice = map(int, out.stdout.split())
+    numbers, reported = out.stdout.splitlines()[:2]
+    parent, child, parent_nice, child_nice = map(int, numbers.split())
     assert parent in (os.SCHED_FIFO, os.SCHED_OTHER) and parent_nice == os.getpriority(os.PRIO_PROCESS, 0)
-    assert child == os.SCHED_BATCH and child_nice >= RECORDER_NICE
+    assert child == getattr(os, policy_name) and child_nice >= RECORDER_NICE
+    assert reported.startswith(f"{policy_name} nice {child_nice} cpus ")
+    with LogReader(tmp_path / "p.mcap") as log:
+        assert log.run_metadata()["recorder_process"] == reported
+
+
+def test_a_recorder_policy_it_does_not_know_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    with pytest.raises(LogInitializationError, match="sched 'fifo' is not one of idle, batch"):
+        RecorderProcess(tmp_path / "p.mcap", load_contract(), {}, sched="fifo")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_recorder_cpus_are_the_ones_the_loop_is_not_pinned_to() -> None:

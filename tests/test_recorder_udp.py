@@ -229,4 +229,4 @@ def test_mrhil_control_puts_its_recorder_off_the_loops_cpu_and_says_so(tmp_path:
     with LogReader(log) as reader:
         assert reader.complete
         policy = reader.run_metadata()["recorder_process"]
-    assert policy == lines[0].split(": ", 2)[-1] and "SCHED_BATCH" in policy
+    assert policy == lines[0].split(": ", 2)[-1] and "SCHED_IDLE" in policy

@@ -17,7 +17,9 @@ import marshal
 import struct
 from typing import Any, Final
 
-__all__ = ["FINAL", "KEYS", "LOSS", "MAX_RECORD", "PIPE_BUF", "decode_records", "encode_record"]
+__all__ = [
+    "FINAL", "KEYS", "LOSS", "MAX_RECORD", "PIPE_BUF", "RECORDER_SCHED", "decode_records", "encode_record",
+]
 
 LOSS: Final = 100
 """``(LOSS, total_lost)``: records the writer could not hand over so far (a running total)."""
@@ -26,6 +28,10 @@ FINAL: Final = 101
 KEYS: Final = 102
 """``(KEYS, id, names)``: the field names of the states ``(CTRL | PLANT, t_ns, id, values)`` that
 follow (sent in the same write as the first of them, and again after any lost write)."""
+
+RECORDER_SCHED: Final = ("idle", "batch")
+"""The scheduling policies the control process may start its recorder process at (``SCHED_IDLE``,
+``SCHED_BATCH``); the first is the default."""
 
 PIPE_BUF: Final = 4096
 MAX_RECORD: Final = PIPE_BUF - 2

@@ -98,8 +98,10 @@ class RecorderProcess:
     :class:`~bridge.mcap_log.rotate.RotatingRecorder` does (done in the recorder process; after
     :meth:`close`, :attr:`files` lists them and :attr:`path` is the last);
     cpu_affinity: the CPUs the recorder process may run on (:func:`recorder_cpus`: those the control
-    loop is not pinned to), None: the parent's. What the process applied (policy, nice, CPUs) is
-    :attr:`policy`.
+    loop is not pinned to), None: the parent's; sched: the process's scheduling policy, ``"idle"``
+    (``SCHED_IDLE``, the default: any other task's wake-up preempts a recorder round at once) or
+    ``"batch"`` (``SCHED_BATCH`` nice 10, the former default: a wake-up may wait up to a tick behind
+    a round). What the process applied (policy, nice, CPUs) is :attr:`policy`.
 
     Raises
     ------
@@ -130,7 +132,11 @@ class RecorderProcess:
         tx_kinds: tuple[str, ...] | None = None,
         can_filters: Sequence[Mapping[str, Any]] | None = None,
         cpu_affinity: Sequence[int] | None = None,
+        sched: str = H.RECORDER_SCHED[0],
     ) -> None:
+        if sched not in H.RECORDER_SCHED:
+            raise LogInitializationError(f"recorder process sched {sched!r} is not one of "
+                                         f"{', '.join(H.RECORDER_SCHED)}")
         if compression not in _COMPRESSION:
             raise LogInitializationError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
         frames = frames or ("bus" if source else "forward")
@@ -177,7 +183,8 @@ class RecorderProcess:
                "compression": compression, "part_path": self.part_path, **rotation,
                "tx_ids": _ids_of(contract, tx_kinds),
                "can_filters": None if can_filters is None else [dict(f) for f in can_filters],
-               "cpu_affinity": None if cpu_affinity is None else sorted(int(c) for c in cpu_affinity)}
+               "cpu_affinity": None if cpu_affinity is None else sorted(int(c) for c in cpu_affinity),
+               "sched": sched}
         self._pipe_bytes = int(pipe_bytes)
         self._proc, self._wfd, self._out = self._spawn(cfg)
         ready = self._read_line(float(start_timeout_s))

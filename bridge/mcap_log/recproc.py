@@ -446,26 +446,35 @@ def _udp_filters(can_filters: list[dict[str, Any]] | None) -> list[tuple[int, in
     return [struct.unpack_from("=II", raw, 8 * i) for i in range(len(raw) // 8)]
 
 
-RECORDER_NICE = 10  # the recorder's CPU weight under contention: ~1/9 of a nice-0 control loop's
+RECORDER_NICE = 10  # the recorder's CPU weight under SCHED_BATCH: ~1/9 of a nice-0 control loop's
 
 
-def _background_policy(cpu_affinity: list[int] | None = None) -> str:
-    """Run in the background whatever the parent was: ``SCHED_BATCH`` at nice ``RECORDER_NICE``,
-    and on ``cpu_affinity`` where given (the CPUs the control loop is not pinned to); what was
-    applied, as one line ("SCHED_BATCH nice 10 cpus [0]").
+def _background_policy(cpu_affinity: list[int] | None = None, sched: str = "idle") -> str:
+    """Run in the background whatever the parent was, at ``sched`` (``"idle"``: ``SCHED_IDLE``;
+    ``"batch"``: ``SCHED_BATCH``), at nice ``RECORDER_NICE``, and on ``cpu_affinity`` where given
+    (the CPUs the control loop is not pinned to); what was applied, as one line
+    ("SCHED_IDLE nice 10 cpus [0]").
 
     A SCHED_FIFO policy inherited from a real-time controller would let the recorder compete with
-    the control loop; and at the loop's own nice 0 a recorder round (a few ms of decoding and
-    encoding) takes a CPU the loop needs when the machine is busy. Batch at nice 10 yields to the
-    loop at every wake-up, and the socket (8 MiB) and pipe (1 MiB) buffers cover the seconds it may
-    wait. Off the loop's CPU it also leaves the loop's caches and wake-ups alone. None of these
-    needs a privilege (a process may always lower its own priority and narrow its CPUs)."""
+    the control loop. A lower weight is not enough either: a recorder round is a few ms of decoding
+    and encoding, and EEVDF protects a running task's slice (``sched_base_slice``, 1.4 ms on two
+    CPUs) from a nice-0 wake-up until the next tick (4 ms at HZ 250). Traced on this project's VM
+    (``perf sched``): the control loop waited 5 ms behind a SCHED_BATCH nice 10 round while the
+    other CPU idled. A SCHED_IDLE task is preempted at once by any other task's wake-up, and the
+    scheduler places a wake-up on a CPU that runs only SCHED_IDLE work as on an idle one. The
+    socket (8 MiB) and pipe (1 MiB) buffers cover the seconds a starved recorder may wait; what
+    they cannot hold is counted and reported. Off the loop's CPU it also leaves the loop's caches
+    and wake-ups alone. None of these needs a privilege (a process may always lower its own
+    priority and narrow its CPUs)."""
+    if sched not in H.RECORDER_SCHED:
+        raise ValueError(f"recorder sched {sched!r}: expected one of {', '.join(H.RECORDER_SCHED)}")
     applied = []
+    policy, name = (os.SCHED_IDLE, "SCHED_IDLE") if sched == "idle" else (os.SCHED_BATCH, "SCHED_BATCH")
     try:
         if os.sched_getscheduler(0) != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
-        applied.append("SCHED_BATCH")
+        os.sched_setscheduler(0, policy, os.sched_param(0))
+        applied.append(name)
     except (AttributeError, OSError):
         applied.append("SCHED_OTHER")
     try:
@@ -489,7 +498,7 @@ def main() -> int:
     """Entry point of the recorder process (see the module docstring); exit 0 once the file is finished."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     cfg = json.loads(sys.stdin.readline())
-    policy = _background_policy(cfg.get("cpu_affinity"))
+    policy = _background_policy(cfg.get("cpu_affinity"), cfg.get("sched", "idle"))
     cfg["metadata"] = {**cfg.get("metadata", {}), "recorder_process": policy}  # what it runs at, in the file
     try:
         core = RecorderCore(cfg)
