@@ -17,8 +17,10 @@ chaos-control case q = 0.98, omega = 7.78) of ``--duration`` wall seconds. Repor
   can prevent.
 
 Each rate is run twice, back to back: with the controller's default settings and with the ``--rt``
-profile of ``mrhil hil`` (``rig.rt_profile``: SCHED_FIFO, mlockall, gc frozen, PM QoS
-CPU latency 0 us); the ratio rt/default of p50 and p99 is printed.
+profile of ``mrhil hil`` (``rig.rt_profile``: SCHED_FIFO, mlockall, gc frozen, the loop pinned to
+the highest CPU and that CPU's PM QoS resume latency 0 us); the ratio rt/default of p50 and p99 is
+printed. ``rtglobal``: the former profile (unpinned, ``/dev/cpu_dma_latency`` 0 us: every idle CPU
+polls), for the comparison.
 
 Targets on the virtual bus: controller p99 < 300 us at 1 kHz, no deadline misses at 100 Hz.
 
@@ -38,8 +40,9 @@ the loop waits for, is not preempted by ordinary processes: no priority inversio
 ``mrhil control`` now does by default where privileged, ``controller.rt.ProcessPolicy``), and pmqos
 (a diagnosis: the defaults while the benchmark holds ``/dev/cpu_dma_latency`` at 0 us, so that idle
 CPUs poll instead of halting: on a KVM/Firecracker guest a halted vCPU's wake-up is a VM exit);
-two more diagnoses: gcfreeze (the defaults with the collector frozen) and rtnopm (the rt profile
-without the PM QoS request: on this project's VM polling idle vCPUs draw 10 ms host stalls).
+more diagnoses: gcfreeze (the defaults with the collector frozen), rtglobal (the former rt
+profile: unpinned, every idle CPU polling; on this project's VM two polling vCPUs draw 10 ms host
+stalls) and rtnopm (the rt profile without any PM QoS request: the loop's CPU halts when idle).
 Recorder "process": ``RecorderProcess`` joining the bus itself (SocketCAN, or both udp ports), so
 no frame crosses from the loop, at its default SCHED_IDLE; "process-batch" the same at SCHED_BATCH
 nice 10 (the former policy, for the comparison: ``benchmarks/recorder_yield.py`` isolates it).
@@ -124,11 +127,12 @@ def bare_echo_round_trip_ns(spec: str, n: int, period_s: float) -> dict[str, flo
 
 def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
              switch_interval_s: float | None = None, profile: str = "default") -> dict[str, Any]:
+    from loop_corners import profile_rt
+
     from controller.config import ControllerConfig
     from plant_sim.model import SuspensionParams
     from plant_sim.node import PlantConfig, divisor_for_rate
     from rig.config import HilConfig
-    from rig.rt_profile import realtime_profile
     from rig.run import run_hil
 
     h = 0.001
@@ -137,8 +141,8 @@ def run_rate(bus: str, rate_hz: float, duration_s: float, out_dir: Path,
                         publish_velocity=True)
     spec = bus if not bus.startswith("virtual") else f"virtual:bench-{uuid.uuid4().hex[:8]}"
     ccfg = ControllerConfig(K1=0.0, K2=2.0)
-    if profile == "rt":
-        ccfg = ccfg.replace(rt=realtime_profile())
+    if profile != "default":
+        ccfg = ccfg.replace(rt=profile_rt(profile, ccfg.rt))
     cfg = HilConfig(plant=plant, controller=ccfg, bus=spec, mode="realtime",
                     before_s=0.0, duration_s=duration_s, transient_s=min(20.0, duration_s / 2),
                     record=str(out_dir / f"loop_{int(rate_hz)}.mcap"), rerun="none",
@@ -218,7 +222,9 @@ def main(argv: list[str] | None = None) -> int:
                          "pmqos (a diagnosis: the controller's defaults while the benchmark holds "
                          "/dev/cpu_dma_latency at 0 us system-wide, so that idle CPUs do not halt) and "
                          "gcfreeze (a diagnosis: the defaults with only [rt] gc_freeze, the collector frozen "
-                         "for the run) and rtnopm (a diagnosis: the rt profile without its PM QoS request)")
+                         "for the run), rtglobal (a diagnosis: the former rt profile, unpinned, with "
+                         "/dev/cpu_dma_latency 0) and rtnopm (a diagnosis: the rt profile without any PM QoS "
+                         "request)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--corners", type=int, default=1,
                     help="corners on the one controller process (> 1: controller and feeder processes)")
@@ -250,8 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]
     for p in profiles:
-        if p not in ("default", "gcfreeze", "pmqos", "rt", "rtnopm", "unit"):
-            ap.error(f"--profiles: unknown profile {p!r} (default, gcfreeze, pmqos, rt, rtnopm, unit)")
+        if p not in ("default", "gcfreeze", "pmqos", "rt", "rtglobal", "rtnopm", "unit"):
+            ap.error(f"--profiles: unknown profile {p!r} "
+                     "(default, gcfreeze, pmqos, rt, rtglobal, rtnopm, unit)")
         if p == "unit" and args.corners == 1:
             ap.error("--profiles unit: only with --corners (the controller in its own process)")
     for x in args.recorder.split(","):

@@ -31,6 +31,8 @@ from typing import TYPE_CHECKING, Any
 import can
 import numpy as np
 
+from controller.config import RtOptions
+
 if TYPE_CHECKING:
     from bridge.contract import Contract
     from controller.config import ControllerConfig
@@ -130,23 +132,37 @@ def udp_pair() -> CornerBus:
                      f"udp_multicast:{group},port={port + _CMD_PORT_OFFSET}")
 
 
+def profile_rt(profile: str, rt: RtOptions) -> RtOptions:
+    """``rt`` (the explicit ``[rt]`` settings) under ``profile``: default/pmqos (as is), gcfreeze (a
+    diagnosis: only the collector frozen), rt/unit (``realtime_profile``: the loop pinned to the
+    highest CPU, that CPU's resume latency 0), rtglobal (a diagnosis: the former profile, unpinned,
+    the global ``/dev/cpu_dma_latency`` 0 instead: every idle CPU polls) and rtnopm (a diagnosis:
+    the profile without any PM QoS request)."""
+    from rig.rt_profile import merge_rt, realtime_profile
+
+    if profile == "gcfreeze":
+        return dataclasses.replace(rt, gc_freeze=True)
+    if profile in ("rt", "unit"):
+        return merge_rt(rt, realtime_profile())
+    if profile == "rtglobal":
+        former = dataclasses.replace(realtime_profile(), cpu_affinity=None, cpu_resume_latency_us=None,
+                                     cpu_dma_latency_us=0)
+        return merge_rt(rt, former)
+    if profile == "rtnopm":
+        return dataclasses.replace(merge_rt(rt, realtime_profile()), cpu_resume_latency_us=None)
+    return rt
+
+
 def corner_configs_for(rate_hz: float, corners: int, profile: str,
                        switch_interval_s: float | None = None,
                        loop_cpus: tuple[int, ...] | None = None) -> list[ControllerConfig]:
-    """The controller settings of the run: K1 = 0, K2 = 2, the frame's velocity, ``profile`` rt
-    (``switch_interval_s``: an explicit ``[rt] switch_interval_s``, winning over the profile's;
-    ``loop_cpus``: ``[rt] cpu_affinity``, the loop thread pinned)."""
-    from controller.config import ControllerConfig, RtOptions
-    from rig.rt_profile import merge_rt, realtime_profile
+    """The controller settings of the run: K1 = 0, K2 = 2, the frame's velocity, ``profile``
+    (:func:`profile_rt`; ``switch_interval_s``: an explicit ``[rt] switch_interval_s``, winning over
+    the profile's; ``loop_cpus``: ``[rt] cpu_affinity``, the loop thread pinned there)."""
+    from controller.config import ControllerConfig
 
     base = ControllerConfig(K1=0.0, K2=2.0, sensor_rate_hz=rate_hz)
-    rt = RtOptions(switch_interval_s=switch_interval_s, cpu_affinity=loop_cpus)
-    if profile == "gcfreeze":  # a diagnosis: the defaults with only the collector frozen for the run
-        rt = dataclasses.replace(rt, gc_freeze=True)
-    if profile in ("rt", "unit"):
-        rt = merge_rt(rt, realtime_profile())
-    elif profile == "rtnopm":  # a diagnosis: the real-time profile without its PM QoS request
-        rt = dataclasses.replace(merge_rt(rt, realtime_profile()), cpu_dma_latency_us=None)
+    rt = profile_rt(profile, RtOptions(switch_interval_s=switch_interval_s, cpu_affinity=loop_cpus))
     base = base.replace(rt=rt)
     return [base.replace(corner=c) for c in range(corners)]
 
@@ -176,7 +192,8 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
         from bridge.mcap_log.procsink import RecorderProcess, recorder_cpus
 
         rec = RecorderProcess(record, contract, meta, source=bus_spec.recorder_sources(),
-                              tx_kinds=("DAMPER_CMD", "CTRL_STATUS"), cpu_affinity=recorder_cpus(loop_cpus),
+                              tx_kinds=("DAMPER_CMD", "CTRL_STATUS"),
+                              cpu_affinity=recorder_cpus(cfgs[0].rt.cpu_affinity),
                               sched="batch" if recorder_kind == "process-batch" else "idle")
     elif record is not None:
         from bridge.mcap_log import Recorder
@@ -233,7 +250,7 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     # it: below the controller's SCHED_FIFO 80 in the rt profiles (a steady clock); with the default
     # settings at ``feeder_nice`` (--feeder-nice; set before the receive thread starts, which
     # inherits it: nice is per thread on Linux).
-    if profile in ("rt", "rtnopm", "unit"):
+    if profile in ("rt", "rtglobal", "rtnopm", "unit"):
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
     elif feeder_nice:  # default, pmqos

@@ -60,6 +60,10 @@ class RtOptions:
         CPUs out of deep idle states: they poll instead of halting, so a thread woken by a frame
         starts at once (on a KVM/Firecracker guest with ``cpuidle-haltpoll`` an idle vCPU halts
         and its wake-up costs a VM exit and an IPI otherwise). Costs a busy CPU while held.
+    cpu_resume_latency_us: the same limit for the loop's CPUs only (``cpu_affinity``, else the
+        CPUs the loop's thread may run on): each CPU's PM QoS resume latency
+        (``/sys/devices/system/cpu/cpuN/power/pm_qos_resume_latency_us``) for the run, restored
+        afterwards, or None. 0 keeps those CPUs polling when idle and lets the others halt.
     """
 
     sched_fifo_priority: int | None = None
@@ -68,12 +72,14 @@ class RtOptions:
     gc_freeze: bool = False
     switch_interval_s: float | None = None
     cpu_dma_latency_us: int | None = None
+    cpu_resume_latency_us: int | None = None
 
     def __post_init__(self) -> None:
-        lat = self.cpu_dma_latency_us
-        if lat is not None and (not isinstance(lat, int) or isinstance(lat, bool)
-                                or not 0 <= lat <= 2_000_000_000):
-            raise ConfigError(f"rt.cpu_dma_latency_us must be an int in 0..2e9 us, got {lat!r}")
+        for name in ("cpu_dma_latency_us", "cpu_resume_latency_us"):
+            lat = getattr(self, name)
+            if lat is not None and (not isinstance(lat, int) or isinstance(lat, bool)
+                                    or not 0 <= lat <= 2_000_000_000):
+                raise ConfigError(f"rt.{name} must be an int in 0..2e9 us, got {lat!r}")
         p = self.sched_fifo_priority
         if p is not None and (not isinstance(p, int) or isinstance(p, bool) or not 1 <= p <= 99):
             raise ConfigError(f"rt.sched_fifo_priority must be an int in 1..99, got {p!r}")
@@ -478,6 +484,9 @@ def settings_sections() -> tuple[Section, ...]:
               1e-6, 1.0, nullable=True, default_text="unchanged", flag="--switch-interval", example=1e-4),
         Field("cpu_dma_latency_us", "int", r.cpu_dma_latency_us, "PM QoS CPU latency request", "us", 0,
               2_000_000_000, nullable=True, default_text="none", flag="--cpu-latency-us", example=0),
+        Field("cpu_resume_latency_us", "int", r.cpu_resume_latency_us,
+              "PM QoS resume latency of the loop's CPUs only", "us", 0, 2_000_000_000, nullable=True,
+              default_text="none", example=0),
     ))
     return (controller, rt)
 

@@ -8,14 +8,16 @@
 * ``sys.setswitchinterval`` (the GIL hand-off interval, process-wide), restored afterwards;
 * a PM QoS CPU latency request (``/dev/cpu_dma_latency``, the interface cyclictest uses): the
   int32 written stays in force while the file is open, and closing it (:meth:`RtGuard.restore`,
-  or the process ending) withdraws it.
+  or the process ending) withdraws it;
+* a per-CPU PM QoS resume latency for the loop's CPUs only (:mod:`controller.pmqos`), restored
+  by :meth:`RtGuard.restore` or, should the process die, by its guardian.
 
 Where a setting is not permitted (no CAP_SYS_NICE, RLIMIT_MEMLOCK, no such CPU, not Linux) it is
 skipped and a warning string is collected and emitted with ``warnings.warn`` - never raised.
 
-The real-time profile (:func:`realtime_profile`: SCHED_FIFO 80, mlockall, gc frozen, PM QoS CPU
-latency 0 us) is what ``mrhil hil --rt`` gives the loop and what a
-deployment (``mrhil control``, the systemd unit) gets *by default* where the process has the
+The real-time profile (:func:`realtime_profile`: SCHED_FIFO 80, mlockall, gc frozen, the loop
+pinned to the highest CPU and that CPU's resume latency 0 us) is what ``mrhil hil --rt`` gives the
+loop and what a deployment (``mrhil control``, the systemd unit) gets *by default* where the process has the
 privileges for it (:func:`service_rt`: root, CAP_SYS_NICE or an RLIMIT_RTPRIO that permits the
 priority, :func:`rt_privileges`); without them it is reported as not applied and nothing fails.
 """
@@ -35,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.config import RtOptions
+from controller.pmqos import CPU_RESUME_LATENCY_PATH, ResumeLatencyHold
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
@@ -45,11 +48,22 @@ CONTROLLER_FIFO_PRIORITY = 80
 _CAP_SYS_NICE = 23  # linux/capability.h
 
 
-def realtime_profile() -> RtOptions:
+def profile_cpu(allowed: set[int] | None = None) -> int | None:
+    """The CPU the real-time profile pins the loop to: the highest of ``allowed`` (this process's
+    CPUs by default), since CPU 0 takes most of the housekeeping; None with a single CPU."""
+    if allowed is None:
+        allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+    return max(allowed) if len(allowed) > 1 else None
+
+
+def realtime_profile(allowed: set[int] | None = None) -> RtOptions:
     """The controller loop's RtOptions under the real-time profile (``--rt``, and a privileged
-    service by default)."""
+    service by default): SCHED_FIFO 80, mlockall, gc frozen, the loop pinned to
+    :func:`profile_cpu` (the recorder process then runs on the others) and that CPU's PM QoS
+    resume latency 0 (it polls when idle, the others may halt)."""
+    cpu = profile_cpu(allowed)
     return RtOptions(sched_fifo_priority=CONTROLLER_FIFO_PRIORITY, mlockall=True, gc_freeze=True,
-                     cpu_dma_latency_us=0)
+                     cpu_affinity=None if cpu is None else (cpu,), cpu_resume_latency_us=0)
 
 
 def merge_rt(explicit: RtOptions, profile: RtOptions) -> RtOptions:
@@ -210,6 +224,7 @@ class RtGuard:
         self._gc_frozen = False
         self._old_switch: float | None = None
         self._qos_fd: int | None = None
+        self._resume: ResumeLatencyHold | None = None
 
     def _warn(self, text: str) -> None:
         self.warnings.append(text)
@@ -254,6 +269,15 @@ class RtGuard:
             self.applied.append(f"switchinterval={opt.switch_interval_s:g}s")
         if opt.cpu_dma_latency_us is not None:
             self._request_cpu_latency(opt.cpu_dma_latency_us)
+        if opt.cpu_resume_latency_us is not None:
+            cpus = (sorted(opt.cpu_affinity) if opt.cpu_affinity is not None
+                    else sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [])
+            hold = ResumeLatencyHold(cpus, opt.cpu_resume_latency_us, CPU_RESUME_LATENCY_PATH).apply()
+            for text in hold.warnings:
+                self._warn(text)
+            if hold.applied:
+                self.applied.append(hold.applied)
+                self._resume = hold
         if opt.gc_freeze:
             gc.collect()
             gc.freeze()
@@ -280,6 +304,9 @@ class RtGuard:
         self.applied.append(f"cpu_dma_latency={latency_us}us")
 
     def restore(self) -> None:
+        if self._resume is not None:
+            self._resume.restore()
+            self._resume = None
         if self._qos_fd is not None:
             try:
                 os.close(self._qos_fd)
@@ -309,5 +336,5 @@ class RtGuard:
 
 
 __all__ = ["CONTROLLER_FIFO_PRIORITY", "RT_MODES", "ProcessPolicy", "RtDecision",
-           "RtGuard", "RtPrivileges", "RtWarning", "merge_rt", "realtime_profile", "rt_privileges",
-           "service_rt"]
+           "RtGuard", "RtPrivileges", "RtWarning", "merge_rt", "profile_cpu", "realtime_profile",
+           "rt_privileges", "service_rt"]

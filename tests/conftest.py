@@ -173,7 +173,8 @@ class RtCaps:
 
     ``fifo``: a thread may take SCHED_FIFO at ``fifo_priority``; ``mlock``: mlockall of the whole
     process is permitted (CAP_IPC_LOCK, or an unlimited RLIMIT_MEMLOCK); ``qos``: the PM QoS device
-    ``/dev/cpu_dma_latency`` exists and opens for writing.
+    ``/dev/cpu_dma_latency`` exists and opens for writing; ``resume``: the per-CPU PM QoS resume
+    latency file of every CPU the real-time profile holds (:func:`profile_resume_paths`) is writable.
     """
 
     root: bool
@@ -182,6 +183,7 @@ class RtCaps:
     mlock: bool
     qos: bool
     why_not: str
+    resume: bool = False
 
     @property
     def privileged(self) -> bool:
@@ -228,6 +230,17 @@ def _qos_writable() -> tuple[bool, str]:
     return True, ""
 
 
+def profile_resume_paths() -> list[str]:
+    """The per-CPU resume latency files the real-time profile holds: its loop CPU's, or every CPU's
+    of this process where it pins nothing (one CPU)."""
+    from controller.pmqos import CPU_RESUME_LATENCY_PATH
+    from controller.rt import profile_cpu
+
+    cpu = profile_cpu()
+    cpus = [cpu] if cpu is not None else sorted(os.sched_getaffinity(0))
+    return [CPU_RESUME_LATENCY_PATH.format(cpu=c) for c in cpus]
+
+
 def probe_rt(fifo_priority: int) -> RtCaps:
     """Probe the real-time privileges; raises RuntimeError on an unexpected probe error."""
     root = os.geteuid() == 0
@@ -239,7 +252,8 @@ def probe_rt(fifo_priority: int) -> RtCaps:
     why = "; ".join(w for w in (
         "" if root else f"euid {os.geteuid()} is not root", why_fifo,
         "" if mlock else "no CAP_IPC_LOCK and a finite RLIMIT_MEMLOCK", why_qos) if w)
-    return RtCaps(root, fifo, fifo_priority, mlock, qos, why)
+    resume = all(os.path.exists(p) and os.access(p, os.W_OK) for p in profile_resume_paths())
+    return RtCaps(root, fifo, fifo_priority, mlock, qos, why, resume)
 
 
 def rt_caps(fifo_priority: int) -> RtCaps:

@@ -128,6 +128,7 @@ VALID_RT: dict[str, st.SearchStrategy[Any]] = {
     "gc_freeze": st.booleans(),
     "switch_interval_s": st.floats(1e-6, 1.0),
     "cpu_dma_latency_us": st.integers(0, 2_000_000_000),
+    "cpu_resume_latency_us": st.integers(0, 2_000_000_000),
 }
 
 
@@ -233,6 +234,7 @@ BAD_RT: dict[str, st.SearchStrategy[Any]] = {
     "switch_interval_s": st.floats(max_value=1e-6, exclude_max=True)
     | st.floats(min_value=1.0, exclude_min=True),
     "cpu_dma_latency_us": st.integers(-(2**40), -1) | st.integers(2_000_000_001, 2**60),
+    "cpu_resume_latency_us": st.integers(-(2**40), -1) | st.integers(2_000_000_001, 2**60) | st.just(True),
 }
 
 

@@ -24,6 +24,7 @@ from bridge.doctor import (
     Verdict,
     check_bitrate,
     check_can_state,
+    check_cpu_idle_latency,
     check_error_counters,
     check_interface,
     check_mlockall,
@@ -258,6 +259,20 @@ def test_rt_probes_leave_the_process_as_it_was() -> None:
     assert (fifo.verdict is Verdict.PASS) == caps.fifo
 
 
+def test_the_loop_cpus_idle_latency_file_is_checked_not_written(tmp_path: Path) -> None:
+    from conftest import probe_rt, profile_resume_paths
+
+    real = check_cpu_idle_latency(tuple(profile_resume_paths()))
+    assert (real.verdict is Verdict.PASS) == probe_rt(80).resume, real
+    f = tmp_path / "cpu1_resume"
+    f.write_text("0")
+    ok = check_cpu_idle_latency((str(f),))
+    assert ok.verdict is Verdict.PASS and ok.data["files"] == {str(f): "0"} and f.read_text() == "0"
+    gone = check_cpu_idle_latency((str(f), str(tmp_path / "cpu7_resume")))
+    assert gone.verdict is Verdict.WARN and str(tmp_path / "cpu7_resume") in gone.value
+    assert check_cpu_idle_latency(()).verdict is Verdict.SKIP
+
+
 # ---- CLI -----------------------------------------------------------------------------------------
 
 def test_cli_json_is_strict_and_exit_code_matches(capsys: pytest.CaptureFixture[str]) -> None:
@@ -310,6 +325,15 @@ def test_cli_config_corner_rate_and_bad_config(tmp_path: Path, capsys: pytest.Ca
     assert "sensor-RL-rate" in names and "sensor-FL-rate" not in names
     assert names["config"]["verdict"] == "WARN" and names["config"]["data"]["sensor_rate_hz"] == 100.0
     assert names["sched-fifo"]["data"]["priority"] == 70
+    from conftest import profile_resume_paths
+
+    assert list(names["cpu-idle-latency"]["data"]["files"]) == profile_resume_paths()  # the profile's CPU
+    pinned = tmp_path / "pinned.toml"
+    pinned.write_text("[rt]\ncpu_affinity = [0]\n")
+    main(["doctor", "--bus", _channel(), "--config", str(pinned), "--json", "--listen-s", "0.1"])
+    checks = {c["name"]: c for c in _strict(capsys.readouterr().out)["checks"]}
+    files = checks["cpu-idle-latency"]["data"]["files"]
+    assert list(files) == ["/sys/devices/system/cpu/cpu0/power/pm_qos_resume_latency_us"]
     bad = tmp_path / "bad.toml"
     bad.write_text("no_such_key = 1\n")
     assert main(["doctor", "--bus", _channel(), "--config", str(bad)]) == 2

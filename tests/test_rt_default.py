@@ -75,8 +75,12 @@ class FakeOs:
         self.locked = 0
         self.permitted = permitted
         qos = tmp_path / "cpu_dma_latency"
+        self.resume = tmp_path / "cpu{cpu}_pm_qos_resume_latency_us"
         if permitted:
             qos.write_bytes(b"")  # a plain file takes the 4-byte request
+            for cpu in os.sched_getaffinity(0):  # each CPU's resume latency, "0": no constraint
+                Path(str(self.resume).format(cpu=cpu)).write_text("0")
+        monkeypatch.setattr(rt, "CPU_RESUME_LATENCY_PATH", str(self.resume))
         monkeypatch.setattr(rt, "rt_privileges", lambda: privileges)
         monkeypatch.setattr(rt, "set_scheduler", self.set_scheduler)
         monkeypatch.setattr(rt, "lock_memory", self.lock_memory)
@@ -133,7 +137,14 @@ def test_control_applies_the_profile_by_default_with_privileges(
     assert len(records) == 1
     level, rec = records[0]
     assert rec["record"] == "rt" and rec["profile"] is True and rec["refused"] == []
-    assert {"SCHED_FIFO:80", "mlockall", "gc frozen+disabled", "cpu_dma_latency=0us"} <= set(rec["applied"])
+    cpu = rt.profile_cpu()
+    held = [cpu] if cpu is not None else sorted(os.sched_getaffinity(0))
+    assert {"SCHED_FIFO:80", "mlockall", "gc frozen+disabled", f"cpu_resume_latency=0us cpus {held}"} \
+        <= set(rec["applied"])
+    if cpu is not None:  # the loop pinned to the highest CPU, the recorder process on the others
+        assert f"affinity=[{cpu}]" in rec["applied"]
+    for c in held:  # held for the run, then put back
+        assert Path(str(fake.resume).format(cpu=c)).read_text() == "0"
     assert "WARN" not in _level_name(level)
 
 

@@ -54,6 +54,7 @@ from bridge.doctor.report import (
 from bridge.doctor.system import (
     check_bitrate,
     check_can_state,
+    check_cpu_idle_latency,
     check_error_counters,
     check_interface,
     check_mlockall,
@@ -80,6 +81,7 @@ __all__ = [
     "check_bitrate",
     "check_bus_errors",
     "check_can_state",
+    "check_cpu_idle_latency",
     "check_error_counters",
     "check_interface",
     "check_mlockall",
@@ -197,7 +199,8 @@ def run_doctor(opts: DoctorOptions, runner: Runner | None = None) -> Report:
     checks.append(_config_check(opts, dbc_rate))
     iface_checks, info = interface_checks(spec, expected_bitrate, runner)
     checks += iface_checks
-    checks += [check_sched_fifo(opts.fifo_priority), check_mlockall()]
+    checks += [check_sched_fifo(opts.fifo_priority), check_mlockall(),
+               check_cpu_idle_latency(opts.resume_latency_paths)]
     bus = None
     why_not = ""
     if contract is None:

@@ -84,7 +84,9 @@ class DoctorOptions:
     ``key_file``: SecOC key (MAC checks), None for off; ``fifo_priority``: 1..99;
     ``config_path``: the vehicle configuration (or a flat controller TOML), shown in the ``config``
     check; ``config_rate_hz``: its ``[contract] sensor_rate_hz`` where it sets one (the caller loaded
-    it; bridge does not import the controller's sections)."""
+    it; bridge does not import the controller's sections); ``resume_latency_paths``: the per-CPU PM
+    QoS resume latency files the controller's real-time profile would hold (the caller names them,
+    ``controller.pmqos``), empty: not checked."""
 
     bus: str | BusSettings
     dbc_path: str | None = None
@@ -98,6 +100,7 @@ class DoctorOptions:
     fifo_priority: int = 80
     config_path: str | None = None
     config_rate_hz: float | None = None
+    resume_latency_paths: tuple[str, ...] = ()
 
 
 def parse_corners(text: str) -> tuple[int, ...]:

@@ -14,8 +14,8 @@ from bridge.bus import BusSpec
 from bridge.doctor.report import Check, Verdict
 from bridge.linkwatch import LinkInfo, Runner, read_link
 
-__all__ = ["check_bitrate", "check_can_state", "check_error_counters", "check_interface", "check_mlockall",
-           "check_restart", "check_sched_fifo", "interface_checks"]
+__all__ = ["check_bitrate", "check_can_state", "check_cpu_idle_latency", "check_error_counters",
+           "check_interface", "check_mlockall", "check_restart", "check_sched_fifo", "interface_checks"]
 
 _MCL_CURRENT = 1
 _TEC_WARN, _TEC_PASSIVE = 96, 128  # ISO 11898-1: warning limit, error-passive limit
@@ -189,3 +189,23 @@ def check_mlockall() -> Check:
         return Check("mlockall", Verdict.PASS, f"permitted (RLIMIT_MEMLOCK {limit})", "", data)
     return Check("mlockall", Verdict.WARN, f"refused: {os.strerror(code)} (RLIMIT_MEMLOCK {limit})",
                  "pages stay pageable (needs CAP_IPC_LOCK or LimitMEMLOCK=infinity)", data)
+
+
+def check_cpu_idle_latency(paths: tuple[str, ...]) -> Check:
+    """Whether the loop's CPUs' PM QoS resume latency files (``paths``) exist and this process may
+    write them (the real-time profile holds them at 0 us: the loop's CPU polls when idle); their
+    values now. Reads only."""
+    if not paths:
+        return Check("cpu-idle-latency", Verdict.SKIP, "not checked", "no CPU named")
+    now = {p: (Path(p).read_text().strip() if os.path.exists(p) else None) for p in paths}
+    data = {"files": now}
+    missing = [p for p, v in now.items() if v is None]
+    if missing:
+        return Check("cpu-idle-latency", Verdict.WARN, f"no such file: {', '.join(missing)}",
+                     "a kernel without per-CPU PM QoS: the loop's CPU may halt when idle", data)
+    refused = [p for p in paths if not os.access(p, os.W_OK)]
+    shown = ", ".join(f"{p.split('/')[-3]} {v}" for p, v in now.items())
+    if refused:
+        return Check("cpu-idle-latency", Verdict.WARN, f"not writable: {', '.join(refused)}",
+                     "run as root, or let the unit's ExecStartPre give group mrhil write access", data)
+    return Check("cpu-idle-latency", Verdict.PASS, f"writable ({shown})", "", data)

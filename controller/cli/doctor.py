@@ -6,7 +6,8 @@
 One line per check: ``PASS`` / ``WARN`` / ``FAIL`` / ``SKIP``, the check, the measured value and a
 hint. The checks (``bridge.doctor``): contract (DBC + vocabulary), config, interface exists and is
 up, bitrate, CAN state, error counters, bus-off recovery (restart-ms), permission to open a raw CAN
-socket, SCHED_FIFO and mlockall, bus errors while listening, and per corner the SENSOR rate
+socket, SCHED_FIFO and mlockall, the loop CPU's PM QoS resume latency file (writable?), bus errors
+while listening, and per corner the SENSOR rate
 (against the DBC cycle time), E2E CRCs, counters and SecOC MACs (with a key).
 
 ``--config`` (the vehicle configuration, as every command that talks to the bus reads it; a flat
@@ -99,8 +100,22 @@ def options_from_args(args: argparse.Namespace) -> DoctorOptions:
     opts = DoctorOptions(
         bus=args.bus or "", dbc_path=args.dbc, corners=corners or (0,),
         listen_s=args.listen_s, expected_rate_hz=args.expect_rate, rate_tolerance=args.rate_tolerance,
-        expected_bitrate=args.bitrate, key_file=args.key, fifo_priority=args.sched_fifo or 80)
+        expected_bitrate=args.bitrate, key_file=args.key, fifo_priority=args.sched_fifo or 80,
+        resume_latency_paths=profile_resume_paths(None))
     return _with_config(opts, args) if args.config else opts
+
+
+def profile_resume_paths(cpu_affinity: tuple[int, ...] | None) -> tuple[str, ...]:
+    """The per-CPU resume latency files the real-time profile holds: those of ``cpu_affinity``
+    (the config's ``[rt]``), else of the profile's CPU, else (one CPU) of every CPU."""
+    import os
+
+    from controller.pmqos import CPU_RESUME_LATENCY_PATH
+    from controller.rt import profile_cpu
+
+    cpu = profile_cpu()
+    cpus = cpu_affinity or ((cpu,) if cpu is not None else tuple(sorted(os.sched_getaffinity(0))))
+    return tuple(CPU_RESUME_LATENCY_PATH.format(cpu=c) for c in cpus)
 
 
 def _with_config(opts: DoctorOptions, args: argparse.Namespace) -> DoctorOptions:
@@ -129,6 +144,7 @@ def _with_config(opts: DoctorOptions, args: argparse.Namespace) -> DoctorOptions
         else settings.sensor_rate_hz if rate_given else None,
         key_file=opts.key_file or settings.key_file,
         fifo_priority=args.sched_fifo or cfg.rt.sched_fifo_priority or 80,
+        resume_latency_paths=profile_resume_paths(cfg.rt.cpu_affinity),
         config_path=args.config, config_rate_hz=settings.sensor_rate_hz if rate_given else None)
 
 

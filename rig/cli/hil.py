@@ -99,9 +99,9 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     topo.add_argument("--threads", dest="processes", action="store_const", const=False,
                       help="run everything in this process on threads (needs a virtual bus)")
     p.add_argument("--rt", action="store_true",
-                   help="real-time profile for the controller loop: SCHED_FIFO 80, mlockall, gc frozen "
-                        "and a 0 us PM QoS CPU latency request (the controller config's [rt] settings win; "
-                        "refused settings warn)")
+                   help="real-time profile for the controller loop: SCHED_FIFO 80, mlockall, gc frozen, "
+                        "the loop pinned to the highest CPU and that CPU's PM QoS resume latency 0 us (the "
+                        "controller config's [rt] settings win; refused settings warn)")
     p.add_argument("--no-velocity", action="store_true",
                    help="displacement-only sensor: the controller estimates z (fractional estimator)")
     add_corner_args(p)
