@@ -237,6 +237,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="with --corners, default profile: the feeder (the plant stand-in, another ECU "
                          "on a car) runs at this nice value, e.g. 10 to make it yield to the controller "
                          "(default 0: it competes as an equal)")
+    ap.add_argument("--feeder", default="float",
+                    help="with --corners: comma-separated float (the feeder, the plant stand-in, runs on any "
+                         "CPU) and off-loop (kept off the CPU the loop is pinned to, explicitly or by the rt "
+                         "profile, as another ECU would be; labelled /fo)")
     ap.add_argument("--probe", action="store_true",
                     help="with --corners: a platform probe process beside every case (cyclictest-style, "
                          "SCHED_FIFO 99 where permitted; benchmarks/platform_probe.py)")
@@ -253,6 +257,10 @@ def main(argv: list[str] | None = None) -> int:
     for pin in args.loop_cpu:
         if pin is not None and pin[0] not in allowed:
             ap.error(f"--loop-cpu: CPU {pin[0]} is not one of this process's CPUs {sorted(allowed)}")
+    args.feeder = [x for x in args.feeder.split(",") if x]
+    for x in args.feeder:
+        if x not in ("float", "off-loop"):
+            ap.error(f"--feeder: unknown value {x!r} (float, off-loop)")
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]
     for p in profiles:

@@ -228,8 +228,8 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
                  feeder_pinned: bool = False) -> None:
     """The plant stand-in: every period the SENSOR frames of every corner back to back (y = A sin,
     z = dy/dt, the sample counter), paced on ``perf_counter``; a thread reads the commands and
-    times each one against its sensor frame (round trip, ns). With ``loop_cpus`` it keeps off the
-    loop's CPUs (another ECU on a car)."""
+    times each one against its sensor frame (round trip, ns). With ``loop_cpus`` (the CPUs the
+    loop is pinned to) and ``feeder_pinned`` it keeps off them (another ECU on a car)."""
     import numpy as np
 
     from bridge.bus import send
@@ -337,19 +337,24 @@ def _hold_cpu_latency() -> int:
 def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
                     recorder: str, out_dir: Path, switch_interval_s: float | None = None,
                     probe: bool = False, feeder_nice: int = 0,
-                    loop_cpus: tuple[int, ...] | None = None) -> dict[str, Any]:
+                    loop_cpus: tuple[int, ...] | None = None,
+                    feeder_off_loop: bool = False) -> dict[str, Any]:
     """One run: a fresh controller process and a fresh feeder process; what each measured
-    (``probe``: with a platform probe process beside them, ``benchmarks/platform_probe.py``)."""
+    (``probe``: with a platform probe process beside them, ``benchmarks/platform_probe.py``;
+    ``feeder_off_loop``: the feeder kept off the CPUs the loop is pinned to, explicitly or by the
+    profile, as another ECU would be)."""
     ctx = mp.get_context("spawn")
     c_conn, c_child = ctx.Pipe()
     f_conn, f_child = ctx.Pipe()
     record = str(out_dir / f"ctl_{profile}_{uuid.uuid4().hex[:6]}.mcap") if recorder != "off" else None
+    pinned = corner_configs_for(rate_hz, corners, profile, switch_interval_s, loop_cpus)[0].rt.cpu_affinity
     cp = ctx.Process(target=_controller_main,
                      args=(bus_spec, rate_hz, corners, profile, record, switch_interval_s, c_child, recorder,
                            loop_cpus),
                      daemon=True)
     fp = ctx.Process(target=_feeder_main,
-                     args=(bus_spec, rate_hz, corners, duration_s, profile, f_child, feeder_nice, loop_cpus),
+                     args=(bus_spec, rate_hz, corners, duration_s, profile, f_child, feeder_nice, pinned,
+                           feeder_off_loop),
                      daemon=True)
     cp.start()
     fp.start()
@@ -369,14 +374,14 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         time.sleep(0.3)  # the loop goes live (real-time settings, gc) before the first frame
         load = os.getloadavg()
         steal0 = steal_s()
-        pin_steal0 = None if not loop_cpus else steal_s(loop_cpus[0])
+        pin_steal0 = None if not pinned else steal_s(pinned[0])
         f_conn.send("go")
         _wait(f_conn, duration_s + 120.0, "the feeder did not finish its periods", (fp, cp))
         f_conn.recv()  # ("sent", n): the last period's frames are out
         time.sleep(0.001)  # answered (a longer wait would count timeouts of a run that is over)
         c_conn.send("stop")
         steal1 = steal_s()
-        pin_steal1 = None if not loop_cpus else steal_s(loop_cpus[0])
+        pin_steal1 = None if not pinned else steal_s(pinned[0])
         probed = None if platform is None else platform.stop().as_dict()
         if not f_conn.poll(30.0):
             raise RuntimeError("the feeder did not report")
@@ -400,6 +405,8 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         "bus": bus_spec.label, "rate_hz": rate_hz, "corners": corners, "duration_s": duration_s,
         "profile": profile, "recorder": recorder, "load_avg_1min": load[0],
         "loop_cpus": None if loop_cpus is None else list(loop_cpus),
+        "pinned_cpus": None if pinned is None else list(pinned),
+        "feeder_off_loop": bool(feeder_off_loop and pinned),
         "feeder_nice": feeder_nice if profile in ("default", "gcfreeze", "pmqos") else None,
         "final_states": sorted({c["final_state"] for c in m["corners"].values()}),
         "bad_events": m["bad_events"],
@@ -423,9 +430,11 @@ def _pct(misses: int, samples: int) -> str:
 
 
 def case_label(r: dict[str, Any]) -> str:
-    """The profile of a case, with the loop's CPU where it was pinned (``rt@1``)."""
+    """The profile of a case, with the loop's CPU where it was pinned explicitly (``rt@1``) and
+    ``/fo`` where the feeder was kept off the loop's CPU."""
     cpus = r.get("loop_cpus")
-    return r["profile"] if not cpus else f"{r['profile']}@{','.join(str(c) for c in cpus)}"
+    label = r["profile"] if not cpus else f"{r['profile']}@{','.join(str(c) for c in cpus)}"
+    return label + ("/fo" if r.get("feeder_off_loop") else "")
 
 
 def print_corner_table(results: list[dict[str, Any]]) -> None:
@@ -512,11 +521,12 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
     with tempfile.TemporaryDirectory(prefix="mrhil-loop4-") as tmp:
         for rate in rates:
             for _ in range(args.rounds):  # interleaved: a busy moment of the machine hits every case
-                for profile, pin, rec in itertools.product(profiles, args.loop_cpu, recorders):
+                for profile, pin, feeder, rec in itertools.product(profiles, args.loop_cpu, args.feeder,
+                                                                   recorders):
                     try:
                         r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
                                             Path(tmp), args.switch_interval, args.probe,
-                                            args.feeder_nice, pin)
+                                            args.feeder_nice, pin, feeder == "off-loop")
                     except RuntimeError as err:  # reported; the other cases still run
                         print(f"profile {profile}, loop cpus {pin}, recorder {rec}: FAILED: {err}",
                               file=sys.stderr, flush=True)
