@@ -13,8 +13,9 @@ ignoring SIGHUP/SIGINT/SIGTERM) holds the old values and the read end of a pipe 
 when the pipe closes, however this process ends, it writes them back and exits.
 
 Why per CPU (measured on this project's 2-vCPU Firecracker guest, ``benchmarks/loop.py --corners
-4``): with both vCPUs polling the host takes them away in ~10 ms slices (0.3-1.4 % deadline
-misses); with only the loop's CPU polling there were none of those stalls (0-0.03 % misses).
+4``, recorder process): with both vCPUs polling the host took them away in ~10 ms slices
+(110-170 ms steal per 20 s, 0.23-1.1 % deadline misses); with only the loop's CPU polling the steal
+was 10-30 ms and the misses 0-0.28 %.
 """
 
 from __future__ import annotations
@@ -52,33 +53,46 @@ class ResumeLatencyHold:
     _guardian: subprocess.Popen[bytes] | None = None
 
     def apply(self) -> ResumeLatencyHold:
-        value = sysfs_value(self.latency_us)
-        held = []
+        """Read each CPU's value, start the guardian with them, then write ``latency_us`` (so no
+        moment exists where a value is written and nobody would put it back)."""
+        found: list[tuple[int, str, str]] = []  # (cpu, path, old value)
         for cpu in self.cpus:
             path = self.path_template.format(cpu=cpu)
             try:
                 with open(path) as f:
-                    old = f.read().strip()
-                with open(path, "w") as f:
-                    f.write(value)
+                    found.append((cpu, path, f.read().strip()))
             except OSError as err:
-                self.warnings.append(f"cannot set CPU {cpu}'s resume latency to {self.latency_us} us: "
-                                     f"{path}: {err.strerror or err}")
-                continue
-            self._old.append((path, old))
-            held.append(cpu)
-        if not held:
+                self._refused(cpu, path, err)
+        if not found:
             return self
         try:
             self._guardian = subprocess.Popen(
-                ["/bin/sh", "-c", _GUARDIAN, "sh", *(x for pair in self._old for x in pair)],
+                ["/bin/sh", "-c", _GUARDIAN, "sh", *(x for _, path, old in found for x in (path, old))],
                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                 close_fds=True, start_new_session=True)
         except OSError as err:
             self.warnings.append(f"cannot start the guardian of the CPU resume latency: {err}; the old "
                                  "values are restored when the loop ends, but not after a crash")
-        self.applied = f"cpu_resume_latency={self.latency_us}us cpus {held}"
+        value = sysfs_value(self.latency_us)
+        held = []
+        for cpu, path, old in found:
+            try:
+                with open(path, "w") as f:
+                    f.write(value)
+            except OSError as err:
+                self._refused(cpu, path, err)
+                continue
+            self._old.append((path, old))
+            held.append(cpu)
+        if held:
+            self.applied = f"cpu_resume_latency={self.latency_us}us cpus {held}"
+        else:  # nothing written: let the guardian go now
+            self.restore()
         return self
+
+    def _refused(self, cpu: int, path: str, err: OSError) -> None:
+        self.warnings.append(f"cannot set CPU {cpu}'s resume latency to {self.latency_us} us: "
+                             f"{path}: {err.strerror or err}")
 
     def restore(self) -> None:
         """Write the old values back, then let the guardian go (it writes them once more)."""

@@ -66,6 +66,19 @@ def realtime_profile(allowed: set[int] | None = None) -> RtOptions:
                      cpu_affinity=None if cpu is None else (cpu,), cpu_resume_latency_us=0)
 
 
+def resume_latency_cpus(options: RtOptions) -> list[int]:
+    """The CPUs whose resume latency ``options.cpu_resume_latency_us`` holds: ``cpu_affinity``,
+    else those the calling thread may run on."""
+    if options.cpu_affinity is not None:
+        return sorted(options.cpu_affinity)
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+
+
+def resume_latency_paths(options: RtOptions) -> list[str]:
+    """The files :func:`resume_latency_cpus` names (what ``mrhil doctor`` checks)."""
+    return [CPU_RESUME_LATENCY_PATH.format(cpu=c) for c in resume_latency_cpus(options)]
+
+
 def merge_rt(explicit: RtOptions, profile: RtOptions) -> RtOptions:
     """``explicit``'s settings where they differ from the defaults, else ``profile``'s."""
     default = RtOptions()
@@ -270,9 +283,8 @@ class RtGuard:
         if opt.cpu_dma_latency_us is not None:
             self._request_cpu_latency(opt.cpu_dma_latency_us)
         if opt.cpu_resume_latency_us is not None:
-            cpus = (sorted(opt.cpu_affinity) if opt.cpu_affinity is not None
-                    else sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [])
-            hold = ResumeLatencyHold(cpus, opt.cpu_resume_latency_us, CPU_RESUME_LATENCY_PATH).apply()
+            hold = ResumeLatencyHold(resume_latency_cpus(opt), opt.cpu_resume_latency_us,
+                                     CPU_RESUME_LATENCY_PATH).apply()
             for text in hold.warnings:
                 self._warn(text)
             if hold.applied:
@@ -337,4 +349,4 @@ class RtGuard:
 
 __all__ = ["CONTROLLER_FIFO_PRIORITY", "RT_MODES", "ProcessPolicy", "RtDecision",
            "RtGuard", "RtPrivileges", "RtWarning", "merge_rt", "profile_cpu", "realtime_profile",
-           "rt_privileges", "service_rt"]
+           "resume_latency_cpus", "resume_latency_paths", "rt_privileges", "service_rt"]

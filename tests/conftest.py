@@ -233,12 +233,9 @@ def _qos_writable() -> tuple[bool, str]:
 def profile_resume_paths() -> list[str]:
     """The per-CPU resume latency files the real-time profile holds: its loop CPU's, or every CPU's
     of this process where it pins nothing (one CPU)."""
-    from controller.pmqos import CPU_RESUME_LATENCY_PATH
-    from controller.rt import profile_cpu
+    from controller.rt import realtime_profile, resume_latency_paths
 
-    cpu = profile_cpu()
-    cpus = [cpu] if cpu is not None else sorted(os.sched_getaffinity(0))
-    return [CPU_RESUME_LATENCY_PATH.format(cpu=c) for c in cpus]
+    return resume_latency_paths(realtime_profile())
 
 
 def probe_rt(fifo_priority: int) -> RtCaps:

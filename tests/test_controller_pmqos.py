@@ -72,6 +72,12 @@ def test_a_cpu_without_the_file_is_a_warning_naming_it_and_the_others_are_held(t
     nothing.restore()
 
 
+def test_a_value_read_but_refused_holds_nothing_and_lets_the_guardian_go() -> None:
+    hold = ResumeLatencyHold([0], 0, "/proc/self/stat").apply()  # readable, never writable
+    assert hold.applied == "" and hold.guardian_pid is None
+    assert len(hold.warnings) == 1 and "/proc/self/stat" in hold.warnings[0]
+
+
 def test_a_killed_holder_leaves_no_cpu_polling(tmp_path: Path) -> None:
     """A sysfs value outlives its writer: the guardian writes the old one back once the holder is
     gone, however it ended (here SIGKILL, which runs no handler)."""

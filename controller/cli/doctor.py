@@ -40,6 +40,7 @@ from bridge.strict_json import dumps
 
 if TYPE_CHECKING:
     from bridge.doctor import Check, DoctorOptions, Report
+    from controller.config import RtOptions
 
 HELP = "commissioning checks of a CAN bus and this machine (sends nothing)"
 
@@ -101,21 +102,17 @@ def options_from_args(args: argparse.Namespace) -> DoctorOptions:
         bus=args.bus or "", dbc_path=args.dbc, corners=corners or (0,),
         listen_s=args.listen_s, expected_rate_hz=args.expect_rate, rate_tolerance=args.rate_tolerance,
         expected_bitrate=args.bitrate, key_file=args.key, fifo_priority=args.sched_fifo or 80,
-        resume_latency_paths=profile_resume_paths(None))
+        resume_latency_paths=profile_resume_paths())
     return _with_config(opts, args) if args.config else opts
 
 
-def profile_resume_paths(cpu_affinity: tuple[int, ...] | None) -> tuple[str, ...]:
-    """The per-CPU resume latency files the real-time profile holds: those of ``cpu_affinity``
-    (the config's ``[rt]``), else of the profile's CPU, else (one CPU) of every CPU."""
-    import os
+def profile_resume_paths(explicit: RtOptions | None = None) -> tuple[str, ...]:
+    """The per-CPU resume latency files the real-time profile holds under ``explicit`` (the
+    config's ``[rt]``: its ``cpu_affinity`` wins over the profile's CPU)."""
+    from controller.config import RtOptions
+    from controller.rt import merge_rt, realtime_profile, resume_latency_paths
 
-    from controller.pmqos import CPU_RESUME_LATENCY_PATH
-    from controller.rt import profile_cpu
-
-    cpu = profile_cpu()
-    cpus = cpu_affinity or ((cpu,) if cpu is not None else tuple(sorted(os.sched_getaffinity(0))))
-    return tuple(CPU_RESUME_LATENCY_PATH.format(cpu=c) for c in cpus)
+    return tuple(resume_latency_paths(merge_rt(explicit or RtOptions(), realtime_profile())))
 
 
 def _with_config(opts: DoctorOptions, args: argparse.Namespace) -> DoctorOptions:
@@ -144,7 +141,7 @@ def _with_config(opts: DoctorOptions, args: argparse.Namespace) -> DoctorOptions
         else settings.sensor_rate_hz if rate_given else None,
         key_file=opts.key_file or settings.key_file,
         fifo_priority=args.sched_fifo or cfg.rt.sched_fifo_priority or 80,
-        resume_latency_paths=profile_resume_paths(cfg.rt.cpu_affinity),
+        resume_latency_paths=profile_resume_paths(cfg.rt),
         config_path=args.config, config_rate_hz=settings.sensor_rate_hz if rate_given else None)
 
 
