@@ -32,7 +32,9 @@ after the last corner's command, when the loop polls the bus and finds it idle, 
 record (a state change, bus event, heartbeat, gains) or before the same corner is handled again -
 in arrival order, never lost. Recording, state
 changes (also logged: ``bridge.logfmt.log_event``), the heartbeat, bus events, gains reloads and the
-metrics are methods. Per corner a CTRL_STATUS heartbeat goes out every ``status_period_s`` (state,
+metrics are methods. Per corner a CTRL_STATUS heartbeat goes out every ``status_period_s`` (when
+the loop is idle, or after a burst's last command: not between a period's frames, for half a period
+at most; state,
 fault bits plus LOOP_OVERRUN after one of its deadline misses, its miss count); under systemd the loop
 sends READY=1 once live and the heartbeat pings the watchdog, listen-only too (``bridge.notify``).
 Gains reload (``request_gains``, from ``controller.corners.GainReloader`` on SIGHUP): applied between
@@ -216,6 +218,8 @@ class ControlLoop:
         stale_t_ns = stale_echo = 0
         last_index = len(slots) - 1  # the corner whose command ends a period's burst (frames come in order)
         woke_at = 0.0  # wall s of the last wake() hint to the recorder
+        burst_until = 0.0  # wall s: a period's burst is open (its first corner answered) until then
+        burst_s = 0.5 * period_s if len(slots) > 1 else 0.0
         frames = tx_fail = foreign_ts = 0
         held = -1  # the corner whose timeout hold this iteration made
         deferred = 0  # bit per slot.index: an iteration whose recording waits for the burst's end
@@ -233,7 +237,11 @@ class ControlLoop:
                 now = clock()
                 if now >= t_end:
                     break
-                wait = min(deadlines) - now
+                wait = min(deadlines)
+                status_at = next_status if next_status > burst_until else burst_until
+                if status_at < wait:  # idle at the heartbeat's time: it goes out then, between bursts
+                    wait = status_at
+                wait -= now
                 if wait > _STOP_POLL_S:
                     wait = _STOP_POLL_S
                 if now + wait > t_end:
@@ -359,7 +367,16 @@ class ControlLoop:
                     for s in slots:
                         if s.secure is not None:
                             self._send_security(s.secure.poll(now))
-                if now >= next_status:  # listen-only too: the heartbeat pings the service watchdog
+                if out is not None and slot is not None:  # a period's burst: open until its last corner
+                    if slot.index == last_index:
+                        burst_until = 0.0
+                    elif burst_until < now:
+                        burst_until = now + burst_s
+                if now >= next_status and now >= burst_until:
+                    # listen-only too: the heartbeat pings the service watchdog. Not between a
+                    # period's frames (its sends would add to the later corners' latency): after
+                    # the burst's last command, or when idle (half a period after a burst's first
+                    # command at the latest, should its last corner's frame not come)
                     if deferred:
                         deferred = flush(rec, deferred)
                     next_status = self._heartbeat(now, next_status, frames)
