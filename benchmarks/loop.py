@@ -241,6 +241,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="with --corners: comma-separated float (the feeder, the plant stand-in, runs on any "
                          "CPU) and off-loop (kept off the CPU the loop is pinned to, explicitly or by the rt "
                          "profile, as another ECU would be; labelled /fo)")
+    ap.add_argument("--feeder-rx", default="tick",
+                    help="with --corners: comma-separated tick (the feeder reads the commands once a period "
+                         "by their kernel receive timestamps: a command wakes no one, as one to another ECU "
+                         "would not) and thread (a feeder thread blocked on the bus, woken by every command: "
+                         "the cross-CPU wake-up is paid inside the controller's send; labelled /th)")
     ap.add_argument("--probe", action="store_true",
                     help="with --corners: a platform probe process beside every case (cyclictest-style, "
                          "SCHED_FIFO 99 where permitted; benchmarks/platform_probe.py)")
@@ -261,6 +266,10 @@ def main(argv: list[str] | None = None) -> int:
     for x in args.feeder:
         if x not in ("float", "off-loop"):
             ap.error(f"--feeder: unknown value {x!r} (float, off-loop)")
+    args.feeder_rx = [x for x in args.feeder_rx.split(",") if x]
+    for x in args.feeder_rx:
+        if x not in ("tick", "thread"):
+            ap.error(f"--feeder-rx: unknown value {x!r} (tick, thread)")
     rates = [float(r) for r in args.rates.split(",") if r]
     profiles = [p for p in args.profiles.split(",") if p]
     for p in profiles:

@@ -225,11 +225,16 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
 
 def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: float, profile: str,
                  conn: Any, feeder_nice: int = 0, loop_cpus: tuple[int, ...] | None = None,
-                 feeder_pinned: bool = False) -> None:
+                 feeder_pinned: bool = False, feeder_rx: str = "tick") -> None:
     """The plant stand-in: every period the SENSOR frames of every corner back to back (y = A sin,
-    z = dy/dt, the sample counter), paced on ``perf_counter``; a thread reads the commands and
-    times each one against its sensor frame (round trip, ns). With ``loop_cpus`` (the CPUs the
-    loop is pinned to) and ``feeder_pinned`` it keeps off them (another ECU on a car)."""
+    z = dy/dt, the sample counter), paced on ``perf_counter``; it times each command against its
+    sensor frame (round trip: the command's receive timestamp - the sensor frame's send time, wall
+    clock). ``feeder_rx`` "tick": the commands are read once a period, before the period's frames
+    go out, by their kernel receive timestamps - so a command wakes no one, as a command to another
+    ECU costs this computer no wake-up; "thread": a receive thread blocked on the bus, which each
+    command wakes (the wake-up of a halted vCPU, paid inside the controller's send). With
+    ``loop_cpus`` (the CPUs the loop is pinned to) and ``feeder_pinned`` it keeps off them (another
+    ECU on a car)."""
     import numpy as np
 
     from bridge.bus import send
@@ -264,23 +269,29 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     stop = threading.Event()
     got = [0]
 
-    def receive() -> None:
+    def take(msg: can.Message, t_ns: int) -> None:
+        c = cmd_ids.get(msg.arbitration_id)
+        if c is None:
+            return
+        _, frame = dec.decode(msg)
+        echo = getattr(frame, "counter_echo", None)
+        if echo is not None and got[0] < rts.shape[0] and sent_ns[c, echo]:
+            rts[got[0]] = t_ns - sent_ns[c, echo]
+            got[0] += 1
+
+    def drain() -> None:  # "tick": what came since the last period, by its kernel timestamps
+        while (msg := rx.recv(0.0)) is not None:
+            take(msg, int(msg.timestamp * 1e9))
+
+    def receive() -> None:  # "thread": blocked on the bus, woken by every command
         while not stop.is_set():
             msg = rx.recv(0.05)
-            if msg is None:
-                continue
-            c = cmd_ids.get(msg.arbitration_id)
-            if c is None:
-                continue
-            t = time.perf_counter_ns()
-            _, frame = dec.decode(msg)
-            echo = getattr(frame, "counter_echo", None)
-            if echo is not None and got[0] < rts.shape[0] and sent_ns[c, echo]:
-                rts[got[0]] = t - sent_ns[c, echo]
-                got[0] += 1
+            if msg is not None:
+                take(msg, time.time_ns())
 
     th = threading.Thread(target=receive, daemon=True)
-    th.start()
+    if feeder_rx == "thread":
+        th.start()
     conn.send(("ready", os.getpid()))
     conn.recv()  # go
     w = 2.0 * math.pi * 1.5
@@ -288,10 +299,12 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     t0 = time.perf_counter()
     for k in range(n):
         t = k * period
+        if feeder_rx == "tick":
+            drain()
         for c, enc in enumerate(encs):
             ph = 0.7 * c
             msg = enc.sensor(k % 65536, 0.01 * math.sin(w * t + ph), 0.01 * w * math.cos(w * t + ph))
-            sent_ns[c, k % 65536] = time.perf_counter_ns()
+            sent_ns[c, k % 65536] = time.time_ns()
             if send(tx, msg) is not None:  # a full queue: counted, never raised
                 tx_failed += 1
         delay = t0 + (k + 1) * period - time.perf_counter()
@@ -302,7 +315,10 @@ def _feeder_main(bus_spec: CornerBus, rate_hz: float, corners: int, duration_s: 
     conn.send(("sent", n))  # the parent stops the controller now: no trailing timeouts
     time.sleep(0.05)
     stop.set()
-    th.join(2.0)
+    if feeder_rx == "thread":
+        th.join(2.0)
+    else:
+        drain()
     r = rts[: got[0]]
     tx.shutdown()
     if rx is not tx:
@@ -338,11 +354,12 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
                     recorder: str, out_dir: Path, switch_interval_s: float | None = None,
                     probe: bool = False, feeder_nice: int = 0,
                     loop_cpus: tuple[int, ...] | None = None,
-                    feeder_off_loop: bool = False) -> dict[str, Any]:
+                    feeder_off_loop: bool = False, feeder_rx: str = "tick") -> dict[str, Any]:
     """One run: a fresh controller process and a fresh feeder process; what each measured
     (``probe``: with a platform probe process beside them, ``benchmarks/platform_probe.py``;
     ``feeder_off_loop``: the feeder kept off the CPUs the loop is pinned to, explicitly or by the
-    profile, as another ECU would be)."""
+    profile, as another ECU would be; ``feeder_rx``: how the feeder reads the commands, see
+    ``_feeder_main``)."""
     ctx = mp.get_context("spawn")
     c_conn, c_child = ctx.Pipe()
     f_conn, f_child = ctx.Pipe()
@@ -354,7 +371,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
                      daemon=True)
     fp = ctx.Process(target=_feeder_main,
                      args=(bus_spec, rate_hz, corners, duration_s, profile, f_child, feeder_nice, pinned,
-                           feeder_off_loop),
+                           feeder_off_loop, feeder_rx),
                      daemon=True)
     cp.start()
     fp.start()
@@ -406,7 +423,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
         "profile": profile, "recorder": recorder, "load_avg_1min": load[0],
         "loop_cpus": None if loop_cpus is None else list(loop_cpus),
         "pinned_cpus": None if pinned is None else list(pinned),
-        "feeder_off_loop": bool(feeder_off_loop and pinned),
+        "feeder_off_loop": bool(feeder_off_loop and pinned), "feeder_rx": feeder_rx,
         "feeder_nice": feeder_nice if profile in ("default", "gcfreeze", "pmqos") else None,
         "final_states": sorted({c["final_state"] for c in m["corners"].values()}),
         "bad_events": m["bad_events"],
@@ -431,10 +448,12 @@ def _pct(misses: int, samples: int) -> str:
 
 def case_label(r: dict[str, Any]) -> str:
     """The profile of a case, with the loop's CPU where it was pinned explicitly (``rt@1``) and
-    ``/fo`` where the feeder was kept off the loop's CPU."""
+    ``/fo`` where the feeder was kept off the loop's CPU, ``/th`` where a feeder thread blocked on
+    the bus was woken by every command."""
     cpus = r.get("loop_cpus")
     label = r["profile"] if not cpus else f"{r['profile']}@{','.join(str(c) for c in cpus)}"
-    return label + ("/fo" if r.get("feeder_off_loop") else "")
+    label += "/fo" if r.get("feeder_off_loop") else ""
+    return label + ("/th" if r.get("feeder_rx") == "thread" else "")
 
 
 def print_corner_table(results: list[dict[str, Any]]) -> None:
@@ -521,12 +540,12 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
     with tempfile.TemporaryDirectory(prefix="mrhil-loop4-") as tmp:
         for rate in rates:
             for _ in range(args.rounds):  # interleaved: a busy moment of the machine hits every case
-                for profile, pin, feeder, rec in itertools.product(profiles, args.loop_cpu, args.feeder,
-                                                                   recorders):
+                for profile, pin, feeder, feeder_rx, rec in itertools.product(
+                        profiles, args.loop_cpu, args.feeder, args.feeder_rx, recorders):
                     try:
                         r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
                                             Path(tmp), args.switch_interval, args.probe,
-                                            args.feeder_nice, pin, feeder == "off-loop")
+                                            args.feeder_nice, pin, feeder == "off-loop", feeder_rx)
                     except RuntimeError as err:  # reported; the other cases still run
                         print(f"profile {profile}, loop cpus {pin}, recorder {rec}: FAILED: {err}",
                               file=sys.stderr, flush=True)
