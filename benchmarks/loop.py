@@ -246,6 +246,9 @@ def main(argv: list[str] | None = None) -> int:
                          "by their kernel receive timestamps: a command wakes no one, as one to another ECU "
                          "would not) and thread (a feeder thread blocked on the bus, woken by every command: "
                          "the cross-CPU wake-up is paid inside the controller's send; labelled /th)")
+    ap.add_argument("--cprofile", metavar="PREFIX", default=None,
+                    help="with --corners, a diagnosis: the controller's loop under cProfile, statistics to "
+                         "PREFIX.<profile>.<recorder>.<pid>.pstats (the latencies are then not the loop's)")
     ap.add_argument("--probe", action="store_true",
                     help="with --corners: a platform probe process beside every case (cyclictest-style, "
                          "SCHED_FIFO 99 where permitted; benchmarks/platform_probe.py)")

@@ -75,6 +75,11 @@ class SplitBus(can.BusABC):
         msg = self._rx.recv(timeout)
         return msg, True
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The receive bus's ``recv`` (its filters), without a second ``BusABC.recv`` layer around
+        it (a SocketCAN bus has one)."""
+        return self._rx.recv(timeout)
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._tx.send(msg, timeout)
 
@@ -169,12 +174,13 @@ def corner_configs_for(rate_hz: float, corners: int, profile: str,
 
 def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile: str, record: str | None,
                      switch_interval_s: float | None, conn: Any, recorder_kind: str = "on",
-                     loop_cpus: tuple[int, ...] | None = None) -> None:
+                     loop_cpus: tuple[int, ...] | None = None, cprofile: str | None = None) -> None:
     """The controller process: ``ControlLoop`` over ``corners`` corners (as ``mrhil control
     --corners``), recorder on when ``record`` names a file (``recorder_kind`` "on": the in-process
     ``Recorder``; "process": ``bridge.mcap_log.procsink.RecorderProcess`` reading the bus itself,
     on the CPUs the loop is not pinned to, as ``mrhil control`` starts it); runs until the parent
-    says stop."""
+    says stop. ``cprofile``: the loop runs under cProfile, its statistics written to
+    ``CPROFILE.<profile>.<recorder>.<pid>.pstats``."""
     from bridge.contract import load_contract
     from controller.loop import ControlLoop
     from controller.replay import config_metadata
@@ -210,7 +216,14 @@ def _controller_main(bus_spec: CornerBus, rate_hz: float, corners: int, profile:
     threading.Thread(target=wait_stop, daemon=True).start()
     conn.send(("ready", os.getpid()))
     cpu0, thr0, w0 = time.process_time(), time.thread_time(), time.perf_counter()
-    m = loop.run(stop_event=stop)
+    if cprofile:  # a diagnosis: the loop thread under cProfile (its figures are then not the loop's)
+        import cProfile
+
+        prof = cProfile.Profile()
+        m = prof.runcall(loop.run, stop_event=stop)
+        prof.dump_stats(f"{cprofile}.{profile}.{recorder_kind}.{os.getpid()}.pstats")
+    else:
+        m = loop.run(stop_event=stop)
     cpu, thr, wall = time.process_time() - cpu0, time.thread_time() - thr0, time.perf_counter() - w0
     rec_stats: dict[str, Any] = {}
     if rec is not None:
@@ -354,7 +367,8 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
                     recorder: str, out_dir: Path, switch_interval_s: float | None = None,
                     probe: bool = False, feeder_nice: int = 0,
                     loop_cpus: tuple[int, ...] | None = None,
-                    feeder_off_loop: bool = False, feeder_rx: str = "tick") -> dict[str, Any]:
+                    feeder_off_loop: bool = False, feeder_rx: str = "tick",
+                    cprofile: str | None = None) -> dict[str, Any]:
     """One run: a fresh controller process and a fresh feeder process; what each measured
     (``probe``: with a platform probe process beside them, ``benchmarks/platform_probe.py``;
     ``feeder_off_loop``: the feeder kept off the CPUs the loop is pinned to, explicitly or by the
@@ -367,7 +381,7 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     pinned = corner_configs_for(rate_hz, corners, profile, switch_interval_s, loop_cpus)[0].rt.cpu_affinity
     cp = ctx.Process(target=_controller_main,
                      args=(bus_spec, rate_hz, corners, profile, record, switch_interval_s, c_child, recorder,
-                           loop_cpus),
+                           loop_cpus, cprofile),
                      daemon=True)
     fp = ctx.Process(target=_feeder_main,
                      args=(bus_spec, rate_hz, corners, duration_s, profile, f_child, feeder_nice, pinned,
@@ -442,6 +456,12 @@ def run_corner_case(bus_spec: CornerBus, rate_hz: float, corners: int, duration_
     }
 
 
+TARGET_P99_US = {"rt": 300.0, "unit": 300.0, "default": 500.0}
+"""Issue #15's targets for four corners at 1 kHz, recorder on: p99 per profile, and at most
+``TARGET_MISS_PCT`` deadline misses (printed against each case; the diagnosis profiles have none)."""
+TARGET_MISS_PCT = 0.1
+
+
 def _pct(misses: int, samples: int) -> str:
     return f"{100.0 * misses / samples:.3f} %" if samples else "n/a"
 
@@ -502,6 +522,19 @@ def print_corner_table(results: list[dict[str, Any]]) -> None:
             if on and off:
                 print(f"recorder {kind} / off p99, profile {profile}: {np.median(on) / np.median(off):.2f}x "
                       f"(medians of {len(on)} / {len(off)} runs)")
+    for label, rec in dict.fromkeys((case_label(r), r["recorder"]) for r in results):
+        rs = [r for r in results if case_label(r) == label and r["recorder"] == rec]
+        p99 = [r["all"]["latency_p99_us"] for r in rs]
+        miss = [100.0 * r["all"]["deadline_misses"] / max(r["all"]["latency_samples"], 1) for r in rs]
+        target = None if rec == "off" else TARGET_P99_US.get(rs[0]["profile"])  # targets: recorder on
+        met = 0 if target is None else sum(p < target and m <= TARGET_MISS_PCT
+                                           for p, m in zip(p99, miss, strict=True))
+        within = "" if target is None else (
+            f"; within the issue's target (p99 < {target:g} us, misses <= {TARGET_MISS_PCT:g} %): "
+            f"{met} of {len(rs)}")
+        print(f"{label} recorder {rec}: p99 median {np.median(p99):.0f} us ({min(p99):.0f}..{max(p99):.0f}), "
+              f"misses median {np.median(miss):.3f} % ({min(miss):.3f}..{max(miss):.3f}) over {len(rs)} "
+              f"case(s){within}")
     sys.stdout.flush()
 
 
@@ -545,7 +578,8 @@ def corners_main(args: argparse.Namespace, rates: list[float], profiles: list[st
                     try:
                         r = run_corner_case(bus_spec, rate, args.corners, args.duration, profile, rec,
                                             Path(tmp), args.switch_interval, args.probe,
-                                            args.feeder_nice, pin, feeder == "off-loop", feeder_rx)
+                                            args.feeder_nice, pin, feeder == "off-loop", feeder_rx,
+                                            args.cprofile)
                     except RuntimeError as err:  # reported; the other cases still run
                         print(f"profile {profile}, loop cpus {pin}, recorder {rec}: FAILED: {err}",
                               file=sys.stderr, flush=True)
