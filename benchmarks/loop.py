@@ -28,7 +28,12 @@ Targets on the virtual bus: controller p99 < 300 us at 1 kHz, no deadline misses
 ``mrhil control --corners``), recorder on (an in-process ``Recorder``, as ``mrhil control --record``)
 and off, fed by a sensor-frame feeder process that sends every period's N SENSOR frames back to back
 (y = A sin, z = dy/dt, in-sequence counters) and times the commands; so what is measured is the
-controller's process, not a plant sharing its interpreter. python-can's virtual bus is in-process
+controller's process, not a plant sharing its interpreter. ``--feeder-rx tick`` (the default): the
+feeder reads the commands once a period, by their kernel receive timestamps, so that no command
+wakes it - a plant ECU on a car costs this computer no wake-up; ``thread`` (labelled ``/th``): a
+feeder thread blocked on the bus, woken by every command on the other vCPU, a wake-up the
+controller's send pays (cProfile of the controller: 22.5 us a ``sendto`` against 4.8 us).
+python-can's virtual bus is in-process
 only: there the two processes meet over a udp_multicast pair (sensor frames on one port, commands on
 the next, so that no process reads its own datagrams, as on SocketCAN) inside a private network
 namespace with only ``lo`` (re-run through ``tests/netns.py``). Per case: p50/p99/max and deadline
@@ -48,7 +53,11 @@ no frame crosses from the loop, at its default SCHED_IDLE; "process-batch" the s
 nice 10 (the former policy, for the comparison: ``benchmarks/recorder_yield.py`` isolates it).
 ``--probe``: a cyclictest-style probe process (SCHED_FIFO 99, a wake-up every period,
 ``benchmarks/platform_probe.py``) beside every case: its lateness and the time it was more than a
-period late are the floor the machine sets for any loop in it.
+period late are the floor the machine sets for any loop in it (being FIFO 99 it also preempts the
+loop now and then: a diagnosis, not part of the figures). After the cases: per profile and recorder
+the median p99 and misses over the rounds, and how many rounds are within the issue's target
+(recorder on: p99 < 300 us with ``--rt``, < 500 us with the defaults, <= 0.1 % misses).
+``--cprofile PREFIX``: the loop under cProfile (a diagnosis).
 ``--loop-cpu none,1``: each case unpinned and with the loop's thread pinned to CPU 1 (``[rt]
 cpu_affinity``; the recorder process on the other CPUs, as ``mrhil control`` places it; the feeder
 floats), the case labelled ``rt@1``; the steal of the loop's CPU is printed beside the machine's.
