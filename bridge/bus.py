@@ -302,14 +302,34 @@ def send(bus: can.BusABC, msg: can.Message, timeout: float | None = 0.0) -> BusE
     return None
 
 
+_BUSABC_RECV = can.BusABC.recv
+_POLL_LIMIT = 10_000  # frames the software filters drop in one look, then "none" (the caller looks again)
+
+
+def _poll(bus: can.BusABC) -> can.Message | None:
+    """The next queued frame that passes the bus's filters, or None when none is queued, without
+    blocking. python-can's ``recv(0)`` gives up at the first queued frame its *software* filters drop
+    (virtual, udp_multicast: hardbyte/python-can#1686, open), even with a matching frame behind it;
+    this looks on. Only for buses with python-can's own ``recv`` (a bus class with its own, such as
+    :class:`bridge.reopen.ReopeningSocketcanBus`, keeps it)."""
+    for _ in range(_POLL_LIMIT):
+        msg, filtered = bus._recv_internal(0.0)
+        if msg is None:
+            return None
+        if filtered or bus._matches_filters(msg):
+            return msg
+    return None
+
+
 def recv(bus: can.BusABC, timeout: float | None = 0.0) -> tuple[can.Message | None, BusEvent | None]:
     """Receive one frame: ``(msg, None)``, ``(None, event)`` for an error frame or a failure,
     or ``(None, None)`` on timeout. Never raises a bus error. A failure with ENETDOWN (the interface
     went down; SocketCAN reports it once per socket) is ``INTERFACE_DOWN``, ENODEV/ENXIO (the interface
     is gone; :mod:`bridge.reopen` reopens it when it is back) ``INTERFACE_GONE``, others
-    ``RECEIVE_FAILED``."""
+    ``RECEIVE_FAILED``. ``timeout=0`` returns a matching frame whenever one is queued, also behind
+    frames the bus's software filters drop (:func:`_poll`)."""
     try:
-        msg = bus.recv(timeout=timeout)
+        msg = _poll(bus) if timeout == 0.0 and type(bus).recv is _BUSABC_RECV else bus.recv(timeout=timeout)
     except (can.CanError, OSError, ValueError) as err:  # ValueError: SocketCAN closed (select on fd -1)
         code = err.errno if isinstance(err, OSError) else getattr(err, "error_code", None)
         kind = (BusEventKind.INTERFACE_DOWN if code == errno.ENETDOWN else

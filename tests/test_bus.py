@@ -246,6 +246,29 @@ def test_recv_returns_error_frames_as_events() -> None:
     assert msg is None and event.kind is BusEventKind.RECEIVE_FAILED
 
 
+def test_recv_without_waiting_looks_past_frames_the_filters_drop() -> None:
+    """python-can's recv(0) returns None at the first queued frame its software filters drop
+    (virtual bus), with a matching frame behind it; ours returns that frame, then None once the
+    queue holds only dropped frames."""
+    name = channel_name()
+    with (
+        open_bus(f"virtual:{name}", contract=CONTRACT, kinds=("SENSOR",)) as rx,
+        open_bus(f"virtual:{name}") as tx,
+    ):
+        foreign = Encoder(CONTRACT, 0).status("PLANT_STATUS", 1)
+        sensor = Encoder(CONTRACT, 2).sensor(7, 0.01, None)
+        for m in (foreign, foreign, sensor, foreign):
+            assert send(tx, m) is None
+        msg, event = recv(rx, timeout=0.0)
+        assert event is None and msg is not None and msg.arbitration_id == sensor.arbitration_id
+        assert recv(rx, timeout=0.0) == (None, None)
+        for m in (foreign, sensor):
+            assert send(tx, m) is None
+        assert rx.recv(timeout=0.0) is None  # what python-can alone does: the sensor frame waits
+        msg, _ = recv(rx, timeout=0.0)
+        assert msg is not None and msg.arbitration_id == sensor.arbitration_id
+
+
 def test_fd_contract_on_virtual_bus() -> None:
     fd = load_contract(fd=True)
     name = channel_name()
